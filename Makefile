@@ -1,0 +1,25 @@
+# Two commands do all the set-up on a fresh machine: `make run` and `make test`.
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+$(BIN)/betrans: pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(BIN)/betrans
+
+.PHONY: install run test lint bench
+install: $(BIN)/betrans
+
+run: install
+	$(BIN)/betrans demo
+
+test: install
+	$(BIN)/pytest
+
+lint: install
+	$(BIN)/ruff check . && $(BIN)/ruff format --check .
+
+bench: install
+	for f in benchmarks/bench_*.py; do $(BIN)/python $$f; done
