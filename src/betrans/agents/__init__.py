@@ -1,0 +1,5 @@
+"""Robot learning agents."""
+
+from betrans.agents.sac import DiscreteSAC, SACConfig, StackedMLP
+
+__all__ = ["DiscreteSAC", "SACConfig", "StackedMLP"]

@@ -1,0 +1,358 @@
+"""Discrete-action soft actor-critic conditioned on a latent.
+
+The robot's policy in BeTrans is discrete SAC (Christodoulou 2019) whose input is the
+concatenation [observation, latent]; the caller builds that vector (latent already detached),
+so this module knows nothing about where the latent comes from.
+
+With a small discrete action set every expectation over actions is taken exactly (sum over
+actions weighted by the policy), never by sampling. Hyperparameters follow CleanRL's
+``sac_atari.py`` except where the paper fixes them.
+
+Speed: both soft Q critics live in one stacked ensemble (weights shaped (2, in, out)), so one
+``torch.baddbmm`` per layer evaluates both; the target network is another stacked copy moved
+towards the online one with a single ``torch._foreach_lerp_``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass
+class SACConfig:
+    """Hyperparameters of discrete SAC (CleanRL ``sac_atari.py`` style, paper learning rates)."""
+
+    # width of every hidden layer of the actor and of each critic
+    hidden: int = 256
+    # number of hidden layers (each `hidden` wide) in the actor and in each critic
+    n_hidden_layers: int = 2
+    # discount factor
+    gamma: float = 0.99
+    # soft target update coefficient, applied after every update: targ <- (1-tau) targ + tau online
+    tau: float = 0.005
+    # learning rate of the actor (paper value)
+    policy_lr: float = 3e-4
+    # learning rate of the twin critics and of the temperature (paper value)
+    q_lr: float = 3e-4
+    # minibatch size the caller should sample from the replay buffer (not used inside update)
+    batch_size: int = 256
+    # learn the entropy temperature alpha towards the target entropy
+    alpha_autotune: bool = True
+    # initial temperature alpha (stored as log_alpha); the fixed alpha if autotune is off
+    alpha_init: float = 1.0
+    # target entropy = scale * ln(n_actions) (CleanRL sac_atari uses 0.89)
+    target_entropy_scale: float = 0.89
+    # rewards are multiplied by this inside update; with reward 1 the entropy bonus swamped the
+    # action-value gaps in a measured prototype
+    reward_scale: float = 10.0
+    # max global grad norm for the critic and for the actor, clipped separately; None = no clipping
+    grad_clip: float | None = None
+    # Adam epsilon for all optimizers (CleanRL sac_atari uses 1e-4)
+    adam_eps: float = 1e-4
+
+    def validate(self) -> None:
+        """Raise ValueError naming the first field outside its valid range."""
+
+        def bad(name: str, valid: str) -> ValueError:
+            return ValueError(f"SACConfig.{name}={getattr(self, name)!r} is invalid: {valid}")
+
+        if not isinstance(self.hidden, int) or self.hidden < 1:
+            raise bad("hidden", "must be an int >= 1")
+        if not isinstance(self.n_hidden_layers, int) or self.n_hidden_layers < 1:
+            raise bad("n_hidden_layers", "must be an int >= 1")
+        if not 0.0 <= self.gamma < 1.0:
+            raise bad("gamma", "must be in [0, 1)")
+        if not 0.0 < self.tau <= 1.0:
+            raise bad("tau", "must be in (0, 1]")
+        if not self.policy_lr > 0.0:
+            raise bad("policy_lr", "must be > 0")
+        if not self.q_lr > 0.0:
+            raise bad("q_lr", "must be > 0")
+        if not isinstance(self.batch_size, int) or self.batch_size < 1:
+            raise bad("batch_size", "must be an int >= 1")
+        if not (self.alpha_init > 0.0 and math.isfinite(self.alpha_init)):
+            raise bad("alpha_init", "must be finite and > 0")
+        if not 0.0 <= self.target_entropy_scale <= 1.0:
+            raise bad("target_entropy_scale", "must be in [0, 1]")
+        if not (self.reward_scale > 0.0 and math.isfinite(self.reward_scale)):
+            raise bad("reward_scale", "must be finite and > 0")
+        if self.grad_clip is not None and not self.grad_clip > 0.0:
+            raise bad("grad_clip", "must be None or > 0")
+        if not self.adam_eps > 0.0:
+            raise bad("adam_eps", "must be > 0")
+
+
+class StackedMLP(nn.Module):
+    """`n_members` independent ReLU MLPs evaluated together with one batched matmul per layer.
+
+    Layer k holds weight (E, in_k, out_k) and bias (E, 1, out_k). Member e computes exactly what
+    an nn.Linear stack with weight W[e].T and bias b[e, 0] computes, with nn.Linear's default
+    init (kaiming_uniform a=sqrt(5) on the weight == U(-1/sqrt(fan_in), 1/sqrt(fan_in)); same for
+    the bias).
+    """
+
+    def __init__(self, n_members: int, sizes: list[int]) -> None:
+        super().__init__()
+        self.n_members = n_members
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            bound = 1.0 / math.sqrt(fan_in)
+            w = torch.empty(n_members, fan_in, fan_out).uniform_(-bound, bound)
+            b = torch.empty(n_members, 1, fan_out).uniform_(-bound, bound)
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x (B, in) shared by all members -> (E, B, out)."""
+        h = x.unsqueeze(0).expand(self.n_members, -1, -1)  # (E, B, in), no copy
+        last = len(self.weights) - 1
+        for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            h = torch.bmm(h, w).add_(b)  # (E, B, out_k); measured faster than baddbmm on CPU
+            if k < last:
+                h = h.relu_()
+        return h
+
+
+def _actor_mlp(input_dim: int, hidden: int, n_hidden_layers: int, n_actions: int) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    d = input_dim
+    for _ in range(n_hidden_layers):
+        layers += [nn.Linear(d, hidden), nn.ReLU()]
+        d = hidden
+    layers.append(nn.Linear(d, n_actions))
+    return nn.Sequential(*layers)
+
+
+def _adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.Adam:
+    try:
+        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
+    except (RuntimeError, ValueError):  # fused unsupported for this device/dtype
+        return torch.optim.Adam(params, lr=lr, eps=eps, foreach=True)
+
+
+class DiscreteSAC(nn.Module):
+    """Discrete SAC: categorical actor, stacked twin soft Q critics, autotuned temperature.
+
+    Input x is the caller-built float32 vector [observation, latent] (B, input_dim); actions are
+    LongTensor (B,), rewards and `terminated` flags float (B,). Pass terminated=0 for time-limit
+    truncation so that it still bootstraps.
+    """
+
+    def __init__(self, input_dim: int, n_actions: int, cfg: SACConfig) -> None:
+        super().__init__()
+        cfg.validate()
+        if input_dim < 1:
+            raise ValueError(f"input_dim={input_dim} is invalid: must be >= 1")
+        if n_actions < 2:
+            raise ValueError(f"n_actions={n_actions} is invalid: must be >= 2")
+        self.cfg = cfg
+        self.input_dim = input_dim
+        self.n_actions = n_actions
+
+        self.actor = _actor_mlp(input_dim, cfg.hidden, cfg.n_hidden_layers, n_actions)
+        sizes = [input_dim] + [cfg.hidden] * cfg.n_hidden_layers + [n_actions]
+        self.q = StackedMLP(2, sizes)  # both critics: (2, B, A)
+        self.q_target = copy.deepcopy(self.q).requires_grad_(False)
+        # temperature; a Parameter even when fixed so that it lives in state_dict
+        self.log_alpha = nn.Parameter(
+            torch.tensor(math.log(cfg.alpha_init), dtype=torch.float32),
+            requires_grad=cfg.alpha_autotune,
+        )
+        self.target_entropy = cfg.target_entropy_scale * math.log(n_actions)
+
+        self._q_params = list(self.q.parameters())
+        self._q_target_params = list(self.q_target.parameters())
+        self._actor_params = list(self.actor.parameters())
+        self.q_optimizer = _adam(self._q_params, cfg.q_lr, cfg.adam_eps)
+        self.actor_optimizer = _adam(self._actor_params, cfg.policy_lr, cfg.adam_eps)
+        # CleanRL: the temperature uses the critic's learning rate
+        self.alpha_optimizer = (
+            _adam([self.log_alpha], cfg.q_lr, cfg.adam_eps) if cfg.alpha_autotune else None
+        )
+
+    # ------------------------------------------------------------------ acting
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        """Current temperature exp(log_alpha), detached, shape ()."""
+        return self.log_alpha.detach().exp()
+
+    @torch.no_grad()
+    def act(
+        self, x: torch.Tensor, greedy: bool = False, generator: torch.Generator | None = None
+    ) -> torch.Tensor:
+        """x (B, input_dim) or (input_dim,) -> actions LongTensor (B,) or ().
+
+        greedy=True takes the argmax of the logits (evaluation); otherwise samples the categorical
+        policy with `generator` (deterministic for a seeded generator).
+        """
+        logits = self.actor(x.float())  # (B, A) or (A,)
+        if greedy:
+            return logits.argmax(dim=-1)
+        probs = F.softmax(logits, dim=-1)
+        if probs.dim() == 1:
+            return torch.multinomial(probs, 1, generator=generator).squeeze(0)
+        return torch.multinomial(probs, 1, generator=generator).squeeze(1)
+
+    @torch.no_grad()
+    def action_probs(self, x: torch.Tensor) -> torch.Tensor:
+        """Policy probabilities (B, A)."""
+        return F.softmax(self.actor(x.float()), dim=-1)
+
+    # ------------------------------------------------------------------ losses
+
+    def _critic_loss(
+        self,
+        x: torch.Tensor,
+        a: torch.Tensor,
+        r: torch.Tensor,
+        x_next: torch.Tensor,
+        terminated: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sum over the two critics of the MSE to the soft Bellman target; also mean Q(x, a)."""
+        alpha = self.alpha
+        with torch.no_grad():
+            logits_n = self.actor(x_next)  # (B, A)
+            pi_n = F.softmax(logits_n, dim=-1)  # (B, A)
+            logpi_n = F.log_softmax(logits_n, dim=-1)  # (B, A)
+            q_targ_n = self.q_target(x_next).amin(dim=0)  # (B, A) min over the twin targets
+            v_n = (pi_n * (q_targ_n - alpha * logpi_n)).sum(dim=-1)  # (B,)
+            y = self.cfg.reward_scale * r + self.cfg.gamma * (1.0 - terminated) * v_n  # (B,)
+        q = self.q(x)  # (2, B, A)
+        q_a = q.gather(2, a.view(1, -1, 1).expand(2, -1, 1)).squeeze(2)  # (2, B)
+        loss = (q_a - y).square().mean(dim=1).sum()  # qf1_loss + qf2_loss
+        return loss, q_a.detach().mean()
+
+    def _actor_alpha_losses(
+        self, x: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Actor loss (Q detached), temperature loss, mean policy entropy, alpha used."""
+        alpha = self.alpha
+        logits = self.actor(x)  # (B, A)
+        pi = F.softmax(logits, dim=-1)  # (B, A)
+        logpi = F.log_softmax(logits, dim=-1)  # (B, A)
+        with torch.no_grad():
+            min_q = self.q(x).amin(dim=0)  # (B, A)
+        actor_loss = (pi * (alpha * logpi - min_q)).sum(dim=-1).mean()
+        pi_d, logpi_d = pi.detach(), logpi.detach()
+        entropy = -(pi_d * logpi_d).sum(dim=-1).mean()
+        if self.cfg.alpha_autotune:
+            alpha_loss = (
+                (pi_d * (-self.log_alpha * (logpi_d + self.target_entropy))).sum(dim=-1).mean()
+            )
+        else:
+            alpha_loss = torch.zeros((), dtype=torch.float32)
+        return actor_loss, alpha_loss, entropy, alpha
+
+    def compute_losses(
+        self,
+        x: torch.Tensor,
+        a: torch.Tensor,
+        r: torch.Tensor,
+        x_next: torch.Tensor,
+        terminated: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """All losses at the current parameters (no step). Keys: critic_loss, actor_loss,
+        alpha_loss, q_mean, entropy, alpha."""
+        x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
+        critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
+        actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
+        return {
+            "critic_loss": critic_loss,
+            "actor_loss": actor_loss,
+            "alpha_loss": alpha_loss,
+            "q_mean": q_mean,
+            "entropy": entropy,
+            "alpha": alpha,
+        }
+
+    # ------------------------------------------------------------------ learning
+
+    def update(
+        self,
+        x: torch.Tensor,
+        a: torch.Tensor,
+        r: torch.Tensor,
+        x_next: torch.Tensor,
+        terminated: torch.Tensor,
+    ) -> dict[str, float]:
+        """One SAC step: critic step, then actor and temperature steps (the actor sees the
+        updated critics, as CleanRL), then soft target update. Returns the losses and
+        diagnostics of compute_losses as floats (one host sync)."""
+        cfg = self.cfg
+        x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
+
+        critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
+        self.q_optimizer.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        if cfg.grad_clip is not None:
+            nn.utils.clip_grad_norm_(self._q_params, cfg.grad_clip, foreach=True)
+        self.q_optimizer.step()
+
+        # actor and alpha losses touch disjoint parameters, so one backward serves both
+        actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            (actor_loss + alpha_loss).backward()
+        else:
+            actor_loss.backward()
+        if cfg.grad_clip is not None:
+            nn.utils.clip_grad_norm_(self._actor_params, cfg.grad_clip, foreach=True)
+        self.actor_optimizer.step()
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.step()
+
+        with torch.no_grad():
+            torch._foreach_lerp_(self._q_target_params, self._q_params, cfg.tau)
+
+        keys = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
+        vals = torch.stack(
+            [critic_loss.detach(), actor_loss.detach(), alpha_loss.detach(), q_mean, entropy, alpha]
+        ).tolist()
+        return dict(zip(keys, vals, strict=True))
+
+    # ------------------------------------------------------------------ checkpointing
+
+    def full_state(self) -> dict[str, Any]:
+        """Deep-copied snapshot: params, target params, log_alpha and all optimizer states."""
+        return copy.deepcopy(
+            {
+                "meta": {
+                    "input_dim": self.input_dim,
+                    "n_actions": self.n_actions,
+                    "cfg": asdict(self.cfg),
+                },
+                "model": self.state_dict(),
+                "q_optimizer": self.q_optimizer.state_dict(),
+                "actor_optimizer": self.actor_optimizer.state_dict(),
+                "alpha_optimizer": (
+                    self.alpha_optimizer.state_dict() if self.alpha_optimizer is not None else None
+                ),
+            }
+        )
+
+    def load_full_state(self, d: dict[str, Any]) -> None:
+        """Restore a full_state() snapshot into this agent (same input_dim, n_actions, nets)."""
+        meta = d["meta"]
+        if (meta["input_dim"], meta["n_actions"]) != (self.input_dim, self.n_actions):
+            raise ValueError(
+                f"full_state is for input_dim={meta['input_dim']}, n_actions={meta['n_actions']}; "
+                f"this agent has input_dim={self.input_dim}, n_actions={self.n_actions}"
+            )
+        if (d["alpha_optimizer"] is None) != (self.alpha_optimizer is None):
+            raise ValueError("full_state and this agent disagree on alpha_autotune")
+        d = copy.deepcopy(d)  # optimizers would otherwise alias the snapshot's tensors
+        self.load_state_dict(d["model"])
+        self.q_optimizer.load_state_dict(d["q_optimizer"])
+        self.actor_optimizer.load_state_dict(d["actor_optimizer"])
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.load_state_dict(d["alpha_optimizer"])

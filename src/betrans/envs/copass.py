@@ -1,0 +1,222 @@
+"""Co-pass as a ``gymnasium.Env`` and as a native ``gymnasium.vector.VectorEnv``.
+
+## Description
+A robot (paddle at column 0) and a simulated human (paddle at column N) pass a ball across
+``travel_steps`` = N columns. The human passes to one of ``n_targets`` = K rows on the robot's
+side; the ball needs N steps to get there, and the robot, moving one row per step, must be on
+that row when it arrives. Where the human passes depends on its hidden, history-dependent
+behaviour (``betrans.humans``); a robot that predicts it scores more. This is the paper's
+co-pass (sections "Simulation Platform" and "Human agent model"; docs/copass.md).
+
+## Action space
+``Discrete(3)``: 0 moves the robot down one row, 1 stays, 2 moves up one row (clipped).
+
+## Observation space
+``Box(-1, 1, (5,), float32)``: ball column, ball row, ball x- and y-velocity, robot row, each
+scaled to [-1, 1]. With ``obs_noise`` the observed ball position is perturbed (and clipped to
+the field); with ``ball_observed=False`` the four ball features are 0. Never the target.
+
+## Rewards
++1 for each intercept, nothing else.
+
+## Starting state
+Robot and human on the centre row, the ball held by the human, who serves after N+1 steps.
+
+## Episode end
+After ``passes`` passes, ``2 N passes + 1`` steps: ``truncated`` (a time limit), never
+``terminated``. The same human stays for ``session_episodes`` episodes (``reset()`` without a
+seed continues the session; ``reset(seed=...)`` starts a fresh one).
+
+## Arguments
+Every field of ``betrans.envs.config.CoPassConfig`` (``travel_steps``, ``n_targets``,
+``passes``, ``preset``, ``obs_noise``, ``ball_observed``, ``session_episodes``,
+``population``, ``stochastic``, ``humans``, ...), plus ``partner`` (a user partner; see
+``betrans.humans.partner``) and ``render_mode`` ("rgb_array" or "ansi").
+
+## Info
+``target``, ``latent`` (the mixture p(z)), ``weights``, ``human_id``, ``pass_index``,
+``hits``, ``misses``, ``episode``: ground truth for oracles, tests and plots only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode
+from gymnasium.vector.utils import batch_space
+
+from betrans.envs.config import CoPassConfig
+from betrans.envs.core import N_ACTIONS, OBS_DIM, CoPassCore
+
+RENDER_MODES = ("rgb_array", "ansi")
+
+
+def _config(config: CoPassConfig | None, kwargs: dict[str, Any]) -> CoPassConfig:
+    if config is not None:
+        return config.replace(**kwargs) if kwargs else config
+    return CoPassConfig(**kwargs)
+
+
+def _check_render_mode(render_mode: str | None) -> None:
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+
+
+def robot_spaces() -> tuple[spaces.Box, spaces.Discrete]:
+    return spaces.Box(-1.0, 1.0, (OBS_DIM,), np.float32), spaces.Discrete(N_ACTIONS)
+
+
+class CoPassEnv(gym.Env):
+    """One co-pass game (see the module docstring)."""
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 8}
+
+    def __init__(
+        self,
+        config: CoPassConfig | None = None,
+        partner: object | None = None,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ):
+        self.config = _config(config, kwargs)
+        _check_render_mode(render_mode)
+        self.render_mode = render_mode
+        self.core = CoPassCore(self.config, 1, partner)
+        self.observation_space, self.action_space = robot_spaces()
+        self._info: dict[str, Any] = {}
+        self._trail: list[tuple[float, float]] = []
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self.core.seed(seed)
+        obs = self.core.reset()
+        self._info = self._make_info()
+        self._trail = []
+        return obs[0], self._fresh_info()
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        a = int(action)
+        if not 0 <= a < N_ACTIONS:
+            raise ValueError(f"action must be 0, 1 or 2 (down, stay, up), got {action!r}")
+        core = self.core
+        before = (core.pass_index, int(core.target[0]))
+        res = core.step(np.array([a]))
+        if (core.pass_index, int(core.target[0])) != before:
+            self._info = self._make_info()
+        if self.render_mode is not None:
+            self._trail = [*self._trail[-3 * core.N :], (float(core.ball_col), core.ball_row[0])]
+        return res.obs[0], float(res.reward[0]), False, res.truncated, self._fresh_info()
+
+    def _fresh_info(self) -> dict[str, Any]:
+        info = dict(self._info)
+        info["latent"] = info["latent"].copy()
+        info["weights"] = info["weights"].copy()
+        return info
+
+    def _make_info(self) -> dict[str, Any]:
+        info = self.core.info()
+        return {
+            k: (v[0].item() if v.ndim == 1 else v[0]) for k, v in info.items()
+        }
+
+    def render(self) -> np.ndarray | str | None:
+        from betrans.envs.render import render_ansi, render_rgb
+
+        if self.render_mode == "rgb_array":
+            return render_rgb(self.core, 0, self._trail)
+        if self.render_mode == "ansi":
+            return render_ansi(self.core, 0)
+        return None
+
+
+class CoPassVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` co-pass games stepped together by one batched core.
+
+    Autoreset is same-step: when an episode ends (all environments end together), the
+    returned observation is the next episode's first, and ``info["final_obs"]`` and
+    ``info["final_info"]`` hold the last ones.
+    """
+
+    metadata = {
+        "render_modes": list(RENDER_MODES),
+        "render_fps": 8,
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        config: CoPassConfig | None = None,
+        partner: object | None = None,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ):
+        self.config = _config(config, kwargs)
+        _check_render_mode(render_mode)
+        self.render_mode = render_mode
+        self.core = CoPassCore(self.config, num_envs, partner)
+        self.num_envs = num_envs
+        self.single_observation_space, self.single_action_space = robot_spaces()
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._info: dict[str, Any] = {}
+        self._false = np.zeros(num_envs, dtype=bool)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self.core.seed(seed)
+        obs = self.core.reset()
+        self._info = self.core.info()
+        return obs, dict(self._info)
+
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        a = np.asarray(actions)
+        if a.shape != (self.num_envs,) or not np.issubdtype(a.dtype, np.integer):
+            a = self._check_actions(a)
+        elif a.min() < 0 or a.max() >= N_ACTIONS:
+            raise ValueError(f"actions must be 0, 1 or 2 (down, stay, up), got {a}")
+        core = self.core
+        before = (core.pass_index, core.target)
+        res = core.step(a)
+        if core.pass_index != before[0] or core.target is not before[1]:
+            self._info = core.info()
+        info = dict(self._info)
+        obs = res.obs
+        truncated = np.full(self.num_envs, res.truncated)
+        if res.truncated:
+            info["final_obs"] = obs
+            info["final_info"] = info.copy()
+            info["_final_obs"] = info["_final_info"] = np.ones(self.num_envs, dtype=bool)
+            obs = core.reset()
+            self._info = core.info()
+            info.update(self._info)
+        return obs, res.reward, self._false.copy(), truncated, info
+
+    def _check_actions(self, a: np.ndarray) -> np.ndarray:
+        try:
+            cast = a.astype(np.int64, casting="safe").reshape(self.num_envs)
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"actions must be {self.num_envs} integers in 0..2 (down, stay, up), got {a!r}"
+            ) from None
+        if cast.min() < 0 or cast.max() >= N_ACTIONS:
+            raise ValueError(f"actions must be 0, 1 or 2 (down, stay, up), got {a}")
+        return cast
+
+    def render(self) -> tuple[Any, ...] | None:
+        from betrans.envs.render import render_ansi, render_rgb
+
+        if self.render_mode == "rgb_array":
+            return tuple(render_rgb(self.core, i, []) for i in range(self.num_envs))
+        if self.render_mode == "ansi":
+            return tuple(render_ansi(self.core, i) for i in range(self.num_envs))
+        return None

@@ -1,0 +1,244 @@
+"""The co-pass game in numpy, batched over any number of environments.
+
+Every environment of a batch runs the same clock (episodes have a fixed length and start
+together), so the ball's column and the phase of the rally are shared scalars and a step is a
+handful of array operations with no Python loop over environments.
+
+Timeline of one episode (N = travel_steps, P = passes, T = 2NP + 1 steps):
+
+    t = 0          reset: ball held by the human at column N; robot at the centre row
+    t = 1          first choice moment: the partner picks the target of pass 0
+    t = 1..N       the ball waits at the human (column N, velocity 0)
+    t = A_j - N    the human hits pass j from its row towards its target  (A_j = 2N+1 + 2Nj):
+                   the ball is at column N with velocity (-1, (target - row) / N)
+    t = A_j        the ball reaches column 0 at the target row: hit (+1) if the robot is there;
+                   the observed velocity is then (+1, 0) after a hit and (0, 0) after a miss
+    A_j < t < A_j + N   after a hit the ball flies straight back to the human (column t - A_j);
+                   after a miss the human holds a new ball (column N) and serves on time
+    t = T = A_{P-1}      the last arrival ends the episode (truncation, a time limit)
+
+In the "pass" mode (experiment 3) every arrival but the last is also a choice moment. At a
+choice moment the robot has exactly 2N moves left before the ball arrives, and the human
+only picks rows within 2N of the robot's row (it is collaborative), so a robot that knows
+the target can always intercept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from betrans.envs.config import NOISE_VARIANCE, CoPassConfig
+from betrans.humans.biased import BiasedHuman
+from betrans.humans.partner import PassHistory, VectorPartner, as_vector_partner
+
+OBS_DIM = 5  # ball column, ball row, ball vx, ball vy, robot row
+N_ACTIONS = 3  # 0: down one row, 1: stay, 2: up one row
+STREAMS = {"train": 0, "eval": 1}
+
+
+@dataclass
+class StepResult:
+    obs: np.ndarray  # (B, 5) float32 robot observation
+    reward: np.ndarray  # (B,) float32
+    truncated: bool  # the episode ended (same for all environments)
+
+
+def make_partner(cfg: CoPassConfig, partner: object | None) -> VectorPartner:
+    """The configured simulated human, or the user's partner wrapped for a batch."""
+    if partner is None:
+        return BiasedHuman(
+            cfg.n_targets, cfg.travel_steps, cfg.population, cfg.lf_episodes, cfg.stochastic
+        )
+    return as_vector_partner(partner)
+
+
+class CoPassCore:
+    """The game state of ``num_envs`` co-pass environments and its transition."""
+
+    def __init__(self, cfg: CoPassConfig, num_envs: int = 1, partner: object | None = None):
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.partner = make_partner(cfg, partner)
+        n, k, b = cfg.travel_steps, cfg.n_targets, num_envs
+        self.N, self.K, self.T = n, k, cfg.episode_steps
+        self.row_scale = 2.0 / (k - 1)
+        self.vy_scale = n / (k - 1)
+        self.noise_std = np.sqrt(np.asarray(NOISE_VARIANCE) * cfg.obs_noise)
+        self.memory = cfg.history_memory * cfg.passes
+        self._rows = np.arange(b)
+        self._obs = np.zeros((b, OBS_DIM), dtype=np.float32)
+        self.seed(None)
+        self.t = 0
+        self.episode = -1  # episode index within the session; -1: no session yet
+        self.episodes_total = 0
+
+    # ------------------------------------------------------------------ seeding and reset
+    def seed(self, seed: int | None) -> None:
+        """Seed the human and noise streams (train and eval humans never share a stream)."""
+        ss = np.random.SeedSequence(entropy=seed, spawn_key=(STREAMS[self.cfg.humans],))
+        human_ss, noise_ss = ss.spawn(2)
+        self.human_rng = np.random.Generator(np.random.PCG64(human_ss))
+        self.noise_rng = np.random.Generator(np.random.PCG64(noise_ss))
+        self.episode = -1
+
+    def reset(self) -> np.ndarray:
+        """Start the next episode (and a new session of humans when one is over)."""
+        b, k = self.num_envs, self.K
+        self.episode += 1
+        if self.episode == 0 or self.episode >= self.cfg.session_episodes:
+            self.episode = 0
+            self.partner.reset(self.human_rng, b)
+            self.rec_target = np.zeros((b, self.memory), dtype=np.int64)
+            self.rec_row = np.zeros((b, self.memory), dtype=np.int64)
+            self.rec_hit = np.zeros((b, self.memory), dtype=bool)
+            self.rec_episode = np.zeros(self.memory, dtype=np.int64)
+            self.n_rec = 0
+        self.t = 0
+        self.pass_index = 0
+        c = self.cfg.centre
+        self.robot_row = np.full(b, c, dtype=np.int64)
+        self.human_row = np.full(b, c, dtype=np.int64)
+        self.ball_row = self.human_row.astype(np.float64)
+        self.ball_vx = np.zeros(b, dtype=np.int64)
+        self.ball_vy = np.zeros(b)
+        self.ball_col = n = self.N
+        self.target = np.full(b, -1, dtype=np.int64)
+        self.latent = np.zeros((b, k))
+        self.hits = np.zeros(b, dtype=np.int64)
+        self.misses = np.zeros(b, dtype=np.int64)
+        self.last_hit = np.zeros(b, dtype=bool)
+        return self.observe()
+
+    # ------------------------------------------------------------------ the transition
+    def step(self, action: np.ndarray, human_action: np.ndarray | None = None) -> StepResult:
+        """Advance every environment one step. ``human_action`` (PettingZoo view) overrides
+        the partner's target at a choice moment where it is < n_targets."""
+        n, k = self.N, self.K
+        if self.t >= self.T:
+            raise RuntimeError("episode is over: call reset() before step()")
+        self.robot_row = np.clip(self.robot_row + (action - 1), 0, k - 1)
+        self.t = t = self.t + 1
+        s = t - (n + 1)  # steps since the first serve moment
+        reward = np.zeros(self.num_envs, dtype=np.float32)
+        col: int | np.ndarray = n
+        if s > 0:
+            q = (s - 1) % (2 * n)  # position in the 2N-step cycle of a pass
+            if q < n:  # the pass flies towards the robot
+                col = n - (q + 1)
+                self.ball_row = self.ball_row + self.ball_vy
+            if q == n - 1:  # arrival at the robot's column
+                self.ball_row = self.target.astype(np.float64)
+                hit = self.robot_row == self.target
+                reward = hit.astype(np.float32)
+                self._record(hit)
+                self.pass_index += 1
+                # a hit sends the ball straight back; a missed ball is dead
+                self.ball_vx = hit.astype(np.int64)
+                self.ball_vy = np.zeros(self.num_envs)
+                self.human_row = np.where(hit, self.target, self.human_row)
+                if t < self.T and self.cfg.target_changes == "pass":
+                    self._choose(human_action)
+            elif q >= n:  # return flight; after a miss the human holds a new ball
+                col = np.where(self.last_hit, q + 1 - n, n)
+                if q == n:
+                    self.ball_row = self.human_row.astype(np.float64)
+        if s == 0 or (s > 0 and (s - 1) % (2 * n) == 2 * n - 1):
+            # the human hits: a straight line from its row to the target, N steps long
+            self.ball_vx = np.full(self.num_envs, -1, dtype=np.int64)
+            self.ball_vy = (self.target - self.human_row) / n
+            self.ball_row = self.human_row.astype(np.float64)
+        self.ball_col = col
+        if t == 1:
+            self._choose(human_action)
+        return StepResult(self.observe(), reward, t >= self.T)
+
+    def _record(self, hit: np.ndarray) -> None:
+        self.hits += hit
+        self.misses += ~hit
+        self.last_hit = hit
+        if self.n_rec == self.memory:  # keep the latest ``memory`` arrivals
+            for arr in (self.rec_target, self.rec_row, self.rec_hit):
+                arr[:, :-1] = arr[:, 1:]
+            self.rec_episode[:-1] = self.rec_episode[1:]
+            self.n_rec -= 1
+        i = self.n_rec
+        self.rec_target[:, i] = self.target
+        self.rec_row[:, i] = self.robot_row
+        self.rec_hit[:, i] = hit
+        self.rec_episode[i] = self.episode
+        self.n_rec += 1
+
+    def history(self) -> PassHistory:
+        m = self.n_rec
+        reach = 2 * self.N
+        return PassHistory(
+            n_targets=self.K,
+            travel_steps=self.N,
+            episode=self.episode,
+            pass_index=self.pass_index,
+            robot_row=self.robot_row,
+            reach_lo=np.maximum(self.robot_row - reach, 0),
+            reach_hi=np.minimum(self.robot_row + reach, self.K - 1),
+            past_target=self.rec_target[:, :m],
+            past_row=self.rec_row[:, :m],
+            past_hit=self.rec_hit[:, :m],
+            past_episode=self.rec_episode[:m],
+        )
+
+    def _choose(self, human_action: np.ndarray | None) -> None:
+        """A choice moment: the partner (or the PettingZoo human agent) sets the target."""
+        target, latent = self.partner.choose_batch(self.history())
+        if human_action is not None:
+            own = human_action < self.K
+            target = np.where(own, human_action, target)
+            latent = np.where(own[:, None], np.eye(self.K)[np.minimum(human_action, self.K - 1)],
+                              latent)
+        self.target = np.asarray(target, dtype=np.int64)
+        self.latent = latent
+
+    # ------------------------------------------------------------------ observation
+    def observe(self) -> np.ndarray:
+        """The robot's observation (B, 5), each feature scaled to [-1, 1]."""
+        obs = self._obs
+        if self.cfg.ball_observed:
+            col = np.broadcast_to(self.ball_col, (self.num_envs,)).astype(np.float64)
+            row = self.ball_row
+            if self.cfg.obs_noise > 0:
+                noise = self.noise_rng.standard_normal((2, self.num_envs))
+                col = np.clip(col + noise[0] * self.noise_std[0], 0, self.N)
+                row = np.clip(row + noise[1] * self.noise_std[1], 0, self.K - 1)
+            obs[:, 0] = col * (2.0 / self.N) - 1.0
+            obs[:, 1] = row * self.row_scale - 1.0
+            obs[:, 2] = self.ball_vx
+            obs[:, 3] = self.ball_vy * self.vy_scale
+        obs[:, 4] = self.robot_row * self.row_scale - 1.0
+        return obs.copy()
+
+    def info(self) -> dict[str, np.ndarray]:
+        """Ground truth per environment (for oracles, tests and plots; never for the policy)."""
+        described = self.partner.describe()
+        b = self.num_envs
+        return {
+            "target": self.target.copy(),
+            "latent": self.latent.copy(),
+            "weights": np.asarray(described["weights"], dtype=float).copy(),
+            "human_id": np.asarray(described["human_id"]).copy(),
+            "pass_index": np.full(b, self.pass_index),
+            "hits": self.hits.copy(),
+            "misses": self.misses.copy(),
+            "episode": np.full(b, self.episode),
+            "t": np.full(b, self.t),
+        }
+
+    def state(self) -> dict[str, np.ndarray]:
+        """The true (noise-free) positions, for rendering and property tests."""
+        return {
+            "ball_col": np.broadcast_to(self.ball_col, (self.num_envs,)).astype(np.float64),
+            "ball_row": self.ball_row.copy(),
+            "robot_row": self.robot_row.copy(),
+            "human_row": self.human_row.copy(),
+        }

@@ -1,0 +1,146 @@
+"""The partner protocol: what co-pass asks of a human, and what it shows the human.
+
+Co-pass asks its partner for a target (the row on the robot's side it will pass the ball to)
+at each *choice moment*: at the first step of an episode, and, when the target may change
+within an episode, at every robot hit or miss. The partner sees a ``PassHistory``: the
+robot's row now, the rows the robot can still reach in time, and the record of every
+arrival (target, robot row, hit) of its session so far.
+
+Two forms plug in:
+
+* ``Partner`` -- one human, one environment. A user-written class with ``reset(rng)`` and
+  ``choose(history) -> int`` is all it takes; the env runs one copy per environment.
+* ``VectorPartner`` -- one object serving a whole batch of environments with array
+  operations (the built-in ``BiasedHuman`` is one). Use it when speed matters.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass
+class PassHistory:
+    """What a batch of partners is shown at a choice moment (arrays over the environments).
+
+    ``past_*`` hold the session's arrivals, oldest first, ``n_past`` columns of them (the
+    record keeps the latest ``memory`` arrivals). ``past_episode`` is the episode index,
+    within the session, of each arrival.
+    """
+
+    n_targets: int
+    travel_steps: int
+    episode: int  # index of the current episode within the session
+    pass_index: int  # index (0-based) of the pass whose target is being chosen
+    robot_row: np.ndarray  # (B,) robot's row at this moment
+    reach_lo: np.ndarray  # (B,) lowest row the robot can reach in time
+    reach_hi: np.ndarray  # (B,) highest row the robot can reach in time
+    past_target: np.ndarray  # (B, n_past)
+    past_row: np.ndarray  # (B, n_past) robot row at each arrival
+    past_hit: np.ndarray  # (B, n_past) bool
+    past_episode: np.ndarray  # (n_past,)
+
+    @property
+    def n_past(self) -> int:
+        return self.past_episode.shape[0]
+
+    def for_env(self, i: int) -> PassHistory:
+        """The history of environment ``i`` alone (batch of one)."""
+        s = slice(i, i + 1)
+        return PassHistory(
+            self.n_targets,
+            self.travel_steps,
+            self.episode,
+            self.pass_index,
+            self.robot_row[s],
+            self.reach_lo[s],
+            self.reach_hi[s],
+            self.past_target[s],
+            self.past_row[s],
+            self.past_hit[s],
+            self.past_episode,
+        )
+
+
+@runtime_checkable
+class Partner(Protocol):
+    """One human for one environment."""
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Become a new human (a new session starts)."""
+
+    def choose(self, history: PassHistory) -> int:
+        """The target row (0..n_targets-1) of the next pass, given a batch-of-one history."""
+
+
+@runtime_checkable
+class VectorPartner(Protocol):
+    """Humans for a whole batch of environments."""
+
+    def reset(self, rng: np.random.Generator, n: int) -> None:
+        """Draw ``n`` new humans (a new session starts in every environment)."""
+
+    def choose_batch(self, history: PassHistory) -> tuple[np.ndarray, np.ndarray]:
+        """Targets (B,) int and latent mixtures (B, n_targets) for every environment."""
+
+    def describe(self) -> dict[str, np.ndarray]:
+        """Ground truth for ``info``: at least ``weights`` (B, 3) and ``human_id`` (B,)."""
+
+
+class PerEnvPartners:
+    """Runs one user ``Partner`` per environment behind the ``VectorPartner`` interface."""
+
+    def __init__(self, make: Callable[[], Partner] | Partner):
+        if isinstance(make, Partner) and not isinstance(make, type):
+            prototype = make
+            self._make = lambda: copy.deepcopy(prototype)
+        elif callable(make):
+            self._make = make
+        else:
+            raise ValueError(
+                "partner must be a Partner (reset(rng), choose(history) -> int), a "
+                f"VectorPartner, or a zero-argument factory of Partners; got {make!r}"
+            )
+        self.partners: list[Any] = []
+        self._ids = np.zeros(0, dtype=np.int64)
+        self._next_id = 0
+
+    def reset(self, rng: np.random.Generator, n: int) -> None:
+        self.partners = [self._make() for _ in range(n)]
+        for p in self.partners:
+            p.reset(rng)
+        self._ids = self._next_id + np.arange(n)
+        self._next_id += n
+
+    def choose_batch(self, history: PassHistory) -> tuple[np.ndarray, np.ndarray]:
+        n_targets = history.n_targets
+        targets = np.empty(len(self.partners), dtype=np.int64)
+        for i, p in enumerate(self.partners):
+            choice = int(p.choose(history.for_env(i)))
+            if not 0 <= choice < n_targets:
+                raise ValueError(
+                    f"partner {type(p).__name__}.choose returned target {choice}; "
+                    f"valid targets are 0..{n_targets - 1}"
+                )
+            targets[i] = choice
+        latent = np.zeros((len(targets), n_targets))
+        latent[np.arange(len(targets)), targets] = 1.0
+        return targets, latent
+
+    def describe(self) -> dict[str, np.ndarray]:
+        weights = np.array(
+            [getattr(p, "weights", (np.nan, np.nan, np.nan)) for p in self.partners], dtype=float
+        ).reshape(len(self.partners), 3)
+        return {"weights": weights, "human_id": self._ids}
+
+
+def as_vector_partner(partner: Any) -> VectorPartner:
+    """Accept a ``VectorPartner``, a ``Partner`` instance or a factory of Partners."""
+    if isinstance(partner, VectorPartner):
+        return partner
+    return PerEnvPartners(partner)

@@ -1,0 +1,77 @@
+"""Scripted robots for tests and baselines: oracle, reactive and random.
+
+Each works on a batch: ``act(obs, info) -> actions (B,)`` with the vector env's arrays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from betrans.envs.config import CoPassConfig
+
+
+class ScriptedRobot:
+    """Base: decodes the robot's observation back into field units."""
+
+    def __init__(self, config: CoPassConfig, seed: int | None = None):
+        self.cfg = config
+        self.rng = np.random.default_rng(seed)
+
+    def rows(self, obs: np.ndarray) -> np.ndarray:
+        return np.rint((obs[..., 4] + 1.0) * (self.cfg.n_targets - 1) / 2.0).astype(np.int64)
+
+    @staticmethod
+    def towards(row: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """The action (0 down, 1 stay, 2 up) that moves ``row`` one step towards ``goal``."""
+        return (1 + np.sign(goal - row)).astype(np.int64)
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        raise NotImplementedError
+
+
+class OracleRobot(ScriptedRobot):
+    """Reads the true target from ``info`` and moves towards it (stays while none is set)."""
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        row = self.rows(obs)
+        target = np.asarray(info["target"])
+        return np.where(target >= 0, self.towards(row, target), 1)
+
+
+class ReactiveRobot(ScriptedRobot):
+    """Only watches the ball: waits at the centre, follows the landing row once it is hit."""
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        n, k = self.cfg.travel_steps, self.cfg.n_targets
+        row = self.rows(obs)
+        col = (obs[..., 0] + 1.0) * n / 2.0
+        ball_row = (obs[..., 1] + 1.0) * (k - 1) / 2.0
+        vy = obs[..., 3] * (k - 1) / n
+        landing = np.clip(np.rint(ball_row + vy * col), 0, k - 1)
+        incoming = obs[..., 2] < -0.5
+        goal = np.where(incoming, landing, self.cfg.centre)
+        return self.towards(row, goal)
+
+
+class RandomRobot(ScriptedRobot):
+    """Uniformly random moves."""
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        return self.rng.integers(0, 3, size=np.shape(obs)[:-1])
+
+
+ROBOTS = {"oracle": OracleRobot, "reactive": ReactiveRobot, "random": RandomRobot}
+
+
+def hit_rate(config: CoPassConfig, robot: str, episodes: int, num_envs: int = 16, seed: int = 0):
+    """Share of passes a scripted robot intercepts over ``episodes`` episodes per env."""
+    from betrans.envs.copass import CoPassVectorEnv
+
+    env = CoPassVectorEnv(num_envs, config=config)
+    bot = ROBOTS[robot](config, seed)
+    obs, info = env.reset(seed=seed)
+    hits = 0.0
+    for _ in range(episodes * config.episode_steps):
+        obs, r, _, _, info = env.step(bot.act(obs, info))
+        hits += r.sum()
+    return hits / (episodes * config.passes * num_envs)
