@@ -110,7 +110,10 @@ class CoPassEnv(gym.Env):
         if (core.pass_index, int(core.target[0])) != before:
             self._info = self._make_info()
         if self.render_mode is not None:
-            self._trail = [*self._trail[-3 * core.N :], (float(core.ball_col), core.ball_row[0])]
+            self._trail = [
+                *self._trail[-3 * core.N :],
+                (float(core.ball_col[0]), float(core.ball_row[0])),
+            ]
         return res.obs[0], float(res.reward[0]), False, res.truncated, self._fresh_info()
 
     def _fresh_info(self) -> dict[str, Any]:
@@ -121,9 +124,7 @@ class CoPassEnv(gym.Env):
 
     def _make_info(self) -> dict[str, Any]:
         info = self.core.info()
-        return {
-            k: (v[0].item() if v.ndim == 1 else v[0]) for k, v in info.items()
-        }
+        return {k: (v[0].item() if v.ndim == 1 else v[0]) for k, v in info.items()}
 
     def render(self) -> np.ndarray | str | None:
         from betrans.envs.render import render_ansi, render_rgb

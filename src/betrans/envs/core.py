@@ -69,8 +69,14 @@ class CoPassCore:
         self.vy_scale = n / (k - 1)
         self.noise_std = np.sqrt(np.asarray(NOISE_VARIANCE) * cfg.obs_noise)
         self.memory = cfg.history_memory * cfg.passes
-        self._rows = np.arange(b)
-        self._obs = np.zeros((b, OBS_DIM), dtype=np.float32)
+        # one move table instead of a clip per step: _move[row, action] -> next row
+        self._move = np.clip(np.arange(k)[:, None] + np.arange(-1, 2)[None, :], 0, k - 1)
+        # the true state in field units, one row per env: ball col, row, vx, vy, robot row
+        self.S = np.zeros((b, OBS_DIM))
+        # observation = S * scale + offset (every feature in [-1, 1])
+        self._scale = np.array([2.0 / n, self.row_scale, 1.0, self.vy_scale, self.row_scale])
+        self._offset = np.array([-1.0, -1.0, 0.0, 0.0, -1.0])
+        self._zeros = np.zeros(b, dtype=np.float32)
         self.seed(None)
         self.t = 0
         self.episode = -1  # episode index within the session; -1: no session yet
@@ -102,10 +108,7 @@ class CoPassCore:
         c = self.cfg.centre
         self.robot_row = np.full(b, c, dtype=np.int64)
         self.human_row = np.full(b, c, dtype=np.int64)
-        self.ball_row = self.human_row.astype(np.float64)
-        self.ball_vx = np.zeros(b, dtype=np.int64)
-        self.ball_vy = np.zeros(b)
-        self.ball_col = n = self.N
+        self.S[:] = (self.N, c, 0.0, 0.0, c)
         self.target = np.full(b, -1, dtype=np.int64)
         self.latent = np.zeros((b, k))
         self.hits = np.zeros(b, dtype=np.int64)
@@ -113,48 +116,52 @@ class CoPassCore:
         self.last_hit = np.zeros(b, dtype=bool)
         return self.observe()
 
+    # the ball's state lives in columns of S
+    ball_col = property(lambda self: self.S[:, 0])
+    ball_row = property(lambda self: self.S[:, 1])
+    ball_vx = property(lambda self: self.S[:, 2])
+    ball_vy = property(lambda self: self.S[:, 3])
+
     # ------------------------------------------------------------------ the transition
     def step(self, action: np.ndarray, human_action: np.ndarray | None = None) -> StepResult:
         """Advance every environment one step. ``human_action`` (PettingZoo view) overrides
         the partner's target at a choice moment where it is < n_targets."""
-        n, k = self.N, self.K
+        n, S = self.N, self.S
         if self.t >= self.T:
             raise RuntimeError("episode is over: call reset() before step()")
-        self.robot_row = np.clip(self.robot_row + (action - 1), 0, k - 1)
+        self.robot_row = self._move[self.robot_row, action]
+        S[:, 4] = self.robot_row
         self.t = t = self.t + 1
         s = t - (n + 1)  # steps since the first serve moment
-        reward = np.zeros(self.num_envs, dtype=np.float32)
-        col: int | np.ndarray = n
-        if s > 0:
-            q = (s - 1) % (2 * n)  # position in the 2N-step cycle of a pass
-            if q < n:  # the pass flies towards the robot
-                col = n - (q + 1)
-                self.ball_row = self.ball_row + self.ball_vy
+        q = (s - 1) % (2 * n)  # position in the 2N-step cycle of a pass (when s > 0)
+        reward = self._zeros
+        if s > 0 and q < n:  # the pass flies towards the robot
+            S[:, 0] = n - (q + 1)
+            S[:, 1] += S[:, 3]
             if q == n - 1:  # arrival at the robot's column
-                self.ball_row = self.target.astype(np.float64)
                 hit = self.robot_row == self.target
                 reward = hit.astype(np.float32)
                 self._record(hit)
                 self.pass_index += 1
                 # a hit sends the ball straight back; a missed ball is dead
-                self.ball_vx = hit.astype(np.int64)
-                self.ball_vy = np.zeros(self.num_envs)
+                S[:, 1] = self.target
+                S[:, 2] = hit
+                S[:, 3] = 0.0
                 self.human_row = np.where(hit, self.target, self.human_row)
                 if t < self.T and self.cfg.target_changes == "pass":
                     self._choose(human_action)
-            elif q >= n:  # return flight; after a miss the human holds a new ball
-                col = np.where(self.last_hit, q + 1 - n, n)
-                if q == n:
-                    self.ball_row = self.human_row.astype(np.float64)
-        if s == 0 or (s > 0 and (s - 1) % (2 * n) == 2 * n - 1):
+        elif s > 0:  # return flight; after a miss the human holds a new ball at its row
+            S[:, 0] = np.where(self.last_hit, q + 1 - n, n)
+            if q == n:
+                S[:, 1] = self.human_row
+        if s == 0 or (s > 0 and q == 2 * n - 1):
             # the human hits: a straight line from its row to the target, N steps long
-            self.ball_vx = np.full(self.num_envs, -1, dtype=np.int64)
-            self.ball_vy = (self.target - self.human_row) / n
-            self.ball_row = self.human_row.astype(np.float64)
-        self.ball_col = col
+            S[:, 2] = -1.0
+            S[:, 3] = (self.target - self.human_row) / n
+            S[:, 1] = self.human_row
         if t == 1:
             self._choose(human_action)
-        return StepResult(self.observe(), reward, t >= self.T)
+        return StepResult(self.observe(), reward.copy(), t >= self.T)
 
     def _record(self, hit: np.ndarray) -> None:
         self.hits += hit
@@ -195,28 +202,27 @@ class CoPassCore:
         if human_action is not None:
             own = human_action < self.K
             target = np.where(own, human_action, target)
-            latent = np.where(own[:, None], np.eye(self.K)[np.minimum(human_action, self.K - 1)],
-                              latent)
+            latent = np.where(
+                own[:, None], np.eye(self.K)[np.minimum(human_action, self.K - 1)], latent
+            )
         self.target = np.asarray(target, dtype=np.int64)
         self.latent = latent
 
     # ------------------------------------------------------------------ observation
     def observe(self) -> np.ndarray:
         """The robot's observation (B, 5), each feature scaled to [-1, 1]."""
-        obs = self._obs
-        if self.cfg.ball_observed:
-            col = np.broadcast_to(self.ball_col, (self.num_envs,)).astype(np.float64)
-            row = self.ball_row
-            if self.cfg.obs_noise > 0:
-                noise = self.noise_rng.standard_normal((2, self.num_envs))
-                col = np.clip(col + noise[0] * self.noise_std[0], 0, self.N)
-                row = np.clip(row + noise[1] * self.noise_std[1], 0, self.K - 1)
-            obs[:, 0] = col * (2.0 / self.N) - 1.0
-            obs[:, 1] = row * self.row_scale - 1.0
-            obs[:, 2] = self.ball_vx
-            obs[:, 3] = self.ball_vy * self.vy_scale
-        obs[:, 4] = self.robot_row * self.row_scale - 1.0
-        return obs.copy()
+        cfg = self.cfg
+        if cfg.ball_observed and cfg.obs_noise == 0.0:
+            return (self.S * self._scale + self._offset).astype(np.float32)
+        if not cfg.ball_observed:  # only the robot's own row
+            obs = np.zeros((self.num_envs, OBS_DIM), dtype=np.float32)
+            obs[:, 4] = self.S[:, 4] * self._scale[4] + self._offset[4]
+            return obs
+        seen = self.S.copy()
+        noise = self.noise_rng.standard_normal((self.num_envs, 2)) * self.noise_std
+        seen[:, 0] = np.clip(seen[:, 0] + noise[:, 0], 0, self.N)
+        seen[:, 1] = np.clip(seen[:, 1] + noise[:, 1], 0, self.K - 1)
+        return (seen * self._scale + self._offset).astype(np.float32)
 
     def info(self) -> dict[str, np.ndarray]:
         """Ground truth per environment (for oracles, tests and plots; never for the policy)."""
@@ -237,7 +243,7 @@ class CoPassCore:
     def state(self) -> dict[str, np.ndarray]:
         """The true (noise-free) positions, for rendering and property tests."""
         return {
-            "ball_col": np.broadcast_to(self.ball_col, (self.num_envs,)).astype(np.float64),
+            "ball_col": self.ball_col.copy(),
             "ball_row": self.ball_row.copy(),
             "robot_row": self.robot_row.copy(),
             "human_row": self.human_row.copy(),

@@ -1,7 +1,14 @@
 """Simulated humans and the partner protocol users plug their own humans into."""
 
 from betrans.humans.biased import BiasedHuman
-from betrans.humans.partner import PassHistory, Partner, PerEnvPartners, VectorPartner
+from betrans.humans.partner import Partner, PassHistory, PerEnvPartners, VectorPartner
 from betrans.humans.population import HumanPopulation
 
-__all__ = ["BiasedHuman", "HumanPopulation", "PassHistory", "Partner", "PerEnvPartners", "VectorPartner"]
+__all__ = [
+    "BiasedHuman",
+    "HumanPopulation",
+    "PassHistory",
+    "Partner",
+    "PerEnvPartners",
+    "VectorPartner",
+]

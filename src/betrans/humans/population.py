@@ -52,7 +52,9 @@ class HumanPopulation:
         for name in ("lam_c", "lam_lf", "lam_hf"):
             value = getattr(self, name)
             if not 0.0 < float(value) < 1.0:
-                raise ValueError(f"population {name} must be in the open interval (0, 1), got {value}")
+                raise ValueError(
+                    f"population {name} must be in the open interval (0, 1), got {value}"
+                )
         if self.weights is not None:
             w = tuple(float(x) for x in self.weights)
             if len(w) != 3 or any(not 0.0 <= x <= 1.0 for x in w) or sum(w) <= 0.0:

@@ -6,19 +6,19 @@ contributes ``TOKENS_PER_STEP = 5`` tokens, each embedded by the linear layer of
 The type of a token is fixed by its position in the window, so a chunk of tokens that starts
 at window position ``start`` is described by its per-type inputs alone::
 
-    window position  | 5t       | 5t+1         | 5t+2      | 5t+3       | 5t+4
-    -----------------+----------+--------------+-----------+------------+----------
-    token            | s_t      | a_t          | r_{t+1}   | s_{t+1}    | d_{t+1}
-    input (B, n, .)  | states   | actions      | rewards   | next_states| dones
-    width            | obs_dim  | n_actions    | scalar    | obs_dim    | scalar 0/1
-    embedding        | state    | action       | reward    | next_state | done
-    read out at it   | v_t, a_t | r_{t+1}, s_{t+1}, d_{t+1}
+    window position  | 5t        | 5t+1      | 5t+2     | 5t+3        | 5t+4
+    -----------------+-----------+-----------+----------+-------------+-----------
+    token            | s_t       | a_t       | r_{t+1}  | s_{t+1}     | d_{t+1}
+    input (B, n, .)  | states    | actions   | rewards  | next_states | dones
+    width            | obs_dim   | n_actions | scalar   | obs_dim     | scalar 0/1
+    embedding linear | state     | action    | reward   | next_state  | done
+    heads read here  | v_t, a_t  | r_{t+1}, s_{t+1}, d_{t+1}
 
 - ``s_t`` and ``s_{t+1}`` carry the same kind of vector but have separate embeddings (five
   linears, one per column above): the next-state token then says "outcome of a_t" by its
   type, not only by its position, and the next window step's ``s_{t+1}`` token is free to
   mean "the state I act in".
-- A chunk may end after any token. The usual ones are T full steps (``states`` and
+- A chunk may start and end at any token. The usual ones are T full steps (``states`` and
   ``actions`` both hold T rows, length 5T) and T full steps plus the state the robot is
   about to act in (``states`` holds T+1 rows, length 5T+1): the latent v_T and the
   prediction of a_T are read at that last token.
@@ -33,8 +33,9 @@ a_t (predictions of r_{t+1}, s_{t+1}, d_{t+1}). The causal mask keeps it that wa
 
 Inference (``GPT.init_cache`` / ``GPT.step``): the robot appends tokens as they arrive, for a
 batch of environments in lock-step, and reads the new hidden states only. Per env step one
-call with the 5 tokens (a_{t-1}, r_t, s_t, d_t, s_t) does it: the window position fixes
-their types. A window is full at ``block_size`` tokens; the caller then starts a new one.
+call with the 5 tokens a_{t-1}, r_t, s_t (as next_states), d_t, s_t (as states) does it: the
+window position fixes their types. A window is full at ``block_size`` tokens; the caller
+then starts a new one. The cache is for inference (no gradients); call ``eval()`` first.
 """
 
 from __future__ import annotations
