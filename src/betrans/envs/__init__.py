@@ -1,4 +1,4 @@
-"""Co-pass, the paper's ball-passing game: numpy core, gymnasium env, vector env, PettingZoo view."""
+"""Co-pass, the paper's ball-passing game: numpy core, gym env, vector env, PettingZoo view."""
 
 from betrans.envs.config import PRESETS, CoPassConfig
 from betrans.envs.copass import CoPassEnv, CoPassVectorEnv
