@@ -426,11 +426,9 @@ class BehaviourTransformer(nn.Module):
         self.reward_head = nn.Linear(H, 1)
         self.next_state_head = nn.Linear(H, config.obs_dim)
         self.done_head = nn.Linear(H, 1)
-        for head in self.heads():
-            head.apply(_init_weights)
-
-    def heads(self) -> list[nn.Module]:
-        return [m for name, m in self.named_children() if name != "gpt"]
+        for name, head in self.named_children():
+            if name != "gpt":  # the trunk has its own (scaled) initialisation
+                head.apply(_init_weights)
 
     def forward(
         self,

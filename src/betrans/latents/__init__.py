@@ -1,0 +1,1 @@
+"""Latent sources: what the SAC agent is conditioned on (oracle, LILI, RNN-LILI, BeTrans)."""
