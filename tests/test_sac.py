@@ -116,6 +116,7 @@ def test_stacked_critic_equals_two_linear_mlps() -> None:
     x = torch.randn(10, 6)
     stacked = agent.q(x)  # (2, B, A)
     assert stacked.shape == (2, 10, 4)
+    (stacked * torch.arange(1.0, 3.0).view(2, 1, 1)).square().sum().backward()
     for e in range(2):
         layers: list[nn.Module] = []
         for k, (w, b) in enumerate(zip(agent.q.weights, agent.q.biases, strict=True)):
@@ -128,6 +129,12 @@ def test_stacked_critic_equals_two_linear_mlps() -> None:
                 layers.append(nn.ReLU())
         ref = nn.Sequential(*layers)(x)
         torch.testing.assert_close(stacked[e], ref, rtol=1e-5, atol=1e-6)
+        # gradients agree too (in-place ops in the stacked forward must not corrupt backward)
+        ((e + 1.0) * ref).square().sum().backward()
+        lins = [m for m in layers if isinstance(m, nn.Linear)]
+        for lin, w, b in zip(lins, agent.q.weights, agent.q.biases, strict=True):
+            torch.testing.assert_close(w.grad[e], lin.weight.grad.T, rtol=1e-4, atol=1e-5)
+            torch.testing.assert_close(b.grad[e, 0], lin.bias.grad, rtol=1e-4, atol=1e-5)
     # the two critics are initialised independently, with nn.Linear's default bounds
     w0 = agent.q.weights[0]
     assert not torch.equal(w0[0], w0[1])

@@ -9,8 +9,8 @@ actions weighted by the policy), never by sampling. Hyperparameters follow Clean
 ``sac_atari.py`` except where the paper fixes them.
 
 Speed: both soft Q critics live in one stacked ensemble (weights shaped (2, in, out)), so one
-``torch.baddbmm`` per layer evaluates both; the target network is another stacked copy moved
-towards the online one with a single ``torch._foreach_lerp_``.
+batched matmul (``torch.bmm``) per layer evaluates both; the target network is another stacked
+copy moved towards the online one with a single ``torch._foreach_lerp_``.
 """
 
 from __future__ import annotations
@@ -115,9 +115,10 @@ class StackedMLP(nn.Module):
         h = x.unsqueeze(0).expand(self.n_members, -1, -1)  # (E, B, in), no copy
         last = len(self.weights) - 1
         for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            h = torch.bmm(h, w).add_(b)  # (E, B, out_k); measured faster than baddbmm on CPU
+            # bmm + in-place bias add measured ~10% faster than baddbmm(b, h, w) on CPU
+            h = torch.bmm(h, w).add_(b)  # (E, B, out_k)
             if k < last:
-                h = h.relu_()
+                h = h.relu_()  # in place: bmm's backward needs its inputs, not its output
         return h
 
 
