@@ -1,0 +1,107 @@
+"""The latent-source seam: what the SAC agent is conditioned on.
+
+Every method in the paper is one discrete SAC acting and learning on ``[observation,
+latent]``; the methods differ only in where the latent comes from:
+
+=========  ===================================================  =======================
+method     latent                                               trained on
+=========  ===================================================  =======================
+sac        nothing (dim 0)                                      --
+oracle     one-hot of the human's true target (``info``)        --
+lili       MLP VAE over the previous episode's transitions      reconstruction + KL
+rnn-lili   the same with a recurrent encoder                    reconstruction + KL
+betrans    causal transformer over the last 25 steps            pre-training, J_sr (+KL)
+=========  ===================================================  =======================
+
+A source answers two questions: the latent of the live environments (``act``, once per step
+for all of them) and the latents of a batch of stored transitions and of their next states
+(``sac_latents``). Latents are detached from the RL losses (paper, Algorithm 1); a source
+trains its own networks in ``update`` on its own schedule.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from betrans.buffers import SequenceBuffer
+
+
+class LatentSource:
+    """Base class: the source of plain SAC (no latent). Subclasses override what they need."""
+
+    name = "sac"
+    #: env steps between two calls of ``update`` (0: never)
+    update_every = 0
+
+    def __init__(self, obs_dim: int, n_actions: int, env_cfg: Any, seed: int = 0, **options: Any):
+        if options:
+            raise ValueError(f"method {self.name!r} takes no latent options, got {sorted(options)}")
+        self.obs_dim, self.n_actions, self.env_cfg, self.seed = obs_dim, n_actions, env_cfg, seed
+
+    @property
+    def dim(self) -> int:
+        """Size of the latent appended to the observation."""
+        return 0
+
+    def new_context(self, buffer: SequenceBuffer) -> Any:
+        """Per-rollout acting state (e.g. a KV cache); one for training, one per evaluation."""
+        return None
+
+    def act(self, obs: np.ndarray, info: dict, buffer: SequenceBuffer, ctx: Any) -> np.ndarray:
+        """Latents (B, dim) for the live environments, whose last steps are in ``buffer``."""
+        return np.zeros((obs.shape[0], self.dim), dtype=np.float32)
+
+    def sac_latents(
+        self, buffer: SequenceBuffer, g: np.ndarray, env: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Detached latents (n, dim) of stored transitions (g, env) and of their next states."""
+        z = torch.zeros((len(g), self.dim))
+        return z, z
+
+    def pretrain(self, progress: bool = False) -> dict[str, float]:
+        """Train before the RL loop starts (BeTrans). Returns final losses."""
+        return {}
+
+    def update(self, buffer: SequenceBuffer, rng: np.random.Generator) -> dict[str, float]:
+        """One round of the source's own training. Returns its losses."""
+        return {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
+
+
+class NoLatent(LatentSource):
+    """Plain SAC: conditioned on nothing."""
+
+
+class OracleLatent(LatentSource):
+    """The Oracle: one-hot of the human's true target, read from ``info`` (zero if unset)."""
+
+    name = "oracle"
+
+    @property
+    def dim(self) -> int:
+        return self.env_cfg.n_targets
+
+    def _one_hot(self, target: np.ndarray) -> np.ndarray:
+        z = np.zeros((len(target), self.dim), dtype=np.float32)
+        known = target >= 0
+        z[np.nonzero(known)[0], target[known]] = 1.0
+        return z
+
+    def act(self, obs: np.ndarray, info: dict, buffer: SequenceBuffer, ctx: Any) -> np.ndarray:
+        return self._one_hot(np.asarray(info["target"]))
+
+    def sac_latents(
+        self, buffer: SequenceBuffer, g: np.ndarray, env: np.ndarray
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        s = buffer.slot(g)
+        z = self._one_hot(buffer.target[s, env])
+        z_next = self._one_hot(buffer.next_target[s, env])
+        return torch.from_numpy(z), torch.from_numpy(z_next)

@@ -1,0 +1,419 @@
+"""One training run: collect -> update the latent source -> update SAC -> evaluate.
+
+A run is a pure function of its ``TrainConfig`` (seed included) that writes one run folder:
+
+    config.json     everything needed to rerun it (library version included)
+    metrics.csv     one row per evaluation on held-out humans
+    returns.npz     per-episode held-out returns of every evaluation (for statistics)
+    tb/             TensorBoard events
+    checkpoint.pt   the whole training state, written atomically at every evaluation
+    DONE            written last: the run is complete and is never recomputed
+
+Killing a run and starting the same command again resumes from the last checkpoint and ends
+with the same metrics as an uninterrupted run (wall-clock columns aside).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from betrans.agents.sac import DiscreteSAC, SACConfig
+from betrans.buffers import SequenceBuffer
+from betrans.envs.config import PRESETS, CoPassConfig
+from betrans.envs.copass import CoPassVectorEnv
+from betrans.envs.core import N_ACTIONS, OBS_DIM
+from betrans.latents import make_source, methods
+
+DONE = "DONE"
+SCHEDULES = {"step": (4, 1), "paper": (1000, 5)}  # (env steps per round, updates per round)
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines one run."""
+
+    # which latent source conditions SAC: oracle, sac, lili, rnn-lili, betrans
+    method: str = "oracle"
+    # co-pass experiment preset: fixed, noisy, changing, long-history
+    preset: str = "fixed"
+    # seed of the run (env, networks, sampling)
+    seed: int = 0
+    # environment steps to train for (summed over the parallel environments)
+    steps: int = 50_000
+    # co-pass travel steps N (paper: 1..20)
+    travel_steps: int = 5
+    # co-pass number of targets K (paper: 3..40)
+    n_targets: int = 15
+    # further CoPassConfig fields (e.g. obs_noise, passes, session_episodes, population)
+    env: dict[str, Any] = field(default_factory=dict)
+    # environments stepped together for collection
+    num_envs: int = 4
+    # random-action steps before learning starts
+    learning_starts: int = 2_000
+    # update schedule: "step" (CleanRL: one SAC update per 4 env steps) or "paper" (five
+    # batches every 1000 env steps, paper section "RL method")
+    schedule: str = "step"
+    # replay capacity in transitions
+    buffer_size: int = 200_000
+    # evaluate on held-out humans every this many env steps
+    eval_every: int = 5_000
+    # held-out humans evaluated in parallel (each for one session)
+    eval_envs: int = 16
+    # episodes per held-out human per evaluation
+    eval_episodes: int = 10
+    # seed of the held-out human stream (the same humans at every evaluation)
+    eval_seed: int = 1_000_003
+    # torch threads (set deliberately: 1 is fastest for these small networks)
+    threads: int = 1
+    # discrete SAC hyperparameters
+    sac: SACConfig = field(default_factory=SACConfig)
+    # options of the latent source (see betrans.latents)
+    latent: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.sac, dict):
+            self.sac = SACConfig(**self.sac)
+        if self.method not in methods():
+            raise ValueError(f"method must be one of {methods()}, got {self.method!r}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {sorted(SCHEDULES)}, got {self.schedule!r}")
+        for name, lo in [
+            ("steps", 1),
+            ("num_envs", 1),
+            ("learning_starts", 0),
+            ("buffer_size", 1),
+            ("eval_every", 1),
+            ("eval_envs", 1),
+            ("eval_episodes", 1),
+            ("threads", 1),
+            ("seed", 0),
+        ]:
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
+                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+        self.sac.validate()
+        self.env_config()  # validates travel_steps, n_targets and the env overrides
+
+    def env_config(self, humans: str = "train") -> CoPassConfig:
+        kw = {k: v for k, v in self.env.items()}
+        if isinstance(kw.get("population"), dict):
+            from betrans.humans.population import HumanPopulation
+
+            kw["population"] = HumanPopulation(**kw["population"])
+        return CoPassConfig(
+            travel_steps=self.travel_steps,
+            n_targets=self.n_targets,
+            preset=self.preset,
+            humans=humans,
+            **kw,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown TrainConfig fields: {sorted(unknown)}")
+        return cls(**d)
+
+    def run_name(self) -> str:
+        return f"{self.preset}-{self.method}-s{self.seed}"
+
+
+# ---------------------------------------------------------------------------- atomic files
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see the old or the new file, never half."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def write_metrics_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for row in rows:
+        keys += [k for k in row if k not in keys]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+# ---------------------------------------------------------------------------- evaluation
+def evaluate(
+    cfg: TrainConfig, agent: DiscreteSAC, source: Any, episodes: int | None = None
+) -> np.ndarray:
+    """Greedy returns (eval_envs * episodes,) on held-out humans, one session each."""
+    episodes = episodes or cfg.eval_episodes
+    env_cfg = cfg.env_config(humans="eval")
+    env = CoPassVectorEnv(cfg.eval_envs, config=env_cfg)
+    buffer = SequenceBuffer(episodes * env_cfg.episode_steps + 1, cfg.eval_envs, OBS_DIM)
+    rollout = Rollout(env, buffer, source, seed=cfg.eval_seed)
+    returns = np.zeros((episodes, cfg.eval_envs))
+    for e in range(episodes):
+        for _ in range(env_cfg.episode_steps):
+            x = rollout.policy_input()
+            with torch.no_grad():
+                action = agent.act(torch.from_numpy(x), greedy=True).numpy()
+            reward, _ = rollout.step(action)
+            returns[e] += reward
+    return returns.T.reshape(-1)  # human-major: all episodes of human 0, then human 1, ...
+
+
+class Rollout:
+    """A vector env, the buffer that records it, and the latent source acting on it."""
+
+    def __init__(self, env: CoPassVectorEnv, buffer: SequenceBuffer, source: Any, seed: int):
+        self.env, self.buffer, self.source = env, buffer, source
+        self.obs, self.info = env.reset(seed=seed)
+        everyone = np.ones(env.num_envs, dtype=bool)
+        buffer.origins(everyone, everyone)
+        self.ctx = source.new_context(buffer)
+        self.z = None
+
+    def policy_input(self) -> np.ndarray:
+        """[observation, latent] of the live environments (the latent asked once per step)."""
+        self.z = self.source.act(self.obs, self.info, self.buffer, self.ctx)
+        return np.concatenate([self.obs, self.z], axis=1, dtype=np.float32)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        next_obs, reward, _, truncated, info = self.env.step(action)
+        done = bool(truncated[0])
+        final_obs = info["final_obs"] if done else next_obs
+        final_target = info["final_info"]["target"] if done else info["target"]
+        self.buffer.add(
+            self.obs, action, reward, final_obs, truncated, self.info["target"], final_target
+        )
+        if done:
+            new_session = np.asarray(info["episode"]) == 0
+            self.buffer.origins(np.ones_like(new_session), new_session)
+        self.obs, self.info = next_obs, info
+        return reward, done
+
+
+# ---------------------------------------------------------------------------- the run
+class Trainer:
+    """The state of one run; ``run()`` drives it to the end, checkpointing as it goes."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path):
+        self.cfg, self.run_dir = cfg, run_dir
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng([cfg.seed, 7])
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        env_cfg = cfg.env_config()
+        self.source = make_source(cfg.method, OBS_DIM, N_ACTIONS, env_cfg, cfg.latent, cfg.seed)
+        self.agent = DiscreteSAC(OBS_DIM + self.source.dim, N_ACTIONS, cfg.sac)
+        env = CoPassVectorEnv(cfg.num_envs, config=env_cfg)
+        capacity = max(1, cfg.buffer_size // cfg.num_envs)
+        self.buffer = SequenceBuffer(capacity, cfg.num_envs, OBS_DIM)
+        self.rollout = Rollout(env, self.buffer, self.source, seed=cfg.seed)
+        self.step = 0
+        self.updates = 0
+        self.update_credit = 0
+        self.source_credit = 0
+        self.next_eval = 0
+        self.wall = 0.0
+        self.rows: list[dict[str, Any]] = []
+        self.returns: list[np.ndarray] = []
+        self.train_returns: list[float] = []
+        self.episode_return = np.zeros(cfg.num_envs)
+        self.last_losses: dict[str, float] = {}
+        self.pretrained = False
+
+    # -- checkpointing: everything the loop needs to continue exactly
+    def state(self) -> dict[str, Any]:
+        keep = ["step", "updates", "update_credit", "source_credit", "next_eval", "wall"]
+        keep += ["rows", "returns", "train_returns", "episode_return", "last_losses"]
+        keep += ["pretrained"]
+        return {
+            "loop": {k: getattr(self, k) for k in keep},
+            "rng": self.rng.bit_generator.state,
+            "gen": self.gen.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "agent": self.agent.full_state(),
+            "source": self.source.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "env": self.rollout.env,
+            "rollout": {"obs": self.rollout.obs, "info": self.rollout.info},
+            "ctx": self.rollout.ctx,
+        }
+
+    def load(self, state: dict[str, Any]) -> None:
+        for k, v in state["loop"].items():
+            setattr(self, k, v)
+        self.rng.bit_generator.state = state["rng"]
+        self.gen.set_state(state["gen"])
+        torch.set_rng_state(state["torch_rng"])
+        self.agent.load_full_state(state["agent"])
+        self.source.load_state_dict(state["source"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.rollout.env = state["env"]
+        self.rollout.obs = state["rollout"]["obs"]
+        self.rollout.info = state["rollout"]["info"]
+        self.rollout.ctx = state["ctx"]
+
+    def save_checkpoint(self) -> None:
+        buf = io.BytesIO()
+        torch.save(self.state(), buf)
+        atomic_write_bytes(self.run_dir / "checkpoint.pt", buf.getvalue())
+
+    # -- one SAC update on a sampled batch
+    def sac_update(self) -> dict[str, float]:
+        g, env = self.buffer.sample(self.rng, self.cfg.sac.batch_size)
+        z, z_next = self.source.sac_latents(self.buffer, g, env)
+        s = self.buffer.slot(g)
+        b = self.buffer
+        x = torch.cat([torch.from_numpy(b.obs[s, env]), z], dim=1)
+        x_next = torch.cat([torch.from_numpy(b.next_obs[s, env]), z_next], dim=1)
+        a = torch.from_numpy(b.action[s, env])
+        r = torch.from_numpy(b.reward[s, env])
+        terminated = torch.zeros_like(r)  # co-pass episodes end by time limit only
+        self.updates += 1
+        return self.agent.update(x, a, r, x_next, terminated)
+
+    def run(self, progress: bool = True) -> dict[str, Any]:
+        from torch.utils.tensorboard import SummaryWriter
+        from tqdm import tqdm
+
+        cfg = self.cfg
+        writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
+        if not self.pretrained:
+            t0 = time.perf_counter()
+            for k, v in self.source.pretrain(progress=progress).items():
+                writer.add_scalar(f"pretrain/{k}", v, 0)
+            self.wall += time.perf_counter() - t0
+            self.pretrained = True
+        every, per_round = SCHEDULES[cfg.schedule]
+        bar = tqdm(
+            total=cfg.steps,
+            initial=self.step,
+            disable=not progress,
+            desc=cfg.run_name(),
+            unit="step",
+            dynamic_ncols=True,
+        )
+        t_start = time.perf_counter() - self.wall
+        while True:
+            if self.step >= self.next_eval:
+                self.wall = time.perf_counter() - t_start
+                row = self.evaluate_now(writer)
+                bar.set_postfix(ret=f"{row['eval_return']:.2f}", hit=f"{row['eval_hit_rate']:.2f}")
+                self.save_checkpoint()
+            if self.step >= cfg.steps:
+                break
+            self.collect_step()
+            if self.step >= cfg.learning_starts:
+                self.update_credit += cfg.num_envs
+                while self.update_credit >= every:
+                    self.update_credit -= every
+                    for _ in range(per_round):
+                        self.last_losses = self.sac_update()
+                if self.source.update_every:
+                    self.source_credit += cfg.num_envs
+                    while self.source_credit >= self.source.update_every:
+                        self.source_credit -= self.source.update_every
+                        self.last_losses.update(self.source.update(self.buffer, self.rng))
+            bar.update(cfg.num_envs)
+        bar.close()
+        writer.close()
+        return self.rows[-1]
+
+    def collect_step(self) -> None:
+        cfg = self.cfg
+        x = self.rollout.policy_input()
+        if self.step < cfg.learning_starts:
+            action = self.rng.integers(0, N_ACTIONS, size=cfg.num_envs)
+        else:
+            with torch.no_grad():
+                action = self.agent.act(torch.from_numpy(x), generator=self.gen).numpy()
+        reward, done = self.rollout.step(action)
+        self.episode_return += reward
+        if done:
+            self.train_returns += self.episode_return.tolist()
+            self.train_returns = self.train_returns[-100:]
+            self.episode_return[:] = 0
+        self.step += cfg.num_envs
+
+    def evaluate_now(self, writer: Any) -> dict[str, Any]:
+        cfg = self.cfg
+        returns = evaluate(cfg, self.agent, self.source)
+        passes = cfg.env_config().passes
+        row: dict[str, Any] = {
+            "env_step": self.step,
+            "wall_s": round(self.wall, 3),
+            "updates": self.updates,
+            "eval_return": float(returns.mean()),
+            "eval_return_se": float(returns.std(ddof=1) / np.sqrt(len(returns))),
+            "eval_hit_rate": float(returns.mean() / passes),
+            "train_return": float(np.mean(self.train_returns)) if self.train_returns else np.nan,
+        }
+        row.update({k: float(v) for k, v in self.last_losses.items()})
+        self.rows.append(row)
+        self.returns.append(returns)
+        for k, v in row.items():
+            if k != "env_step":
+                writer.add_scalar(k, v, self.step)
+        write_metrics_csv(self.run_dir / "metrics.csv", self.rows)
+        buf = io.BytesIO()
+        np.savez(buf, env_step=[r["env_step"] for r in self.rows], returns=np.stack(self.returns))
+        atomic_write_bytes(self.run_dir / "returns.npz", buf.getvalue())
+        self.next_eval += cfg.eval_every
+        return row
+
+
+def run_dir_for(cfg: TrainConfig, out: Path | str) -> Path:
+    return Path(out) / cfg.run_name()
+
+
+def is_complete(run_dir: Path) -> bool:
+    return (run_dir / DONE).exists()
+
+
+def train(cfg: TrainConfig, out: Path | str, progress: bool = True) -> Path:
+    """Train one run into ``out/<preset>-<method>-s<seed>``; resume or skip as needed."""
+    import betrans
+
+    run_dir = run_dir_for(cfg, out)
+    if is_complete(run_dir):
+        return run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config = {"betrans_version": betrans.__version__, "train": cfg.to_dict()}
+    config_path = run_dir / "config.json"
+    if config_path.exists():
+        old = json.loads(config_path.read_text())
+        if old.get("train") != json.loads(json.dumps(config["train"])):
+            raise ValueError(
+                f"{run_dir} holds a run with a different config; choose another --out or "
+                "delete the folder"
+            )
+    atomic_write_text(config_path, json.dumps(config, indent=2, default=str))
+    trainer = Trainer(cfg, run_dir)
+    ckpt = run_dir / "checkpoint.pt"
+    if ckpt.exists():
+        trainer.load(torch.load(ckpt, weights_only=False))
+    final = trainer.run(progress=progress)
+    atomic_write_text(run_dir / DONE, json.dumps(final, indent=2))
+    return run_dir
