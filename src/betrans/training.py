@@ -330,7 +330,7 @@ class Trainer:
                 while self.update_credit >= every:
                     self.update_credit -= every
                     for _ in range(per_round):
-                        self.last_losses = self.sac_update()
+                        self.last_losses.update(self.sac_update())
                 if self.source.update_every:
                     self.source_credit += cfg.num_envs
                     while self.source_credit >= self.source.update_every:

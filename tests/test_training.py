@@ -1,0 +1,137 @@
+"""The training run: resume equals uninterrupted, determinism, run folder, bad input."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from betrans.agents.sac import SACConfig
+from betrans.cli import main
+from betrans.training import DONE, Trainer, TrainConfig, train
+
+torch.set_num_threads(1)
+
+
+def tiny(**kw) -> TrainConfig:
+    base = dict(
+        method="oracle",
+        preset="changing",
+        steps=1200,
+        travel_steps=2,
+        n_targets=9,
+        env={"passes": 3},
+        learning_starts=200,
+        eval_every=400,
+        eval_envs=4,
+        eval_episodes=2,
+        sac=SACConfig(hidden=32, batch_size=32),
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def rows(run_dir):
+    with open(run_dir / "metrics.csv") as f:
+        out = list(csv.DictReader(f))
+    for r in out:
+        r.pop("wall_s")
+    return out
+
+
+def test_run_folder_contents(tmp_path):
+    run = train(tiny(), tmp_path, progress=False)
+    assert run.name == "changing-oracle-s0"
+    for name in ["config.json", "metrics.csv", "returns.npz", "checkpoint.pt", DONE]:
+        assert (run / name).exists(), name
+    assert any((run / "tb").iterdir())
+    config = json.loads((run / "config.json").read_text())
+    assert config["train"]["method"] == "oracle" and "betrans_version" in config
+    assert TrainConfig.from_dict(config["train"]) == tiny()
+    metrics = rows(run)
+    assert [int(r["env_step"]) for r in metrics] == [0, 400, 800, 1200]
+    returns = np.load(run / "returns.npz")["returns"]
+    assert returns.shape == (4, 4 * 2)  # evaluations x (held-out humans x episodes)
+    assert float(metrics[-1]["eval_return"]) == pytest.approx(returns[-1].mean())
+
+
+def test_same_seed_same_metrics(tmp_path):
+    a = rows(train(tiny(), tmp_path / "a", progress=False))
+    b = rows(train(tiny(), tmp_path / "b", progress=False))
+    assert a == b
+    c = rows(train(tiny(seed=1), tmp_path / "c", progress=False))
+    assert a != c
+
+
+def test_resume_equals_uninterrupted(tmp_path, monkeypatch):
+    whole = rows(train(tiny(), tmp_path / "whole", progress=False))
+    calls = {"n": 0}
+    original = Trainer.save_checkpoint
+
+    def crash_after_second(self):
+        original(self)
+        calls["n"] += 1
+        if calls["n"] == 2:  # checkpoint at env step 400 is on disk: die here
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "save_checkpoint", crash_after_second)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(), tmp_path / "cut", progress=False)
+    run = tmp_path / "cut" / "changing-oracle-s0"
+    assert not (run / DONE).exists()
+    assert len(rows(run)) == 2
+    monkeypatch.setattr(Trainer, "save_checkpoint", original)
+    train(tiny(), tmp_path / "cut", progress=False)
+    assert rows(run) == whole
+
+
+def test_finished_run_is_not_retrained(tmp_path, monkeypatch):
+    train(tiny(steps=400), tmp_path, progress=False)
+    monkeypatch.setattr(Trainer, "run", lambda *a, **k: pytest.fail("retrained"))
+    train(tiny(steps=400), tmp_path, progress=False)
+
+
+def test_changed_config_in_same_folder_is_refused(tmp_path):
+    train(tiny(steps=400), tmp_path, progress=False)
+    (tmp_path / "changing-oracle-s0" / DONE).unlink()
+    with pytest.raises(ValueError, match="different config"):
+        train(tiny(steps=800), tmp_path, progress=False)
+
+
+@pytest.mark.parametrize(
+    "kw, name",
+    [
+        ({"method": "magic"}, "method"),
+        ({"preset": "easy"}, "preset"),
+        ({"steps": 0}, "steps"),
+        ({"num_envs": 0}, "num_envs"),
+        ({"schedule": "often"}, "schedule"),
+        ({"travel_steps": 50}, "travel_steps"),
+        ({"env": {"obs_noise": -2}}, "obs_noise"),
+        ({"sac": SACConfig(gamma=1.5)}, "gamma"),
+        ({"latent": {"foo": 1}}, "latent options"),
+    ],
+)
+def test_bad_input_names_the_parameter(kw, name, tmp_path):
+    with pytest.raises(ValueError, match=name):
+        cfg = tiny(**kw)
+        Trainer(cfg, tmp_path)
+
+
+def test_cli_reports_bad_values_cleanly(capsys, tmp_path):
+    assert main(["train", "--method", "oracle", "--steps", "-5", "--out", str(tmp_path)]) == 2
+    assert "steps" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--method", "nope"])
+
+
+def test_cli_train_end_to_end(tmp_path, capsys):
+    argv = ["train", "--method", "sac", "--preset", "fixed", "--steps", "400", "--out",
+            str(tmp_path), "--travel-steps", "2", "--n-targets", "9", "--env", "passes=2",
+            "--learning-starts", "100", "--eval-every", "200", "--eval-envs", "2",
+            "--eval-episodes", "2", "--sac", "hidden=16", "--sac", "batch_size=16",
+            "--no-progress"]
+    assert main(argv) == 0
+    assert "held-out return" in capsys.readouterr().out
+    assert (tmp_path / "fixed-sac-s0" / DONE).exists()
