@@ -62,6 +62,11 @@ class SequenceBuffer:
         """Session origin of the state the environments are in now (before it is added)."""
         return self._session
 
+    @property
+    def current_episode_origin(self) -> np.ndarray:
+        """Episode origin of the state the environments are in now (before it is added)."""
+        return self._episode
+
     def add(
         self,
         obs: np.ndarray,

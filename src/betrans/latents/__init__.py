@@ -12,8 +12,11 @@ from betrans.latents.base import LatentSource, NoLatent, OracleLatent
 
 # method name -> "module:class"; imported lazily so plain SAC never loads the transformer
 _SOURCES = {
+    "betrans": "betrans.latents.betrans:BeTransLatent",
     "oracle": "betrans.latents.base:OracleLatent",
     "sac": "betrans.latents.base:NoLatent",
+    "lili": "betrans.latents.lili:LILILatent",
+    "rnn-lili": "betrans.latents.lili:RNNLILILatent",
 }
 
 
