@@ -1,0 +1,211 @@
+"""Tests of the BeTrans latent source: pre-training, dynamics network, fast path, learning."""
+
+import io
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from betrans.buffers import SequenceBuffer
+from betrans.envs.config import CoPassConfig
+from betrans.envs.copass import CoPassVectorEnv
+from betrans.envs.core import N_ACTIONS, OBS_DIM
+from betrans.latents import make_source
+from betrans.latents.betrans import BeTransLatent
+from betrans.training import Rollout
+
+torch.set_num_threads(1)
+
+ENV = CoPassConfig(travel_steps=2, n_targets=9, preset="changing", passes=3, session_episodes=2)
+TINY = dict(n_layer=1, n_embd=24, n_head=2, pretrain_steps=800, pretrain_updates=20)
+
+
+def tiny(seed=0, env=ENV, **kw) -> BeTransLatent:
+    return BeTransLatent(OBS_DIM, N_ACTIONS, env, seed=seed, **(TINY | kw))
+
+
+def play(src, n_envs, steps, seed, buf=None, env=ENV):
+    """Random-action rollout; returns its buffer and what act gave at every step."""
+    buf = buf or SequenceBuffer(steps + 1, n_envs, OBS_DIM)
+    ro = Rollout(CoPassVectorEnv(n_envs, config=env), buf, src, seed=seed)
+    rng = np.random.default_rng(seed)
+    seen = []
+    for _ in range(steps):
+        ro.policy_input()
+        seen.append((buf.total, buf.current_session_origin.copy(), ro.obs.copy(), ro.z.copy()))
+        ro.step(rng.integers(0, N_ACTIONS, size=n_envs))
+    return buf, seen, ro
+
+
+def check_act(src, buf, seen, tol=1e-5):
+    n = buf.num_envs
+    for g, origin, obs, z in seen:
+        ref = src.encode(buf, np.full(n, g), np.arange(n), origin, obs).numpy()
+        np.testing.assert_allclose(z, ref, atol=tol)
+
+
+def all_steps(buf):
+    g, e = np.meshgrid(np.arange(buf.oldest, buf.total - 1), np.arange(buf.num_envs))
+    return g.ravel(), e.ravel()
+
+
+def check_sac(src, buf, tol=1e-5):
+    g, e = all_steps(buf)
+    z, z_next = src.sac_latents(buf, g, e)
+    s = buf.slot(g)
+    o = buf.session_origin[s, e]
+    torch.testing.assert_close(z, src.encode(buf, g, e, o), atol=tol, rtol=0)
+    ref_next = src.encode(buf, g + 1, e, o, buf.next_obs[s, e])
+    torch.testing.assert_close(z_next, ref_next, atol=tol, rtol=0)
+
+
+def test_registered_and_options_validated():
+    src = make_source("betrans", OBS_DIM, N_ACTIONS, ENV, {"kind": "discrete", **TINY}, 0)
+    assert isinstance(src, BeTransLatent) and src.dim == 16
+    assert tiny(kind="continuous").dim == 16
+    assert tiny().cfg.horizon == 2 * ENV.travel_steps
+    big = ENV.replace(n_targets=21)
+    assert tiny(env=big, kind="discrete").dim == 21
+    with pytest.raises(ValueError, match="latent_dim"):
+        tiny(kind="discrete", latent_dim=5)
+    with pytest.raises(ValueError, match="chunk"):
+        tiny(chunk=13)
+    with pytest.raises(ValueError, match="refresh_fraction"):
+        tiny(refresh_fraction=1.5)
+    with pytest.raises(ValueError, match="kind"):
+        tiny(kind="gaussian")
+    with pytest.raises(ValueError, match="unknown"):
+        tiny(nope=1)
+    assert tiny(horizon="1").cfg.horizon == 1  # CLI strings are converted
+
+
+def test_pretraining_lowers_prediction_losses_on_held_out_data():
+    src = tiny(pretrain_steps=2000, pretrain_updates=150)
+    held = src.collect_random(800, seed=99, humans="eval")
+    rng = np.random.default_rng(0)
+    windows = [src.sample_windows(held, rng, 32) for _ in range(4)]
+
+    def loss(key):
+        with torch.no_grad():
+            return np.mean([src.pretrain_losses(w)[key].item() for w in windows])
+
+    keys = ("next_state", "reward", "done", "action")
+    before = {k: loss(k) for k in keys}
+    src.pretrain()
+    after = {k: loss(k) for k in keys}
+    for k in ("next_state", "done"):  # predictable: far lower
+        assert after[k] < 0.5 * before[k], (k, before, after)
+    assert after["reward"] < 0.8 * before["reward"], (before, after)  # rare under random play
+    assert after["action"] < np.log(N_ACTIONS) + 0.05  # random actions: chance level
+
+
+def test_dn_with_true_target_predicts_reward():
+    """Sanity: the target carries the reward information the forecast DN needs."""
+    src = tiny()
+    buf, _, _ = play(tiny(), 4, 600, seed=5)
+    opt = torch.optim.Adam(src.dn.parameters(), lr=3e-3)
+    rng = np.random.default_rng(0)
+
+    def v_of(d, informed):
+        idx = d["first"][:, None] + np.arange(src.cfg.chunk)[None]
+        tgt = torch.from_numpy(d["target"][np.arange(len(idx))[:, None], idx]).clamp(min=0)
+        v = F.one_hot(tgt, src.dim).float()
+        return v if informed else torch.zeros_like(v)
+
+    res = {}
+    for informed in (True, False):
+        for p in src.dn.parameters():
+            torch.nn.init.normal_(p, std=0.05)
+        opt = torch.optim.Adam(src.dn.parameters(), lr=3e-3)
+        for _ in range(250):
+            d = src.sample_windows(buf, rng, 64)
+            loss = src.dn_losses(d, v_of(d, informed))["r"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            ds = [src.sample_windows(buf, rng, 64) for _ in range(4)]
+            res[informed] = np.mean([src.dn_losses(d, v_of(d, informed))["r"].item() for d in ds])
+    assert res[True] < 0.3 * res[False], res
+
+
+@pytest.mark.parametrize("kind", ["continuous", "discrete"])
+def test_fast_path_equals_full_window_forward(kind):
+    src = tiny(kind=kind)
+    src.pretrain()
+    train_buf, seen, ro = play(src, 3, 70, seed=3)  # the training rollout: recorded
+    check_act(src, train_buf, seen)
+    check_sac(src, train_buf)
+    # an evaluation rollout at another point of its episodes, another human, other width
+    eval_buf, seen_eval, _ = play(src, 2, 33, seed=11)
+    check_act(src, eval_buf, seen_eval)
+    # the training rollout goes on after a fine-tuning round (cache rebuilt mid-block)
+    src.update(train_buf, np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    more = []
+    for _ in range(17):
+        ro.policy_input()
+        more.append(
+            (train_buf.total, train_buf.current_session_origin.copy(), ro.obs.copy(), ro.z.copy())
+        )
+        ro.step(rng.integers(0, N_ACTIONS, size=3))
+    check_act(src, train_buf, more)
+    src.refresh(train_buf, 1.0)
+    check_sac(src, train_buf)
+
+
+def test_windows_never_cross_a_session_start():
+    src = tiny()
+    buf, seen, _ = play(src, 2, 60, seed=4)
+    session = ENV.episode_steps * ENV.session_episodes
+    g = np.array([session, session + 3])
+    e = np.array([0, 1])
+    o = buf.session_origin[buf.slot(g), e]
+    assert (o == session).all()
+    ws = src.window_start(g, o)
+    assert (ws >= session).all()
+    # changing history before the session start changes nothing
+    z = src.encode(buf, g, e, o)
+    buf.obs[: session - 1] += 0.5
+    buf.reward[: session - 1] += 1
+    torch.testing.assert_close(src.encode(buf, g, e, o), z)
+
+
+@pytest.mark.parametrize("kind", ["continuous", "discrete"])
+def test_fine_tuning_losses_fall_and_kl_only_continuous(kind):
+    src = tiny(kind=kind, updates_per_round=25, refresh_fraction=0.0)
+    buf, _, _ = play(src, 4, 300, seed=6)
+    rng = np.random.default_rng(0)
+    first = src.update(buf, rng)
+    for _ in range(5):
+        last = src.update(buf, rng)
+    assert last["bt_sr"] < 0.7 * first["bt_sr"], (first, last)
+    assert ("bt_kl" in last) == (kind == "continuous")
+    d = src.sample_windows(buf, rng, 8)
+    losses = src.dn_losses(d)
+    if kind == "continuous":
+        expect = losses["sr"] + src.cfg.kl_weight * losses["kl"]
+        torch.testing.assert_close(losses["total"], expect)
+        assert losses["kl"].item() > 0
+    else:
+        assert "kl" not in losses
+        torch.testing.assert_close(losses["total"], losses["sr"])
+
+
+def test_state_dict_round_trip():
+    src = tiny(kind="discrete")
+    buf, _, _ = play(src, 2, 40, seed=2)
+    src.update(buf, np.random.default_rng(0))
+    blob = io.BytesIO()
+    torch.save(src.state_dict(), blob)
+    blob.seek(0)
+    other = tiny(kind="discrete", seed=5)
+    other.new_context(buf)
+    other.load_state_dict(torch.load(blob, weights_only=False))
+    g, e = all_steps(buf)
+    for a, b in zip(src.sac_latents(buf, g, e), other.sac_latents(buf, g, e), strict=True):
+        torch.testing.assert_close(a, b)
+    r1 = src.update(buf, np.random.default_rng(3))
+    r2 = other.update(buf, np.random.default_rng(3))
+    assert r1 == r2
