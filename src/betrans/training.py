@@ -79,6 +79,8 @@ class TrainConfig:
     sac: SACConfig = field(default_factory=SACConfig)
     # options of the latent source (see betrans.latents)
     latent: dict[str, Any] = field(default_factory=dict)
+    # name of the experiment this run belongs to (set by the grid runner; for analysis only)
+    experiment: str = ""
 
     def __post_init__(self) -> None:
         if isinstance(self.sac, dict):
