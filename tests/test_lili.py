@@ -14,7 +14,7 @@ from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents import make_source
 from betrans.latents.lili import LILILatent, RNNLILILatent
-from betrans.training import Rollout, TrainConfig, train
+from betrans.training import Rollout, TrainConfig, Trainer, train
 
 torch.set_num_threads(1)
 METHODS = ["lili", "rnn-lili"]
@@ -204,3 +204,38 @@ def test_run_folder_metrics_and_determinism(tmp_path):
     assert [{k: v for k, v in r.items() if k not in drop} for r in rows] == [
         {k: v for k, v in r.items() if k not in drop} for r in rows_b
     ]
+
+
+# ---------------------------------------------------------------------------- learning
+# Fixed preset, N = 2, K = 9, 2 passes (T = 9): the first pass of an episode needs a
+# prediction of the human, so a model of the previous episode pays. Measured (seed 0,
+# 16 held-out humans x 10 episodes, max return 2): after 10k env steps SAC 0.12 +- 0.03,
+# LILI 0.74 +- 0.07, RNN-LILI 0.70 +- 0.08 (at 5k: 0.25, 0.51, 0.51).
+LEARN = dict(
+    preset="fixed",
+    travel_steps=2,
+    n_targets=9,
+    env={"passes": 2},
+    num_envs=8,
+    steps=10_000,
+    learning_starts=1_000,
+    eval_every=10_000,
+    eval_envs=16,
+    eval_episodes=10,
+    seed=0,
+    sac={"hidden": 64},
+)
+MARGIN = 0.3  # held-out return over plain SAC (about 4 standard errors)
+
+
+@pytest.fixture(scope="module")
+def sac_return(tmp_path_factory) -> float:
+    trainer = Trainer(TrainConfig(method="sac", **LEARN), tmp_path_factory.mktemp("sac"))
+    return trainer.run(progress=False)["eval_return"]
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_lili_beats_sac_on_held_out_humans(method, sac_return, tmp_path):
+    trainer = Trainer(TrainConfig(method=method, **LEARN), tmp_path)
+    ret = trainer.run(progress=False)["eval_return"]
+    assert ret >= sac_return + MARGIN, (method, ret, sac_return)
