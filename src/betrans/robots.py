@@ -73,5 +73,5 @@ def hit_rate(config: CoPassConfig, robot: str, episodes: int, num_envs: int = 16
     hits = 0.0
     for _ in range(episodes * config.episode_steps):
         obs, r, _, _, info = env.step(bot.act(obs, info))
-        hits += r.sum()
+        hits += float(r.sum())
     return hits / (episodes * config.passes * num_envs)

@@ -101,13 +101,16 @@ class CoPassEnv(gym.Env):
         return obs[0], self._fresh_info()
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        a = int(action)
-        if not 0 <= a < N_ACTIONS:
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            a = -1
+        if a != action or not 0 <= a < N_ACTIONS:  # a != action: 1.5, "1" and the like
             raise ValueError(f"action must be 0, 1 or 2 (down, stay, up), got {action!r}")
         core = self.core
-        before = (core.pass_index, int(core.target[0]))
-        res = core.step(np.array([a]))
-        if (core.pass_index, int(core.target[0])) != before:
+        pass_before, target_before = core.pass_index, core.target
+        res = core.step(a)  # an int indexes the move table faster than a 1-element array
+        if core.pass_index != pass_before or core.target is not target_before:
             self._info = self._make_info()
         if self.render_mode is not None:
             self._trail = [
@@ -118,13 +121,14 @@ class CoPassEnv(gym.Env):
 
     def _fresh_info(self) -> dict[str, Any]:
         info = dict(self._info)
+        info["t"] = self.core.t
         info["latent"] = info["latent"].copy()
         info["weights"] = info["weights"].copy()
         return info
 
     def _make_info(self) -> dict[str, Any]:
         info = self.core.info()
-        return {k: (v[0].item() if v.ndim == 1 else v[0]) for k, v in info.items()}
+        return {k: (v.item(0) if v.ndim == 1 else v[0]) for k, v in info.items()}
 
     def render(self) -> np.ndarray | str | None:
         from betrans.envs.render import render_ansi, render_rgb
@@ -191,6 +195,7 @@ class CoPassVectorEnv(gym.vector.VectorEnv):
         if core.pass_index != before[0] or core.target is not before[1]:
             self._info = core.info()
         info = dict(self._info)
+        info["t"] = np.full(self.num_envs, core.t)
         obs = res.obs
         truncated = np.full(self.num_envs, res.truncated)
         if res.truncated:

@@ -71,16 +71,24 @@ class CoPassCore:
         self.memory = cfg.history_memory * cfg.passes
         # one move table instead of a clip per step: _move[row, action] -> next row
         self._move = np.clip(np.arange(k)[:, None] + np.arange(-1, 2)[None, :], 0, k - 1)
-        # the true state in field units, one row per env: ball col, row, vx, vy, robot row
-        self.S = np.zeros((b, OBS_DIM))
-        # observation = S * scale + offset (every feature in [-1, 1])
+        # the true state in field units, one row per env: ball col, row, vx, vy, robot row;
+        # S is a view of [S | 1] so that the observation is one matrix product
+        self._S1 = np.ones((b, OBS_DIM + 1))
+        self.S = self._S1[:, :OBS_DIM]
+        # observation = S * scale + offset (every feature in [-1, 1]) = [S | 1] @ affine
         self._scale = np.array([2.0 / n, self.row_scale, 1.0, self.vy_scale, self.row_scale])
         self._offset = np.array([-1.0, -1.0, 0.0, 0.0, -1.0])
+        self._affine = np.vstack([np.diag(self._scale), self._offset])
         self._zeros = np.zeros(b, dtype=np.float32)
         self.seed(None)
         self.t = 0
         self.episode = -1  # episode index within the session; -1: no session yet
         self.episodes_total = 0
+
+    def __setstate__(self, state: dict) -> None:
+        """Unpickling (checkpoints): S must again be a view of [S | 1]."""
+        self.__dict__.update(state)
+        self.S = self._S1[:, :OBS_DIM]
 
     # ------------------------------------------------------------------ seeding and reset
     def seed(self, seed: int | None) -> None:
@@ -213,15 +221,16 @@ class CoPassCore:
         """The robot's observation (B, 5), each feature scaled to [-1, 1]."""
         cfg = self.cfg
         if cfg.ball_observed and cfg.obs_noise == 0.0:
-            return (self.S * self._scale + self._offset).astype(np.float32)
+            return self._S1.dot(self._affine).astype(np.float32)
         if not cfg.ball_observed:  # only the robot's own row
             obs = np.zeros((self.num_envs, OBS_DIM), dtype=np.float32)
             obs[:, 4] = self.S[:, 4] * self._scale[4] + self._offset[4]
             return obs
         seen = self.S.copy()
         noise = self.noise_rng.standard_normal((self.num_envs, 2)) * self.noise_std
-        seen[:, 0] = np.clip(seen[:, 0] + noise[:, 0], 0, self.N)
-        seen[:, 1] = np.clip(seen[:, 1] + noise[:, 1], 0, self.K - 1)
+        # (np.minimum/np.maximum: np.clip with scalar bounds costs ~10x more on small arrays)
+        seen[:, 0] = np.minimum(np.maximum(seen[:, 0] + noise[:, 0], 0.0), self.N)
+        seen[:, 1] = np.minimum(np.maximum(seen[:, 1] + noise[:, 1], 0.0), self.K - 1)
         return (seen * self._scale + self._offset).astype(np.float32)
 
     def info(self) -> dict[str, np.ndarray]:

@@ -7,7 +7,8 @@ deterministic given its history and a perfect robot can reach the maximum return
 * z_c  -- time-invariant: the human's preferred row, drawn once per human.
 * z_lf -- low frequency: the row where the robot intercepted most often over the previous
   ``lf_episodes`` episodes of the session (1 in the paper's experiments 1-3, 10 in the
-  long-history experiment 4); zero before any intercept.
+  long-history experiment 4); zero before any intercept.  A human whose mixture is then
+  empty (``weights=(0, 1, 0)`` in its first episode) passes straight to the robot's row.
 * z_hf -- high frequency: the robot's row at the choice moment (its latest hit or miss, or
   the episode's first step) shifted by the human's own offset ``delta`` (drawn once per
   human from +-1..+-2N).
@@ -44,7 +45,6 @@ class BiasedHuman:
         self.population = population or HumanPopulation()
         self.lf_episodes = lf_episodes
         self.stochastic = stochastic
-        self._next_id = 0
         self.weights = np.zeros((0, 3))
         self.preference = np.zeros(0, dtype=np.int64)
         self.delta = np.zeros(0, dtype=np.int64)
@@ -58,8 +58,9 @@ class BiasedHuman:
         reach = 2 * self.travel_steps
         magnitude = rng.integers(1, reach + 1, size=n)
         self.delta = np.where(rng.random(n) < 0.5, -magnitude, magnitude)
-        self.human_id = self._next_id + np.arange(n)
-        self._next_id += n
+        # ids come from the human stream: the same seed gives the same ids, and train and
+        # eval humans (separate streams) do not share them
+        self.human_id = rng.integers(0, 2**62, size=n)
 
     def components(self, h: PassHistory) -> np.ndarray:
         """The three components (B, 3, K): z_c, z_lf, z_hf."""
@@ -75,13 +76,20 @@ class BiasedHuman:
             counts = np.bincount(flat, weights=hit.ravel(), minlength=n * k).reshape(n, k)
             has = counts.max(axis=1) > 0
             z[rows[has], 1, counts[has].argmax(axis=1)] = 1.0
-        z[rows, 2, np.clip(h.robot_row + self.delta, 0, k - 1)] = 1.0
+        # (np.minimum/np.maximum rather than np.clip: far cheaper on small arrays)
+        z[rows, 2, np.minimum(np.maximum(h.robot_row + self.delta, 0), k - 1)] = 1.0
         return z
 
     def choose_batch(self, h: PassHistory) -> tuple[np.ndarray, np.ndarray]:
         p = np.einsum("bc,bck->bk", self.weights, self.components(h))  # (B, K)
-        latent = p / p.sum(axis=1, keepdims=True)
-        target = np.clip(latent.argmax(axis=1), h.reach_lo, h.reach_hi)
+        mass = p.sum(axis=1, keepdims=True)
+        empty = mass[:, 0] <= 0.0
+        if empty.any():  # nothing to go on (a pure z_lf human before any intercept):
+            idle = np.flatnonzero(empty)  # pass straight to the robot
+            p[idle, h.robot_row[idle]] = 1.0
+            mass[idle] = 1.0
+        latent = p / mass
+        target = np.minimum(np.maximum(latent.argmax(axis=1), h.reach_lo), h.reach_hi)
         if self.stochastic:
             cols = np.arange(self.n_targets)
             inside = (cols >= h.reach_lo[:, None]) & (cols <= h.reach_hi[:, None])
@@ -90,7 +98,8 @@ class BiasedHuman:
             ok = mass > 0
             cdf = np.cumsum(q[ok] / mass[ok, None], axis=1)
             u = self._rng.random(int(ok.sum()))
-            target[ok] = np.minimum((cdf < u[:, None]).sum(axis=1), self.n_targets - 1)
+            pick = (cdf <= u[:, None]).sum(axis=1)  # inverse CDF: first row with cdf > u
+            target[ok] = np.minimum(np.maximum(pick, h.reach_lo[ok]), h.reach_hi[ok])
         return target.astype(np.int64), latent
 
     def describe(self) -> dict[str, np.ndarray]:

@@ -108,14 +108,12 @@ class PerEnvPartners:
             )
         self.partners: list[Any] = []
         self._ids = np.zeros(0, dtype=np.int64)
-        self._next_id = 0
 
     def reset(self, rng: np.random.Generator, n: int) -> None:
         self.partners = [self._make() for _ in range(n)]
         for p in self.partners:
             p.reset(rng)
-        self._ids = self._next_id + np.arange(n)
-        self._next_id += n
+        self._ids = rng.integers(0, 2**62, size=n)  # from the human stream: seeded, reproducible
 
     def choose_batch(self, history: PassHistory) -> tuple[np.ndarray, np.ndarray]:
         n_targets = history.n_targets
