@@ -209,3 +209,56 @@ def test_state_dict_round_trip():
     r1 = src.update(buf, np.random.default_rng(3))
     r2 = other.update(buf, np.random.default_rng(3))
     assert r1 == r2
+
+
+LEARN_STEPS = 8000
+LEARN_LATENT = dict(
+    n_layer=1,
+    n_embd=32,
+    n_head=4,
+    pretrain_steps=2000,
+    pretrain_updates=100,
+    update_every=100,
+    updates_per_round=5,
+    refresh_fraction=0.1,
+)
+
+
+def learn(method: str, tmp_path, seed: int = 0) -> float:
+    from betrans.training import TrainConfig, Trainer
+
+    cfg = TrainConfig(
+        method=method,
+        preset="changing",
+        seed=seed,
+        steps=LEARN_STEPS,
+        travel_steps=2,
+        n_targets=9,
+        env={"passes": 5},
+        num_envs=4,
+        learning_starts=1000,
+        eval_every=LEARN_STEPS,
+        eval_envs=16,
+        eval_episodes=4,
+        buffer_size=20_000,
+        latent=LEARN_LATENT if method == "betrans" else {},
+    )
+    (tmp_path / method).mkdir()
+    return Trainer(cfg, tmp_path / method).run(progress=False)["eval_hit_rate"]
+
+
+def test_betrans_beats_plain_sac_on_held_out_humans(tmp_path):
+    """Changing preset, N=2, K=9, 5 passes, 8000 env steps, seed 0, 64 held-out episodes.
+
+    Measured while writing it, seed 0: SAC 0.553, BeTrans 0.769 hit rate, Oracle 0.85
+    (seed 1, earlier code: SAC 0.50, BeTrans 0.59). Margin required: 0.05 hit rate. Takes
+    ~2 min on the 2-core machine, over the file's 90 s budget, so it is opt-in:
+    ``BETRANS_SLOW=1 pytest tests/test_betrans.py -k beats``.
+    """
+    import os
+
+    if os.environ.get("BETRANS_SLOW") != "1":
+        pytest.skip("learning test takes ~2 min; set BETRANS_SLOW=1")
+    sac = learn("sac", tmp_path)
+    bt = learn("betrans", tmp_path)
+    assert bt > sac + 0.05, (sac, bt)

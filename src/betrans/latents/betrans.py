@@ -676,17 +676,21 @@ class BeTransLatent(LatentSource):
                 buffer.session_origin[sp, ev] == buffer.session_origin[s, ev]
             )
             ok &= prev >= self.window_start(gv, buffer.session_origin[s, ev])
-            fin = ok & buffer.done[sp, ev]
             ok &= ~buffer.done[sp, ev]
             store["z_next"][sp[ok], ev[ok]] = zv[ok]
             store["tag_next"][sp[ok], ev[ok]] = prev[ok]
-            store["tag_next"][sp[fin], ev[fin]] = -1  # episode ends: encoded on demand
-            nxt = gv + 1  # session ends: z_next lives in the old session's window
+            # episode ends (z_next reads the final observation) and session ends (z_next
+            # lives in the old session's window): encoded apart, batched
+            nxt = gv + 1
             sn = buffer.slot(nxt)
-            end = (nxt < buffer.total) & (
-                buffer.session_origin[sn, ev] != buffer.session_origin[s, ev]
-            )
-            store["tag_next"][s[end], ev[end]] = -1
+            o_s = buffer.session_origin[s, ev]
+            end = (nxt < buffer.total) & (buffer.session_origin[sn, ev] != o_s)
+            end |= buffer.done[s, ev] & (nxt <= buffer.total)
+            if end.any():
+                ge, ee2, se = gv[end], ev[end], s[end]
+                z_e = self.encode(buffer, ge + 1, ee2, o_s[end], buffer.next_obs[se, ee2])
+                store["z_next"][se, ee2] = z_e.numpy()
+                store["tag_next"][se, ee2] = ge
         return len(blocks)
 
     # ------------------------------------------------------------------ checkpoint
