@@ -2,7 +2,7 @@
 
 Each method trains for ``--steps`` env steps (default 10k) on the same config (default
 co-pass, N = 5, K = 15, 4 envs, the "step" schedule, SAC 256x256, batch 256, 1 thread),
-evaluation all but excluded (one 1-env, 1-episode evaluation at step 0).
+evaluation all but excluded (one 2-env, 1-episode evaluation at step 0).
 Also times the two per-update hot paths: ``sac_latents`` for a batch of 256 and one
 ``update`` round of the latent source.
 
@@ -32,7 +32,7 @@ def run(method: str, args: argparse.Namespace) -> tuple[float, Trainer]:
         steps=args.steps,
         learning_starts=args.learning_starts,
         eval_every=args.steps,
-        eval_envs=1,
+        eval_envs=2,
         eval_episodes=1,
         seed=0,
     )
