@@ -1,4 +1,5 @@
-"""The ``betrans`` command: train one robot, play a demo of co-pass."""
+"""The ``betrans`` command: train one robot, play a demo of co-pass, run the paper's
+experiment grids (reproduce, sweep) and build their report."""
 
 from __future__ import annotations
 
@@ -167,6 +168,269 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------- grids
+def _add_grid_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--backend",
+        default="local",
+        choices=["local", "ray"],
+        help="local: a pool of worker processes on this machine; ray: Ray tasks (pip install "
+        "'betrans[ray]'), on a private local Ray unless --address is given",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster to join: 'auto' (the cluster this machine belongs to) or "
+        "'ray://HOST:10001'; default: start a local Ray with --workers CPUs",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="runs at the same time (default: the number of CPUs; each run uses one thread)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--dry-run", action="store_true", help="list the runs of the grid and exit (runs nothing)"
+    )
+
+
+def _run_specs(specs: list, args: argparse.Namespace) -> int:
+    """Run a grid (or list it with --dry-run); 0 if every run is complete, 1 otherwise."""
+    from betrans.experiments.grid import run_grid
+
+    if args.dry_run:
+        for s in specs:
+            print(s.run_dir)
+        print(f"{len(specs)} runs")
+        return 0
+    print(f"betrans: {len(specs)} runs, backend {args.backend}", file=sys.stderr)
+    result = run_grid(
+        specs,
+        backend=args.backend,
+        workers=args.workers,
+        address=args.address,
+        progress=not args.no_progress,
+    )
+    counts = ", ".join(f"{n} {k}" for k, n in sorted(result.counts().items()))
+    print(f"grid: {counts} in {result.wall_s:.0f} s; summary {result.summary_path}")
+    for r in result.failed:
+        print(f"  failed {r.key}: {r.error} (see {r.run_dir / 'error.txt'})")
+    return 0 if result.ok else 1
+
+
+def _build_report(runs_root: Any, out_dir: Any) -> Any:
+    try:
+        from betrans.analysis import build_report
+    except ImportError as err:
+        raise ValueError(
+            f"cannot build the report: betrans.analysis.build_report is not available ({err}); "
+            f"the runs are kept in {runs_root}: build it later with `betrans report {runs_root}`"
+        ) from err
+    return build_report(runs_root, out_dir)
+
+
+def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
+    from betrans.experiments.presets import EXPERIMENTS, PROFILES
+
+    lines = "\n".join(f"  {name:<20} {desc}" for name, (desc, _) in EXPERIMENTS.items())
+    p = sub.add_parser(
+        "reproduce",
+        help="run the paper's experiments and build the report",
+        description=(
+            "Run the paper's experiment grid (section Results) and build the figures and "
+            "report.md from it. Runs land in OUT/<experiment>/<variant>/<preset>-<method>-"
+            "s<seed>/, the grid's status in OUT/grid-summary.json, the report in OUT/report/. "
+            "Finished runs (DONE) are skipped and interrupted ones resumed, so rerunning the "
+            "same command continues where it stopped. A failed run is reported (its traceback "
+            "in <run>/error.txt) without stopping the others; the exit status is then 1.\n\n"
+            f"experiments:\n{lines}\n\n"
+            f"profiles: full = {PROFILES['full'].seeds} seeds, paper settings (N=5, K=15, "
+            f"{PROFILES['full'].train['steps']:,} env steps); --quick = "
+            f"{PROFILES['quick'].seeds} seeds, a tiny co-pass and short runs (~10-15 min on 2 "
+            "cores with 2 workers; see docs/reproduce.md)."
+        ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--quick", action="store_true", help="the quick profile instead of full")
+    p.add_argument("--out", default="runs", help="root folder of the runs (default: runs)")
+    p.add_argument(
+        "--experiments",
+        default="all",
+        help="comma-separated experiments to run (default: all), e.g. fixed,noisy",
+    )
+    p.add_argument(
+        "--seeds", type=int, default=None, help="seeds 0..S-1 per point (default: the profile's)"
+    )
+    p.add_argument("--methods", default=None, help="comma-separated methods to keep (default: all)")
+    p.add_argument("--no-report", action="store_true", help="run the grid only")
+    _add_grid_options(p)
+    p.set_defaults(func=_reproduce)
+
+
+def _split(text: str | None) -> list[str] | None:
+    return None if text is None else [s.strip() for s in text.split(",") if s.strip()]
+
+
+def _reproduce(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from betrans.experiments.presets import expand
+
+    out = Path(args.out)
+    specs = expand(
+        args.experiments,
+        "quick" if args.quick else "full",
+        seeds=args.seeds,
+        root=out,
+        methods=_split(args.methods),
+    )
+    rc = _run_specs(specs, args)
+    if args.dry_run or args.no_report:
+        return rc
+    report = _build_report(out, out / "report")
+    print(f"report: {report}")
+    return rc
+
+
+def _sweep_specs(args: argparse.Namespace) -> list:
+    """The cartesian product of --param values x --method x seeds as RunSpecs."""
+    import itertools
+    from pathlib import Path
+
+    from betrans.envs.config import CoPassConfig
+    from betrans.experiments.presets import PROFILES, RunSpec, make_config
+    from betrans.latents import methods as known_methods
+    from betrans.training import TrainConfig
+
+    train_fields = {f.name for f in fields(TrainConfig)} - {"env", "sac", "latent", "method"}
+    train_fields -= {"seed", "experiment"}
+    env_fields = {f.name for f in fields(CoPassConfig)} - {
+        "travel_steps",
+        "n_targets",
+        "preset",
+        "humans",
+    }
+    sac_fields = {f.name for f in fields(SACConfig)}
+    axes: list[tuple[str, list[Any]]] = []
+    for text in args.param:
+        if "=" not in text:
+            raise ValueError(f"--param expects KEY=V1,V2,..., got {text!r}")
+        key, values = text.split("=", 1)
+        key = key.strip().replace("-", "_")
+        head, _, tail = key.partition(".")
+        if head in ("sac", "latent", "env") and tail:
+            if head == "sac" and tail not in sac_fields:
+                raise ValueError(f"unknown SAC option {tail!r}; known: {sorted(sac_fields)}")
+            if head == "env" and tail not in env_fields:
+                raise ValueError(f"unknown co-pass option {tail!r}; known: {sorted(env_fields)}")
+        elif key not in train_fields and key not in env_fields:
+            raise ValueError(
+                f"unknown sweep parameter {key!r}: expected a TrainConfig field "
+                f"({', '.join(sorted(train_fields))}), a co-pass option "
+                f"({', '.join(sorted(env_fields))}), sac.<option> or latent.<option>"
+            )
+        parsed = [_kv(f"{key}={v.strip()}")[1] for v in values.split(",") if v.strip()]
+        if not parsed:
+            raise ValueError(f"--param {key} has no values")
+        if key in [k for k, _ in axes]:
+            raise ValueError(f"--param {key} given twice")
+        axes.append((key, parsed))
+    meths = _split(args.method) or ["betrans"]
+    bad = [m for m in meths if m not in known_methods()]
+    if bad:
+        raise ValueError(f"unknown method(s) {bad}; known: {known_methods()}")
+    profile = PROFILES["quick" if args.quick else "full"]
+    base: dict[str, Any] = {"preset": args.preset}
+    if args.steps is not None:
+        base["steps"] = args.steps
+    root = Path(args.out) / args.name
+    specs = []
+    for combo in itertools.product(*[[(k, v) for v in vals] for k, vals in axes]):
+        over: dict[str, Any] = {**base, "env": {}, "sac": {}, "latent": {}}
+        for key, value in combo:
+            head, _, tail = key.partition(".")
+            if head in ("sac", "latent", "env") and tail:
+                over[head][tail] = value
+            elif key in train_fields:
+                over[key] = value
+            else:
+                over["env"][key] = value
+        variant = ",".join(f"{k}={v}" for k, v in combo) or "default"
+        for method in meths:
+            for seed in range(args.seeds):
+                cfg = make_config(profile, method, seed, over, args.name)
+                specs.append(RunSpec(cfg, root / variant, args.name, variant))
+    return specs
+
+
+def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="run a cartesian grid of parameter values x methods x seeds",
+        description=(
+            "Run every combination of the --param values, for each --method and seed. "
+            "--param takes any TrainConfig field (steps, travel_steps, n_targets, num_envs, "
+            "learning_starts, schedule, eval_every, ...), any co-pass option (obs_noise, "
+            "passes, ball_observed, session_episodes, ...), sac.<option> or latent.<option>; "
+            "values are JSON where they parse (numbers, true/false). Runs land in "
+            "OUT/NAME/<k=v,...>/<preset>-<method>-s<seed>/ and are skipped when done, resumed "
+            "when interrupted. Example: betrans sweep --param travel_steps=5,10 "
+            "--method betrans,sac --seeds 10"
+        ),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="a swept parameter and its values (repeat for more axes)",
+    )
+    p.add_argument("--method", default="betrans", help="comma-separated methods")
+    p.add_argument("--seeds", type=int, default=10, help="seeds 0..S-1 per point")
+    p.add_argument("--preset", default="fixed", choices=sorted(PRESETS), help="paper experiment")
+    p.add_argument("--steps", type=int, default=None, help="env steps per run (default: profile)")
+    p.add_argument("--quick", action="store_true", help="start from the quick profile's settings")
+    p.add_argument("--name", default="sweep", help="experiment name (folder under --out)")
+    p.add_argument("--out", default="runs", help="root folder of the runs")
+    _add_grid_options(p)
+    p.set_defaults(func=_sweep)
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    if not args.name or "/" in args.name or args.name in (".", ".."):
+        raise ValueError(f"--name must be a plain folder name, got {args.name!r}")
+    return _run_specs(_sweep_specs(args), args)
+
+
+def _add_report_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "report",
+        help="build the figures and report.md from the runs that exist",
+        description=(
+            "Build the figures and report.md from every complete run (DONE) below RUNS, "
+            "whatever grid wrote it; incomplete runs are left out."
+        ),
+    )
+    p.add_argument("runs", help="root folder of the runs, e.g. runs/")
+    p.add_argument("--out", default=None, help="folder of the report (default: RUNS/report)")
+    p.set_defaults(func=_report)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    root = Path(args.runs)
+    if not root.is_dir():
+        raise ValueError(f"no such folder: {root}")
+    report = _build_report(root, Path(args.out) if args.out else root / "report")
+    print(f"report: {report}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="betrans",
@@ -175,6 +439,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train_parser(sub)
     _add_demo_parser(sub)
+    _add_reproduce_parser(sub)
+    _add_sweep_parser(sub)
+    _add_report_parser(sub)
     return parser
 
 

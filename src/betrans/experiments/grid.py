@@ -1,0 +1,410 @@
+"""Run a grid of training runs in parallel, locally or on a Ray cluster.
+
+``run_grid(runs, backend="local"|"ray", workers=None, address=None, progress=True)`` runs
+each ``RunSpec`` (or ``(TrainConfig, out_folder)`` pair) as ``training.train(cfg, out,
+progress=False)``:
+
+* a run whose folder holds ``DONE`` is skipped (status ``skipped``);
+* a half-written run (no ``DONE``) is handed to ``train``, which resumes it from its
+  checkpoint (or starts it again);
+* a run that raises is caught: its traceback goes to ``<run>/error.txt``, its status is
+  ``failed`` with the error's last line, and the other runs go on;
+* ``<root>/grid-summary.json`` (root: the runs' common folder, or ``summary``) is rewritten
+  atomically whenever a run changes state, with the status of every run (entries of other
+  grids in the same root are kept).
+
+Backends: ``local`` -- a ``ProcessPoolExecutor`` ("spawn") of ``workers`` processes (default
+``os.cpu_count()``), each with one torch thread; nothing to start. ``ray`` -- the optional
+``ray`` extra (``pip install 'betrans[ray]'``): ``address=None`` starts a private local Ray
+with ``workers`` CPUs, ``"auto"`` or ``"ray://host:10001"`` joins a running cluster; each run
+is a task with ``num_cpus=1`` calling the same ``train``.
+
+The local backend starts its workers with "spawn": a script that calls ``run_grid`` must
+guard its top level with ``if __name__ == "__main__":``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import traceback
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from betrans.experiments.presets import RunSpec
+
+SUMMARY = "grid-summary.json"
+ERROR = "error.txt"
+BACKENDS = ("local", "ray")
+
+
+@dataclass
+class RunResult:
+    """What happened to one run of a grid."""
+
+    key: str
+    run_dir: Path
+    status: str  # pending, running, done, skipped, failed, interrupted
+    wall_s: float | None = None
+    error: str | None = None
+    spec: RunSpec | None = field(default=None, repr=False)
+
+    def to_json(self, root: Path) -> dict[str, Any]:
+        cfg = self.spec.config if self.spec else None
+        try:
+            rel = str(self.run_dir.resolve().relative_to(root.resolve()))
+        except ValueError:
+            rel = str(self.run_dir)
+        return {
+            "key": self.key,
+            "experiment": self.spec.experiment if self.spec else None,
+            "variant": self.spec.variant if self.spec else None,
+            "method": cfg.method if cfg else None,
+            "preset": cfg.preset if cfg else None,
+            "seed": cfg.seed if cfg else None,
+            "run_dir": rel,
+            "status": self.status,
+            "wall_s": None if self.wall_s is None else round(self.wall_s, 2),
+            "error": self.error,
+        }
+
+
+@dataclass
+class GridResult:
+    """Every run's outcome, in grid order, and where the summary was written."""
+
+    runs: list[RunResult]
+    summary_path: Path
+    wall_s: float
+
+    def with_status(self, status: str) -> list[RunResult]:
+        return [r for r in self.runs if r.status == status]
+
+    @property
+    def done(self) -> list[RunResult]:
+        """Runs that trained (to the end) in this call."""
+        return self.with_status("done")
+
+    @property
+    def skipped(self) -> list[RunResult]:
+        """Runs that were already complete."""
+        return self.with_status("skipped")
+
+    @property
+    def failed(self) -> list[RunResult]:
+        return self.with_status("failed")
+
+    @property
+    def ok(self) -> bool:
+        return all(r.status in ("done", "skipped") for r in self.runs)
+
+    def counts(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for r in self.runs:
+            out[r.status] = out.get(r.status, 0) + 1
+        return out
+
+
+# ---------------------------------------------------------------------------- one run
+def run_one(config: Any, out: str) -> tuple[str, float, str | None]:
+    """Train one run in this process; never raises an ``Exception`` (status, wall, error)."""
+    import torch
+
+    from betrans.training import train
+
+    torch.set_num_threads(max(1, int(getattr(config, "threads", 1))))
+    run_dir = Path(out) / config.run_name()
+    t0 = time.perf_counter()
+    try:
+        train(config, out, progress=False)
+    except Exception as err:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / ERROR).write_text(traceback.format_exc())
+        msg = f"{type(err).__name__}: {err}".strip().splitlines()
+        return "failed", time.perf_counter() - t0, msg[-1] if msg else type(err).__name__
+    err_file = run_dir / ERROR
+    if err_file.exists():
+        err_file.unlink()
+    return "done", time.perf_counter() - t0, None
+
+
+def _worker_init() -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+
+
+# ---------------------------------------------------------------------------- the grid
+def as_specs(runs: Iterable[RunSpec | tuple[Any, str | Path]]) -> list[RunSpec]:
+    """RunSpecs from RunSpecs or (TrainConfig, out folder) pairs; run folders must differ."""
+    specs = []
+    for r in runs:
+        if isinstance(r, RunSpec):
+            specs.append(r)
+        else:
+            cfg, out = r
+            out = Path(out)
+            specs.append(RunSpec(cfg, out, cfg.experiment or out.parent.name, out.name))
+    seen: dict[Path, str] = {}
+    for s in specs:
+        d = s.run_dir.resolve()
+        if d in seen:
+            raise ValueError(f"two runs of the grid share the folder {s.run_dir}")
+        seen[d] = s.key
+    return specs
+
+
+def _common_root(specs: Sequence[RunSpec]) -> Path:
+    """Where the summary goes: ``root`` of root/<experiment>/<variant>, else the common
+    folder of the runs' output folders."""
+    if not specs:
+        return Path.cwd()
+    if all(s.out.parent.name == s.experiment for s in specs):
+        return Path(os.path.commonpath([str(s.out.resolve().parent.parent) for s in specs]))
+    return Path(os.path.commonpath([str(s.out.resolve()) for s in specs]))
+
+
+class _Tracker:
+    """Statuses of the grid, the progress bar and the atomic summary file."""
+
+    def __init__(
+        self,
+        specs: list[RunSpec],
+        summary: Path,
+        backend: str,
+        workers: int,
+        progress: bool,
+    ):
+        from tqdm import tqdm
+
+        self.summary = summary
+        self.root = summary.parent
+        self.meta = {"backend": backend, "workers": workers}
+        self.started = datetime.now(UTC).isoformat(timespec="seconds")
+        self.t0 = time.perf_counter()
+        self.results = [RunResult(s.key, s.run_dir, "pending", spec=s) for s in specs]
+        self.todo = []
+        for r in self.results:
+            if (r.run_dir / "DONE").exists():
+                r.status = "skipped"
+            else:
+                self.todo.append(r)
+        self.bar = tqdm(
+            total=len(self.todo),
+            desc="grid",
+            unit="run",
+            disable=not progress,
+            dynamic_ncols=True,
+        )
+        if progress and len(self.todo) < len(self.results):
+            self.bar.write(
+                f"grid: {len(self.results) - len(self.todo)} of {len(self.results)} runs "
+                "already complete (DONE), skipped"
+            )
+        self.write()
+
+    def set(self, r: RunResult, status: str, wall: float | None = None, error: str | None = None):
+        finished = status in ("done", "failed") and r.status in ("running", "pending")
+        r.status, r.wall_s, r.error = status, wall if wall is not None else r.wall_s, error
+        if status == "failed":
+            self.bar.write(f"grid: FAILED {r.key}: {error} (traceback: {r.run_dir / ERROR})")
+        if finished:
+            self.bar.update(1)
+        self.postfix()
+        self.write()
+
+    def postfix(self) -> None:
+        c = {k: 0 for k in ("done", "running", "failed", "pending")}
+        for r in self.results:
+            if r.status in c:
+                c[r.status] += 1
+        self.bar.set_postfix(c, refresh=True)
+
+    def write(self) -> None:
+        from betrans.training import atomic_write_text
+
+        entries: dict[str, Any] = {}
+        if self.summary.exists():
+            try:
+                for e in json.loads(self.summary.read_text()).get("runs", []):
+                    entries[e["key"]] = e
+            except (json.JSONDecodeError, KeyError, TypeError):
+                entries = {}
+        for r in self.results:
+            entries[r.key] = r.to_json(self.root)
+        counts: dict[str, int] = {}
+        for r in self.results:
+            counts[r.status] = counts.get(r.status, 0) + 1
+        doc = {
+            **self.meta,
+            "started": self.started,
+            "updated": datetime.now(UTC).isoformat(timespec="seconds"),
+            "wall_s": round(time.perf_counter() - self.t0, 1),
+            "counts": counts,
+            "runs": list(entries.values()),
+        }
+        self.root.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.summary, json.dumps(doc, indent=2))
+
+    def interrupt(self) -> None:
+        for r in self.results:
+            if r.status in ("running", "pending"):
+                r.status = "interrupted"
+        self.write()
+        self.bar.close()
+
+
+def run_grid(
+    runs: Iterable[RunSpec | tuple[Any, str | Path]],
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool = True,
+    summary: str | Path | None = None,
+) -> GridResult:
+    """Run every run of the grid (see the module docstring); returns each run's outcome."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address is for the ray backend only")
+    specs = as_specs(runs)
+    workers = workers or os.cpu_count() or 1
+    path = Path(summary) if summary else _common_root(specs) / SUMMARY
+    tracker = _Tracker(specs, path, backend, workers, progress)
+    try:
+        if tracker.todo:
+            if backend == "local":
+                _run_local(tracker, workers)
+            else:
+                _run_ray(tracker, workers, address)
+    except BaseException:
+        tracker.interrupt()
+        raise
+    tracker.bar.close()
+    tracker.write()
+    return GridResult(tracker.results, path, time.perf_counter() - tracker.t0)
+
+
+def _run_local(tracker: _Tracker, workers: int) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    queue = list(tracker.todo)
+    retried: set[str] = set()
+    while queue:
+        pool = ProcessPoolExecutor(
+            max_workers=min(workers, len(queue)),
+            mp_context=mp.get_context("spawn"),
+            initializer=_worker_init,
+        )
+        broken = False
+        inflight: dict[Any, RunResult] = {}
+        try:
+            while queue or inflight:
+                while queue and len(inflight) < workers:
+                    r = queue.pop(0)
+                    assert r.spec is not None
+                    fut = pool.submit(run_one, r.spec.config, str(r.spec.out))
+                    inflight[fut] = r
+                    tracker.set(r, "running")
+                finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    r = inflight.pop(fut)
+                    try:
+                        status, wall, error = fut.result()
+                    except BrokenProcessPool:
+                        broken = True
+                        inflight[fut] = r
+                        continue
+                    tracker.set(r, status, wall, error)
+                if broken:
+                    break
+        except BaseException:
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown(wait=not broken, cancel_futures=True)
+        if broken:
+            # a worker died (killed, out of memory, segfault): the pool cannot tell which run
+            # did it, so every run in flight gets one more try in a fresh pool
+            for r in inflight.values():
+                if r.key in retried:
+                    msg = "worker process died (killed, out of memory or crashed)"
+                    r.run_dir.mkdir(parents=True, exist_ok=True)
+                    (r.run_dir / ERROR).write_text(msg + "\n")
+                    tracker.set(r, "failed", None, msg)
+                else:
+                    retried.add(r.key)
+                    tracker.set(r, "pending")
+                    queue.insert(0, r)
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError as err:
+        raise ValueError(
+            "the ray backend needs Ray: pip install 'betrans[ray]' (or 'ray>=2.40'); "
+            "or use --backend local"
+        ) from err
+    return ray
+
+
+def _run_ray(tracker: _Tracker, workers: int, address: str | None) -> None:
+    ray = _import_ray()
+    started = False
+    if not ray.is_initialized():
+        if address is None:
+            ray.init(
+                num_cpus=workers,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+                object_store_memory=100 * 1024**2,
+            )
+        else:
+            ray.init(address=address, log_to_driver=False)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=1)(run_one)
+        refs: dict[Any, RunResult] = {}
+        for r in tracker.todo:
+            assert r.spec is not None
+            refs[task.remote(r.spec.config, str(r.spec.out))] = r
+        cpus = int(ray.cluster_resources().get("CPU", workers))
+        for r in list(refs.values())[:cpus]:
+            tracker.set(r, "running")
+        order = list(refs.values())
+        nxt = cpus
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1)
+            for ref in ready:
+                r = refs.pop(ref)
+                try:
+                    status, wall, error = ray.get(ref)
+                except Exception as err:  # the task's worker died, or a Ray error
+                    status, wall, error = "failed", None, f"{type(err).__name__}: {err}"
+                    error = error.strip().splitlines()[0]
+                if r.status != "running":
+                    tracker.set(r, "running")
+                tracker.set(r, status, wall, error)
+                # Ray schedules freely: show the next submitted run as running
+                while nxt < len(order) and order[nxt].status != "pending":
+                    nxt += 1
+                if nxt < len(order):
+                    tracker.set(order[nxt], "running")
+                    nxt += 1
+    except BaseException:
+        for ref in list(locals().get("refs", {})):
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()

@@ -1,0 +1,304 @@
+"""The paper's experiments as named grids of runs (section "Results": Experiment, Analysis).
+
+``expand(names, profile, seeds=None, root="runs")`` turns experiment names into ``RunSpec``s:
+one ``TrainConfig`` (``experiment`` set to the experiment's name) and the folder it trains
+into, ``root/<experiment>/<variant>/``; ``training.train`` adds ``<preset>-<method>-s<seed>/``.
+
+Experiments (``EXPERIMENTS``):
+
+* ``fixed``, ``noisy``, ``changing``, ``long-history``: the four panels of the paper's main
+  figure -- the co-pass preset of that name, each of the five methods (oracle, sac, lili,
+  rnn-lili, betrans); variant ``default``.
+* ``sweep-travel-steps``: reward sparsity N (paper: 1..20; "31% longer to converge when N
+  doubled from 5 to 10"), methods betrans, sac, oracle. The paper keeps the task difficulty
+  K/N > 2; here K = min(40, 3 N) (3 = the default 15/5), so N stops at 19 (K is at most 40,
+  and N = 20 would need K > 40). Variant ``travel_steps=<N>``.
+* ``sweep-targets``: number of targets K at fixed N (paper: 3..40; "all methods converged ...
+  when the task difficulty ratio was less than 2"), including points with K/N < 2. Variant
+  ``n_targets=<K>``.
+* ``latent``: BeTrans with a continuous vs a discrete (Gumbel-softmax) latent on ``fixed``
+  (the paper: "24-46% faster with discrete ... without noise"). Variant ``latent=<kind>``.
+
+Profiles (``PROFILES``):
+
+* ``full``: the paper's protocol -- 10 seeds, default co-pass (N=5, K=15, 5 passes), 200k env
+  steps, default method settings.
+* ``quick``: a smoke-scale grid that finishes on a 2-core machine in ~15 minutes with 2
+  workers: 2 seeds, a tiny co-pass, short runs and small BeTrans/LILI networks. Every quick
+  override lives in ``QUICK`` below and nowhere else.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from betrans.envs.config import PRESETS
+
+ALL_METHODS = ("oracle", "sac", "lili", "rnn-lili", "betrans")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """How big a grid is: seeds, run length and the settings layered over ``TrainConfig``."""
+
+    name: str
+    seeds: int
+    #: TrainConfig fields (``env``, ``sac`` and ``latent`` excluded) for every run
+    train: dict[str, Any] = field(default_factory=dict)
+    #: co-pass overrides for every run; a preset's own settings (e.g. long-history's
+    #: passes=1, session_episodes=20) win over these
+    env: dict[str, Any] = field(default_factory=dict)
+    #: SACConfig overrides for every run
+    sac: dict[str, Any] = field(default_factory=dict)
+    #: latent-source options per method
+    latent: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: per-method TrainConfig overrides (e.g. fewer steps for the slow methods)
+    per_method: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: points of the sweeps
+    travel_steps: tuple[int, ...] = ()
+    n_targets: tuple[int, ...] = ()
+    #: methods of the sweeps
+    sweep_methods: dict[str, tuple[str, ...]] = field(default_factory=dict)
+
+
+FULL = Profile(
+    name="full",
+    seeds=10,
+    train={"steps": 200_000},
+    travel_steps=(1, 2, 5, 10, 15, 19),
+    n_targets=(3, 5, 8, 10, 15, 25, 40),  # at N = 5: difficulty 0.6 .. 8
+    sweep_methods={
+        "sweep-travel-steps": ("oracle", "sac", "betrans"),
+        "sweep-targets": ALL_METHODS,
+    },
+)
+
+#: The ONE place of the quick-profile overrides (budget: the whole quick grid in <= 15 min on
+#: 2 cores with 2 workers; see docs/reproduce.md for the measured times).
+QUICK = Profile(
+    name="quick",
+    seeds=2,
+    train={
+        "steps": 6_000,
+        "travel_steps": 3,
+        "n_targets": 9,
+        "learning_starts": 500,
+        "eval_every": 1_500,
+        "eval_envs": 4,
+        "eval_episodes": 3,
+        "buffer_size": 20_000,
+    },
+    env={"passes": 3},
+    sac={"hidden": 64, "batch_size": 64},
+    latent={
+        "betrans": {
+            "n_layer": 1,
+            "n_embd": 48,
+            "n_head": 4,
+            "chunk": 6,
+            "block_size": 60,
+            "pretrain_steps": 1_000,
+            "pretrain_updates": 30,
+            "batch_size": 16,
+            "dn_hidden": 64,
+            "update_every": 500,
+            "updates_per_round": 2,
+        },
+        "lili": {"hidden": 32, "latent_dim": 4, "batch_size": 16, "update_every": 32},
+        "rnn-lili": {"hidden": 32, "latent_dim": 4, "batch_size": 16, "update_every": 32},
+    },
+    travel_steps=(5, 10),
+    n_targets=(3, 9, 18),  # at N = 3: difficulty 1, 3, 6
+    sweep_methods={
+        "sweep-travel-steps": ("oracle", "sac", "betrans"),
+        "sweep-targets": ("oracle", "sac", "betrans"),
+    },
+)
+
+PROFILES = {"full": FULL, "quick": QUICK}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a grid: its config and the folder ``training.train`` writes it into."""
+
+    config: Any  # TrainConfig (typed loosely so this module imports without torch)
+    out: Path  # root/<experiment>/<variant>
+    experiment: str
+    variant: str
+
+    @property
+    def run_dir(self) -> Path:
+        return self.out / self.config.run_name()
+
+    @property
+    def key(self) -> str:
+        """A grid-unique name: <experiment>/<variant>/<preset>-<method>-s<seed>."""
+        return f"{self.experiment}/{self.variant}/{self.config.run_name()}"
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One point of an experiment: its name, TrainConfig overrides and methods."""
+
+    name: str
+    overrides: dict[str, Any]
+    methods: tuple[str, ...]
+
+
+def sweep_n_targets(travel_steps: int) -> int:
+    """K for reward sparsity N in the travel-steps sweep: difficulty K/N = 3 (the default
+    15/5), capped at co-pass's 40 targets; the paper keeps K/N > 2."""
+    k = min(40, max(3, 3 * travel_steps))
+    if not k > 2 * travel_steps:
+        raise ValueError(
+            f"travel_steps={travel_steps} cannot keep difficulty K/N > 2 with K <= 40 "
+            "(the paper's constraint); use travel_steps <= 19"
+        )
+    return k
+
+
+def _main(preset: str) -> Callable[[Profile], list[Variant]]:
+    def variants(p: Profile) -> list[Variant]:
+        return [Variant("default", {"preset": preset}, ALL_METHODS)]
+
+    return variants
+
+
+def _travel(p: Profile) -> list[Variant]:
+    methods = p.sweep_methods["sweep-travel-steps"]
+    return [
+        Variant(
+            f"travel_steps={n}",
+            {"preset": "fixed", "travel_steps": n, "n_targets": sweep_n_targets(n)},
+            methods,
+        )
+        for n in p.travel_steps
+    ]
+
+
+def _targets(p: Profile) -> list[Variant]:
+    methods = p.sweep_methods["sweep-targets"]
+    return [
+        Variant(f"n_targets={k}", {"preset": "fixed", "n_targets": k}, methods) for k in p.n_targets
+    ]
+
+
+def _latent(p: Profile) -> list[Variant]:
+    return [
+        Variant(f"latent={kind}", {"preset": "fixed", "latent": {"kind": kind}}, ("betrans",))
+        for kind in ("continuous", "discrete")
+    ]
+
+
+#: experiment name -> (one-line description, variants of a profile)
+EXPERIMENTS: dict[str, tuple[str, Callable[[Profile], list[Variant]]]] = {
+    "fixed": ("human target fixed within episodes, changes between them", _main("fixed")),
+    "noisy": ("as fixed, Gaussian noise on the observed ball position", _main("noisy")),
+    "changing": ("human target changes at every robot hit or miss", _main("changing")),
+    "long-history": ("human target depends on the previous 10 episodes", _main("long-history")),
+    "sweep-travel-steps": ("reward sparsity N at difficulty K/N = 3 > 2", _travel),
+    "sweep-targets": ("number of targets K at fixed N, difficulty below and above 2", _targets),
+    "latent": ("BeTrans with a continuous vs a discrete (Gumbel-softmax) latent", _latent),
+}
+
+MAIN_EXPERIMENTS = ("fixed", "noisy", "changing", "long-history")
+
+
+def experiment_names() -> list[str]:
+    return list(EXPERIMENTS)
+
+
+def parse_experiments(text: str | Iterable[str] | None) -> list[str]:
+    """'fixed,noisy' (or a list; None or 'all': every experiment) -> validated names."""
+    if text is None:
+        return experiment_names()
+    names = [s.strip() for s in text.split(",")] if isinstance(text, str) else list(text)
+    names = [n for n in names if n]
+    if names == ["all"] or not names:
+        return experiment_names()
+    unknown = [n for n in names if n not in EXPERIMENTS]
+    if unknown:
+        raise ValueError(f"unknown experiment(s) {unknown}; known: {experiment_names()}")
+    return list(dict.fromkeys(names))
+
+
+def make_config(
+    profile: Profile, method: str, seed: int, overrides: dict[str, Any], experiment: str
+) -> Any:
+    """The TrainConfig of one run: TrainConfig defaults < profile < variant overrides."""
+    from betrans.agents.sac import SACConfig
+    from betrans.training import TrainConfig
+
+    kw: dict[str, Any] = copy.deepcopy(profile.train)
+    kw.update(copy.deepcopy(profile.per_method.get(method, {})))
+    over = copy.deepcopy(overrides)
+    latent = {**profile.latent.get(method, {}), **over.pop("latent", {})}
+    if method != "betrans":
+        latent.pop("kind", None)
+    env_over = over.pop("env", {})
+    sac = {**profile.sac, **over.pop("sac", {})}
+    kw.update(over)
+    preset = kw.get("preset", "fixed")
+    env = {k: v for k, v in profile.env.items() if k not in PRESETS[preset]}
+    env.update(env_over)
+    return TrainConfig(
+        method=method,
+        seed=seed,
+        env=env,
+        sac=SACConfig(**sac),
+        latent=latent,
+        experiment=experiment,
+        **kw,
+    )
+
+
+def expand(
+    names: str | Iterable[str] | None = None,
+    profile: str | Profile = "quick",
+    seeds: int | Iterable[int] | None = None,
+    root: str | Path = "runs",
+    methods: Iterable[str] | None = None,
+) -> list[RunSpec]:
+    """RunSpecs of the named experiments (default: all) under ``root``.
+
+    ``seeds``: a count (seeds 0..S-1) or explicit seeds; default the profile's. ``methods``:
+    keep only these methods (default: each experiment's own)."""
+    p = PROFILES[profile] if isinstance(profile, str) else profile
+    if isinstance(profile, str) and profile not in PROFILES:
+        raise ValueError(f"profile must be one of {sorted(PROFILES)}, got {profile!r}")
+    seed_list = _seed_list(p.seeds if seeds is None else seeds)
+    keep = None if methods is None else set(methods)
+    if keep is not None:
+        bad = sorted(keep - set(ALL_METHODS))
+        if bad:
+            raise ValueError(f"unknown method(s) {bad}; known: {list(ALL_METHODS)}")
+    specs: list[RunSpec] = []
+    for name in parse_experiments(names):
+        _, variants = EXPERIMENTS[name]
+        for v in variants(p):
+            out = Path(root) / name / v.name
+            for method in v.methods:
+                if keep is not None and method not in keep:
+                    continue
+                for seed in seed_list:
+                    cfg = make_config(p, method, seed, v.overrides, name)
+                    specs.append(RunSpec(cfg, out, name, v.name))
+    return specs
+
+
+def _seed_list(seeds: int | Iterable[int]) -> list[int]:
+    if isinstance(seeds, bool):
+        raise ValueError(f"seeds must be a count >= 1 or a list of seeds, got {seeds!r}")
+    if isinstance(seeds, int):
+        if seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {seeds}")
+        return list(range(seeds))
+    out = list(seeds)
+    if not out or any(not isinstance(s, int) or isinstance(s, bool) or s < 0 for s in out):
+        raise ValueError(f"seeds must be non-negative integers, got {out!r}")
+    return list(dict.fromkeys(out))

@@ -1,0 +1,195 @@
+"""The experiment grids: presets expand to the paper's runs; the runner runs, skips, resumes,
+survives a crash, on local processes and on Ray; the reproduce/sweep/report commands."""
+
+import json
+import shutil
+from collections import Counter
+
+import pytest
+
+from betrans.agents.sac import SACConfig
+from betrans.cli import main
+from betrans.experiments import expand, run_grid
+from betrans.experiments.grid import ERROR, SUMMARY
+from betrans.experiments.presets import ALL_METHODS, FULL, QUICK, sweep_n_targets
+from betrans.training import DONE, TrainConfig
+
+
+def tiny(method: str, seed: int, **kw) -> TrainConfig:
+    base = dict(
+        method=method,
+        seed=seed,
+        preset="fixed",
+        steps=400,
+        travel_steps=2,
+        n_targets=9,
+        env={"passes": 3},
+        learning_starts=100,
+        eval_every=200,
+        eval_envs=2,
+        eval_episodes=2,
+        sac=SACConfig(hidden=16, batch_size=16),
+        experiment="tiny",
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def tiny_grid(root):
+    return [(tiny(m, s), root / "tiny" / "default") for m in ("oracle", "sac") for s in (0, 1)]
+
+
+def summary(root) -> dict:
+    return {e["key"]: e for e in json.loads((root / SUMMARY).read_text())["runs"]}
+
+
+# ---------------------------------------------------------------------------- presets
+def test_presets_expand_quick_and_full(tmp_path):
+    quick = expand(None, "quick", root=tmp_path)
+    full = expand(None, "full", root=tmp_path)
+    for specs, p in ((quick, QUICK), (full, FULL)):
+        assert len({s.run_dir for s in specs}) == len(specs)  # distinct folders
+        assert all(s.config.experiment == s.experiment for s in specs)
+        assert all(s.out == tmp_path / s.experiment / s.variant for s in specs)
+        assert {s.config.seed for s in specs} == set(range(p.seeds))
+        by = Counter(s.experiment for s in specs)
+        for main_exp in ("fixed", "noisy", "changing", "long-history"):
+            assert by[main_exp] == len(ALL_METHODS) * p.seeds
+            preset = {s.config.preset for s in specs if s.experiment == main_exp}
+            assert preset == {main_exp}
+        assert by["sweep-travel-steps"] == len(p.travel_steps) * 3 * p.seeds
+        assert by["sweep-targets"] == len(p.n_targets) * len(p.sweep_methods["sweep-targets"]) * (
+            p.seeds
+        )
+        assert by["latent"] == 2 * p.seeds
+        travel = [s.config for s in specs if s.experiment == "sweep-travel-steps"]
+        assert all(c.n_targets / c.travel_steps > 2 for c in travel)  # the paper's K/N > 2
+        assert {5, 10} <= {c.travel_steps for c in travel}
+        targets = [s.config for s in specs if s.experiment == "sweep-targets"]
+        assert len({c.travel_steps for c in targets}) == 1
+        assert min(c.n_targets / c.travel_steps for c in targets) < 2
+        kinds = {s.variant: s.config.latent["kind"] for s in specs if s.experiment == "latent"}
+        assert kinds == {"latent=continuous": "continuous", "latent=discrete": "discrete"}
+    assert len(quick) == 74 and len(full) == 750
+    assert {s.config.steps for s in full} == {200_000}
+    assert {s.config.steps for s in quick} == {QUICK.train["steps"]}
+    f = next(s.config for s in full if s.experiment == "fixed")
+    assert (f.travel_steps, f.n_targets, f.env) == (5, 15, {})
+    q = next(s.config for s in quick if s.experiment == "fixed" and s.config.method == "betrans")
+    assert q.env == {"passes": 3} and q.latent["n_layer"] == 1
+    # the long-history preset keeps its own passes=1 over the quick profile's passes=3
+    lh = next(s.config for s in quick if s.experiment == "long-history")
+    assert "passes" not in lh.env and lh.env_config().passes == 1
+
+
+def test_presets_options_and_errors(tmp_path):
+    specs = expand("fixed,latent", "quick", seeds=[3, 5], root=tmp_path, methods=["betrans"])
+    assert {s.config.seed for s in specs} == {3, 5}
+    assert {s.experiment for s in specs} == {"fixed", "latent"}
+    assert {s.config.method for s in specs} == {"betrans"}
+    assert len(specs) == 3 * 2
+    with pytest.raises(ValueError, match="unknown experiment"):
+        expand("fixd", "quick")
+    with pytest.raises(ValueError, match="unknown method"):
+        expand("fixed", "quick", methods=["nope"])
+    with pytest.raises(ValueError, match="seeds"):
+        expand("fixed", "quick", seeds=0)
+    with pytest.raises(ValueError, match="K/N > 2"):
+        sweep_n_targets(20)
+
+
+# ---------------------------------------------------------------------------- the runner
+def test_local_grid_skip_resume_and_crash(tmp_path):
+    runs = tiny_grid(tmp_path)
+    # an invalid LILI option raises inside train (when the latent source is built)
+    runs.append((tiny("lili", 0, latent={"no_such_option": 1}), tmp_path / "tiny" / "bad"))
+    res = run_grid(runs, backend="local", workers=2, progress=False)
+    assert res.summary_path == tmp_path / SUMMARY
+    assert len(res.done) == 4 and len(res.failed) == 1 and not res.ok
+    bad = res.failed[0]
+    assert "no_such_option" in bad.error
+    assert "Traceback" in (bad.run_dir / ERROR).read_text()
+    good = [r.run_dir for r in res.done]
+    assert all((d / DONE).exists() for d in good)
+    s = summary(tmp_path)
+    assert Counter(e["status"] for e in s.values()) == {"done": 4, "failed": 1}
+
+    # interrupt: one run loses its DONE (resumed from its checkpoint), one is removed
+    (good[0] / DONE).unlink()
+    shutil.rmtree(good[1])
+    untouched = {d: (d / DONE).stat().st_mtime_ns for d in good[2:]}
+    res2 = run_grid(runs[:4], backend="local", workers=2, progress=False)
+    assert {r.run_dir for r in res2.done} == {good[0], good[1]}
+    assert {r.run_dir for r in res2.skipped} == set(good[2:])
+    assert all((d / DONE).exists() for d in good)
+    assert all((d / DONE).stat().st_mtime_ns == t for d, t in untouched.items())
+    s = summary(tmp_path)  # the summary keeps the failed run of the first call
+    assert Counter(e["status"] for e in s.values()) == {"done": 2, "skipped": 2, "failed": 1}
+
+    # the report, once the analysis package exists
+    analysis = pytest.importorskip("betrans.analysis")
+    report = analysis.build_report(tmp_path, tmp_path / "report")
+    assert report.exists()
+
+
+def test_ray_grid(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        res = run_grid(tiny_grid(tmp_path), backend="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert res.ok and len(res.done) == 4
+    assert all((r.run_dir / DONE).exists() for r in res.runs)
+    assert {e["status"] for e in summary(tmp_path).values()} == {"done"}
+
+
+def test_run_grid_bad_input(tmp_path):
+    runs = tiny_grid(tmp_path)
+    with pytest.raises(ValueError, match="backend"):
+        run_grid(runs, backend="slurm")
+    with pytest.raises(ValueError, match="workers"):
+        run_grid(runs, workers=0)
+    with pytest.raises(ValueError, match="share the folder"):
+        run_grid(runs + runs[:1], progress=False)
+
+
+# ---------------------------------------------------------------------------- the commands
+def test_cli_dry_runs_and_errors(tmp_path, capsys):
+    assert main(["reproduce", "--quick", "--dry-run", "--out", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.strip().endswith("74 runs")
+    argv = ["reproduce", "--quick", "--dry-run", "--experiments", "fixed,noisy", "--seeds", "3"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.strip().endswith(f"{2 * 5 * 3} runs")
+    sweep = ["sweep", "--param", "travel_steps=5,10", "--param", "obs_noise=0,1"]
+    sweep += ["--method", "betrans,sac", "--seeds", "2", "--dry-run", "--out", str(tmp_path)]
+    assert main(sweep) == 0
+    out = capsys.readouterr().out
+    assert out.strip().endswith("16 runs")
+    assert f"{tmp_path}/sweep/travel_steps=10,obs_noise=1/fixed-sac-s1" in out
+    for argv, msg in [
+        (["reproduce", "--experiments", "fixd", "--dry-run"], "unknown experiment"),
+        (["sweep", "--param", "bogus=1", "--dry-run"], "unknown sweep parameter"),
+        (["sweep", "--param", "sac.nope=1", "--dry-run"], "unknown SAC option"),
+        (["sweep", "--param", "travel_steps=99", "--dry-run"], "travel_steps"),
+        (["sweep", "--method", "nope", "--dry-run"], "unknown method"),
+        (["sweep", "--backend", "local", "--address", "auto"], "ray backend only"),
+        (["report", str(tmp_path / "missing")], "no such folder"),
+    ]:
+        assert main(argv) == 2, argv
+        assert msg in capsys.readouterr().err, argv
+
+
+def test_cli_sweep_runs(tmp_path, capsys):
+    argv = ["sweep", "--param", "travel_steps=2,3", "--method", "oracle", "--seeds", "1"]
+    argv += ["--quick", "--steps", "300", "--workers", "2", "--no-progress"]
+    argv += ["--out", str(tmp_path), "--name", "mini"]
+    assert main(argv) == 0
+    done = sorted(p.parent.relative_to(tmp_path) for p in tmp_path.rglob(DONE))
+    assert [str(p) for p in done] == [
+        "mini/travel_steps=2/fixed-oracle-s0",
+        "mini/travel_steps=3/fixed-oracle-s0",
+    ]
+    cfg = json.loads((tmp_path / done[0] / "config.json").read_text())["train"]
+    assert cfg["experiment"] == "mini" and cfg["steps"] == 300 and cfg["travel_steps"] == 2
+    assert "2 done" in capsys.readouterr().out
