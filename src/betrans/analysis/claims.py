@@ -1,0 +1,363 @@
+"""The seven claims of the paper's "Analysis" section, each measured and given a verdict.
+
+A claim is split into parts; each part is "holds", "fails", "unclear" (its interval does not
+decide) or "missing" (its runs are absent). The verdict combines them: any failing part ->
+"does not hold"; else any missing -> "inconclusive (runs missing)"; else any unclear ->
+"inconclusive"; else "holds". The measurements are reported whichever way they fall.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from betrans.analysis import stats
+from betrans.analysis.measures import TOL, Interval, Measures, describe_variant, difficulty
+from betrans.analysis.runs import METHODS, Group
+
+BASELINES = ("lili", "rnn-lili", "sac")
+HOLDS, FAILS, UNCLEAR, MISSING = "holds", "fails", "unclear", "missing"
+#: claim 5's "31% longer", read as 31 +- 10 percentage points; claim 7's stated range
+ABOUT_31 = (0.21, 0.41)
+FASTER_24_46 = (0.24, 0.46)
+
+
+@dataclass
+class Claim:
+    number: int
+    title: str
+    quote: str
+    definition: str
+    measured: list[str] = field(default_factory=list)
+    parts: list[str] = field(default_factory=list)
+
+    def add(self, part: str, line: str) -> None:
+        self.parts.append(part)
+        self.measured.append(f"{line} -> {part}")
+
+    @property
+    def verdict(self) -> str:
+        if not self.parts:
+            return "inconclusive (runs missing)"
+        if FAILS in self.parts:
+            return "does not hold"
+        if MISSING in self.parts:
+            return "inconclusive (runs missing)"
+        if UNCLEAR in self.parts:
+            return "inconclusive"
+        return "holds"
+
+
+def _expect_reach(m: Measures, claim: Claim, g: Group | None, name: str, want: bool) -> None:
+    """A part: ``name`` reaches the optimum (want=True) or does not (want=False)."""
+    if g is None:
+        claim.add(MISSING, f"{name}: no complete runs")
+        return
+    r = m.reaches(g)
+    target = m.group_target(g)
+    line = (
+        f"{name} ({len(g.runs)} seeds): final IQM {m.final(g).fmt()} vs optimum band "
+        f">= {(1 - TOL) * target:.3f} (Oracle's final {target:.3f}); reaches: {r}"
+    )
+    if r == "unclear":
+        claim.add(UNCLEAR, line)
+    else:
+        claim.add(HOLDS if (r == "yes") == want else FAILS, line)
+
+
+def _faster(m: Measures, claim: Claim, a: Group, b: Group | None, a_name: str, b_name: str):
+    """A part: ``a`` converges before ``b`` (bootstrap: in >= 97.5% of paired resamples)."""
+    if b is None:
+        claim.add(MISSING, f"{b_name}: no complete runs")
+        return
+    ta, tb = m.time_distribution(a), m.time_distribution(b)
+    p_less, p_more = float(np.mean(ta < tb)), float(np.mean(ta > tb))
+    line = (
+        f"time to converge: {a_name} {m.time(a).fmt(steps=True)} vs {b_name} "
+        f"{m.time(b).fmt(steps=True)} env steps; bootstrap P({a_name} sooner) = {p_less:.2f}"
+    )
+    a_level = (1 + stats.CONFIDENCE) / 2
+    if p_less >= a_level:
+        claim.add(HOLDS, line)
+    elif p_more >= a_level:
+        claim.add(FAILS, line)
+    else:
+        claim.add(UNCLEAR, line)
+
+
+def _ratio_interval(
+    m: Measures, num: Group, den: Group, fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
+) -> tuple[float, float, float, float]:
+    """``fn(t_num, t_den)`` of convergence times: point, interval over resamples where both
+    converged, and the fraction of resamples where one of them did not."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        point = float(fn(np.array([m.time(num).point]), np.array([m.time(den).point]))[0])
+    tn, td = m.time_distribution(num), m.time_distribution(den)
+    ok = np.isfinite(tn) & np.isfinite(td)
+    if not ok.any():
+        return point, np.nan, np.nan, 1.0
+    lo, hi = stats.percentile_interval(fn(tn[ok], td[ok]))
+    return point, lo, hi, float(1 - ok.mean())
+
+
+def _in_band_part(
+    claim: Claim,
+    point: float,
+    lo: float,
+    hi: float,
+    excluded: float,
+    band: tuple[float, float],
+    line: str,
+) -> None:
+    """holds: interval > 0 and meets ``band``; fails: interval misses ``band``; else unclear."""
+    if not np.isfinite(point):
+        claim.add(FAILS, f"{line}: a convergence time is 'not reached'")
+        return
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        claim.add(UNCLEAR, line)
+        return
+    line = f"{line}; {excluded:.0%} of resamples had a 'not reached' time"
+    if hi < band[0] or lo > band[1]:
+        claim.add(FAILS, line)
+    elif lo > 0 and excluded <= 1 - stats.CONFIDENCE:
+        claim.add(HOLDS, line)
+    else:
+        claim.add(UNCLEAR, line)
+
+
+# ------------------------------------------------------------------------------ the claims
+def claim1(m: Measures) -> Claim:
+    c = Claim(
+        1,
+        "Fixed behaviour within episodes",
+        "all approaches other than SAC ... converged to the optimal policy. Notably, BeTrans "
+        "showed the fastest convergence.",
+        "Experiment `fixed`: Oracle, LILI, RNN-LILI and BeTrans reach the optimum, SAC does "
+        "not; BeTrans's time to converge is shorter than that of LILI, RNN-LILI and SAC.",
+    )
+    groups = {k: m.runs.group("fixed", k) for k in METHODS}
+    for k in ("oracle", "lili", "rnn-lili", "betrans"):
+        _expect_reach(m, c, groups[k], k, want=True)
+    _expect_reach(m, c, groups["sac"], "sac", want=False)
+    if groups["betrans"] is None:
+        return c
+    for k in BASELINES:
+        _faster(m, c, groups["betrans"], groups[k], "betrans", k)
+    return c
+
+
+def claim2(m: Measures) -> Claim:
+    c = Claim(
+        2,
+        "Adding noise to the observations",
+        "BeTrans is robust in modelling behavioural dynamics even in the presence of "
+        "significant levels of noise.",
+        f"BeTrans's final IQM in `noisy` divided by its final IQM in `fixed`: robust when the "
+        f"whole interval of the ratio is >= {1 - TOL:.2f} (loses under {TOL:.0%}), not robust "
+        f"when it is wholly below.",
+    )
+    fixed, noisy = m.runs.group("fixed", "betrans"), m.runs.group("noisy", "betrans")
+    if fixed is None or noisy is None:
+        missing = [n for n, g in (("fixed", fixed), ("noisy", noisy)) if g is None]
+        c.add(MISSING, f"betrans: no complete runs in {', '.join(missing)}")
+        return c
+    ratio = stats.bootstrap_distribution(
+        lambda a, b: stats.iqm_tasks(a) / max(stats.iqm_tasks(b), 1e-12),
+        [noisy.finals],
+        [fixed.finals],
+        reps=m.reps,
+        seed=m.seed,
+    )
+    point = m.final(noisy).point / max(m.final(fixed).point, 1e-12)
+    lo, hi = stats.percentile_interval(ratio)
+    line = (
+        f"betrans final IQM: noisy {m.final(noisy).fmt()}, fixed {m.final(fixed).fmt()}; "
+        f"ratio {Interval(point, lo, hi).fmt()}"
+    )
+    if lo >= 1 - TOL:
+        c.add(HOLDS, line)
+    elif hi < 1 - TOL:
+        c.add(FAILS, line)
+    else:
+        c.add(UNCLEAR, line)
+    c.measured.append(
+        f"(for reference) betrans reaches the noisy Oracle's optimum: {m.reaches(noisy)}"
+    )
+    return c
+
+
+def claim3(m: Measures) -> Claim:
+    c = Claim(
+        3,
+        "Changing behaviour within episodes",
+        "BeTrans leverages its flexibility to converge to an optimal policy. This contrasts "
+        "with LILI and RNN-LILI ... and SAC.",
+        "Experiment `changing`: BeTrans reaches the optimum; LILI, RNN-LILI and SAC do not.",
+    )
+    _expect_reach(m, c, m.runs.group("changing", "betrans"), "betrans", want=True)
+    for k in BASELINES:
+        _expect_reach(m, c, m.runs.group("changing", k), k, want=False)
+    return c
+
+
+def claim4(m: Measures) -> Claim:
+    c = Claim(
+        4,
+        "Longer historical dependencies",
+        "there was a greater discrepancy between the performance of the BeTrans and the "
+        "baseline methods.",
+        "gap = BeTrans's final IQM minus the best baseline's (LILI, RNN-LILI, SAC) final IQM; "
+        "widening = gap(`long-history`) - gap(`fixed`). Holds when the widening's interval "
+        "is wholly > 0, does not hold when wholly <= 0.",
+    )
+    names = ("betrans", *BASELINES)
+    exps = ("fixed", "long-history")
+    groups = {(e, k): m.runs.group(e, k) for e in exps for k in names}
+    missing = [f"{k} in {e}" for (e, k), g in groups.items() if g is None]
+    if missing:
+        c.add(MISSING, "no complete runs: " + ", ".join(missing))
+        return c
+    order = [groups[e, k] for e in exps for k in names]
+
+    def gaps(*finals: list[np.ndarray]) -> tuple[float, float]:
+        v = [stats.iqm_tasks(f) for f in finals]
+        return v[0] - max(v[1:4]), v[4] - max(v[5:8])
+
+    def widening(*finals: list[np.ndarray]) -> float:
+        g1, g4 = gaps(*finals)
+        return g4 - g1
+
+    finals = [[g.finals] for g in order]
+    dist = stats.bootstrap_distribution(widening, *finals, reps=m.reps, seed=m.seed)
+    g1, g4 = gaps(*finals)
+    lo, hi = stats.percentile_interval(dist)
+    for e in exps:
+        c.measured.append(
+            f"{e}: "
+            + ", ".join(f"{k} {m.final(groups[e, k]).fmt()}" for k in names)
+            + f"; gap {g1 if e == 'fixed' else g4:+.3f}"
+        )
+    line = f"widening of the gap {Interval(g4 - g1, lo, hi).fmt()}"
+    if lo > 0:
+        c.add(HOLDS, line)
+    elif hi <= 0:
+        c.add(FAILS, line)
+    else:
+        c.add(UNCLEAR, line)
+    return c
+
+
+def _pair(groups: list[Group], key: str, a, b) -> tuple[Group, Group] | None:
+    """Two groups whose variants differ only in ``key`` (= a, = b)."""
+    for ga in groups:
+        if ga.params.get(key) != a:
+            continue
+        for gb in groups:
+            rest_a = {k: v for k, v in ga.variant if k != key}
+            rest_b = {k: v for k, v in gb.variant if k != key}
+            if gb.params.get(key) == b and rest_a == rest_b:
+                return ga, gb
+    return None
+
+
+def claim5(m: Measures) -> Claim:
+    c = Claim(
+        5,
+        "Reward sparsity (travel steps)",
+        "It took BeTrans 31% longer to converge to an optimal policy when the number of "
+        "timesteps ... doubled from 5 to 10.",
+        "Experiment `sweep-travel-steps`, BeTrans: increase = T(N=10) / T(N=5) - 1 of the "
+        "times to converge (each to its variant's Oracle final). 'About 31%' is read as "
+        "21-41% (31 +- 10 points): holds when the interval is > 0 and meets 21-41%; does "
+        "not hold when it misses that range (or BeTrans never converges); else "
+        "inconclusive.",
+    )
+    pair = _pair(m.runs.select("sweep-travel-steps", "betrans"), "travel_steps", 10, 5)
+    if pair is None:
+        c.add(MISSING, "no complete BeTrans runs at travel_steps 5 and 10")
+        return c
+    g10, g5 = pair
+    never = [n for n, g in (("N=5", g5), ("N=10", g10)) if not np.isfinite(m.time(g).point)]
+    if never:
+        times = f"T(N=5) {m.time(g5).fmt(steps=True)}, T(N=10) {m.time(g10).fmt(steps=True)}"
+        c.add(FAILS, f"{times}: BeTrans does not converge at {', '.join(never)}")
+        return c
+    point, lo, hi, excl = _ratio_interval(m, g10, g5, lambda a, b: a / b - 1)
+    line = (
+        f"T(N=5) {m.time(g5).fmt(steps=True)}, T(N=10) {m.time(g10).fmt(steps=True)} env "
+        f"steps; increase {Interval(point, lo, hi).fmt(2)} (paper 0.31)"
+    )
+    _in_band_part(c, point, lo, hi, excl, ABOUT_31, line)
+    return c
+
+
+def claim6(m: Measures) -> Claim:
+    c = Claim(
+        6,
+        "Task difficulty",
+        "All methods converged to the optimal policy when the task difficulty ratio was less "
+        "than 2.",
+        "Every group of the sweeps (`sweep-targets`, `sweep-travel-steps`) with K/N < 2: each "
+        "method reaches the optimum of its variant. Methods absent at K/N < 2 leave it "
+        "inconclusive.",
+    )
+    easy = [
+        g
+        for e in ("sweep-targets", "sweep-travel-steps")
+        for g in m.runs.select(e)
+        if difficulty(g.variant) < 2
+    ]
+    if not easy:
+        c.add(MISSING, "no complete sweep runs with K/N < 2")
+        return c
+    for g in easy:
+        name = f"{g.experiment} {describe_variant(g.variant)} {g.label}"
+        _expect_reach(m, c, g, name, want=True)
+    absent = sorted(set(METHODS) - {g.method for g in easy}, key=METHODS.index)
+    if absent:
+        c.add(MISSING, f"methods without runs at K/N < 2: {', '.join(absent)}")
+    return c
+
+
+def claim7(m: Measures) -> Claim:
+    c = Claim(
+        7,
+        "Continuous and discrete latent variables",
+        "The RL policy learned 24-46% faster with discrete than continuous variables for the "
+        "custom environment without noise.",
+        "Experiment `latent`, BeTrans: speed-up = 1 - T(discrete) / T(continuous) of the times "
+        "to converge, per variant. Holds when the interval is > 0 and meets [24%, 46%]; does "
+        "not hold when it misses that range (or discrete never converges); else inconclusive.",
+    )
+    groups = m.runs.select("latent", "betrans")
+    variants = sorted({g.variant for g in groups}, key=str)
+    pairs = []
+    for v in variants:
+        d = m.runs.group("latent", "betrans", v, latent_kind="discrete")
+        k = m.runs.group("latent", "betrans", v, latent_kind="continuous")
+        if d is not None and k is not None:
+            pairs.append((v, d, k))
+    if not pairs:
+        c.add(MISSING, "no variant with complete discrete and continuous BeTrans runs")
+        return c
+    for v, d, k in pairs:
+        point, lo, hi, excl = _ratio_interval(m, d, k, lambda a, b: 1 - a / b)
+        line = (
+            f"{describe_variant(v)}: T(discrete) {m.time(d).fmt(steps=True)}, T(continuous) "
+            f"{m.time(k).fmt(steps=True)} env steps; speed-up {Interval(point, lo, hi).fmt(2)}"
+        )
+        if np.isfinite(m.time(d).point) and not np.isfinite(m.time(k).point):
+            c.add(UNCLEAR, f"{line}: continuous never converged, the speed-up is unmeasured")
+            continue
+        _in_band_part(c, point, lo, hi, excl, FASTER_24_46, line)
+    return c
+
+
+CLAIMS = (claim1, claim2, claim3, claim4, claim5, claim6, claim7)
+
+
+def evaluate_claims(m: Measures) -> list[Claim]:
+    """Every claim, measured on the runs behind ``m``."""
+    return [fn(m) for fn in CLAIMS]

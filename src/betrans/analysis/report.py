@@ -1,0 +1,166 @@
+"""The reproduction report: report.md beside the figures, one verdict per claim."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from betrans.analysis import figures, stats
+from betrans.analysis.claims import BASELINES, Claim, evaluate_claims
+from betrans.analysis.measures import TOL, WINDOW, Interval, Measures, describe_variant
+from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet, load_runs
+
+DEFINITIONS = f"""\
+- **Score**: held-out hit rate = return / passes (1 = every pass intercepted), per
+  evaluation the mean over the held-out episodes. **Final score** of a seed: its hit rate
+  at the last evaluation.
+- **Intervals**: {stats.CONFIDENCE:.0%} percentile bootstrap intervals, seeds as runs,
+  resampled with replacement within each task (experiment); stratified across tasks for
+  aggregates (rliable's definition, computed with numpy/scipy). Groups that are compared are
+  resampled independently.
+- **IQM**: interquartile mean, `scipy.stats.trim_mean(x, 0.25)` over seeds (and tasks).
+- **Oracle's final**: mean over seeds of the Oracle's last-evaluation hit rate in the same
+  experiment and variant (else another experiment with the same N, K and env settings, else
+  1.0).
+- **Reaches the optimum**: yes when the whole interval of the final IQM is at or above
+  (1 - {TOL:.2f}) x Oracle's final, no when the whole interval is below, unclear otherwise.
+- **Time to converge**: first env step from which the trailing moving average (over
+  {WINDOW} evaluations) of the seed-mean hit-rate curve stays at or above
+  (1 - {TOL:.2f}) x Oracle's final until the end of training; "not reached" if it never does.
+  Interval: bootstrap over seeds (resample, recompute the mean curve and its time).
+- **Sooner**: A converges sooner than B when A's time is smaller in at least
+  {(1 + stats.CONFIDENCE) / 2:.1%} of the independent bootstrap resamples.
+- **Probability of improvement** P(X > Y): chance that a random seed of X has a higher
+  final score than a random seed of Y, ties 1/2, averaged over tasks.
+- **Verdicts**: does not hold if any part of a claim is contradicted by its interval;
+  else inconclusive (runs missing) if any part lacks runs; else inconclusive if any interval
+  does not decide; else holds.
+"""
+
+
+def _header(runs: RunSet) -> list[str]:
+    n_runs = len(runs.runs)
+    seeds = [len(g.runs) for g in runs.groups]
+    budgets = sorted({r.steps for r in runs.runs})
+    lines = [
+        "# BeTrans reproduction report",
+        "",
+        f"Runs root: `{runs.root}`",
+        "",
+        f"- run folders found: {n_runs + len(runs.incomplete)} "
+        f"({n_runs} complete, {len(runs.incomplete)} incomplete and not analysed)",
+        f"- groups (experiment x variant x method): {len(runs.groups)}",
+    ]
+    if seeds:
+        lines.append(f"- seeds per group: {min(seeds)} to {max(seeds)}")
+        lines.append(f"- training budgets (env steps): {', '.join(f'{b:,}' for b in budgets)}")
+    experiments = sorted({g.experiment for g in runs.groups})
+    lines.append(f"- experiments present: {', '.join(experiments) if experiments else 'none'}")
+    if runs.incomplete:
+        lines += ["", "Incomplete run folders:", ""]
+        shown = runs.incomplete[:50]
+        for p in shown:
+            why = runs.problems.get(p, "no DONE marker (or files missing)")
+            lines.append(f"- `{p.relative_to(runs.root) if p != runs.root else p}`: {why}")
+        if len(runs.incomplete) > len(shown):
+            lines.append(f"- ... and {len(runs.incomplete) - len(shown)} more")
+    return lines
+
+
+def _claim_section(c: Claim) -> list[str]:
+    lines = [
+        f"### Claim {c.number}: {c.title}",
+        "",
+        f"> {c.quote}",
+        "",
+        f"Measured: {c.definition}",
+        "",
+    ]
+    lines += [f"- {m}" for m in c.measured] or ["- nothing measurable"]
+    lines += ["", f"**Verdict (claim {c.number}): {c.verdict}**", ""]
+    return lines
+
+
+def _final_table(runs: RunSet, m: Measures) -> list[str]:
+    lines = [
+        "| experiment | variant | method | seeds | final IQM [95% CI] | mean ± SE "
+        "| reaches optimum | time to converge [95% CI] (env steps) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for g in runs.groups:
+        mean, se = m.final_mean_se(g)
+        lines.append(
+            f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} | {len(g.runs)} "
+            f"| {m.final(g).fmt()} | {mean:.3f} ± {se:.3f} | {m.reaches(g)} "
+            f"| {m.time(g).fmt(steps=True)} |"
+        )
+    return lines
+
+
+def _improvement_table(runs: RunSet, m: Measures) -> list[str]:
+    others = ("oracle", *BASELINES)
+    lines = [
+        "P(BeTrans > baseline) on final scores, 95% stratified bootstrap interval; the last "
+        "row pools the experiments where both have runs (tasks as strata).",
+        "",
+        "| experiment | " + " | ".join(f"vs {k}" for k in others) + " |",
+        "|---|" + "---|" * len(others),
+    ]
+    for e in (*MAIN_EXPERIMENTS, "all"):
+        cells = []
+        for k in others:
+            exps = MAIN_EXPERIMENTS if e == "all" else (e,)
+            pairs = [
+                (b.finals, o.finals)
+                for x in exps
+                if (b := runs.group(x, "betrans")) and (o := runs.group(x, k))
+            ]
+            if not pairs:
+                cells.append("no runs")
+                continue
+            xs, ys = [p[0] for p in pairs], [p[1] for p in pairs]
+            ci = Interval(*stats.probability_of_improvement_ci(xs, ys, reps=m.reps, seed=m.seed))
+            cells.append(ci.fmt(2) + (f" ({len(pairs)} tasks)" if e == "all" else ""))
+        lines.append(f"| {e} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_report(runs: RunSet, m: Measures, out_dir: Path, figs: dict[str, list[Path]]) -> Path:
+    claims = evaluate_claims(m)
+    lines = _header(runs)
+    lines += ["", "## Definitions", "", DEFINITIONS]
+    lines += ["## Claims of the paper's Analysis section", ""]
+    lines += ["| claim | verdict |", "|---|---|"]
+    lines += [f"| {c.number}. {c.title} | {c.verdict} |" for c in claims]
+    lines.append("")
+    for c in claims:
+        lines += _claim_section(c)
+    lines += ["## Final scores", ""]
+    lines += _final_table(runs, m) if runs.groups else ["No complete runs."]
+    lines += ["", "## Probability of improvement", ""]
+    lines += _improvement_table(runs, m)
+    lines += ["", "## Figures", ""]
+    for name, paths in figs.items():
+        png, svg = (p.name for p in paths)
+        lines += [f"### {name}", "", f"![{name}]({png}) ([svg]({svg}))", ""]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines).rstrip() + "\n")
+    return path
+
+
+def build_report(
+    runs_root: Path | str, out_dir: Path | str, reps: int = stats.REPS, seed: int = 0
+) -> Path:
+    """Load the complete runs below ``runs_root``; write the figures (PNG + SVG) and
+    ``report.md`` into ``out_dir``; return the report's path.
+
+    ``reps`` bootstrap resamples (seeded by ``seed``) back every interval.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runs = load_runs(runs_root)
+    m = Measures(runs, reps=reps, seed=seed)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        figs = figures.all_figures(runs, m, out_dir)
+        return write_report(runs, m, out_dir, figs)

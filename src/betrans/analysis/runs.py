@@ -1,0 +1,227 @@
+"""Find run folders below a root, load the complete ones and group seeds together.
+
+A run folder is any folder holding ``config.json`` (see ``betrans.training``). It is complete
+when ``DONE``, ``metrics.csv`` and ``returns.npz`` are all there; others are listed as
+incomplete and never analysed. Scores are normalised hit rates: return / passes.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from betrans.envs.config import PRESETS
+from betrans.training import DONE
+
+#: the paper's methods, in the order tables and legends list them
+METHODS = ("oracle", "sac", "lili", "rnn-lili", "betrans")
+#: the four experiments of the paper's learning-curve figure
+MAIN_EXPERIMENTS = ("fixed", "noisy", "changing", "long-history")
+#: betrans's latent kind when the config does not name one (betrans.latents.betrans)
+DEFAULT_LATENT_KIND = "continuous"
+
+Variant = tuple[tuple[str, Any], ...]
+
+
+@dataclass
+class Run:
+    """One complete run: its settings and its held-out hit rate at every evaluation."""
+
+    path: Path
+    experiment: str
+    method: str
+    latent_kind: str | None  # betrans only: "continuous" or "discrete"
+    seed: int
+    variant: Variant  # environment settings: preset, travel_steps, n_targets, env overrides
+    passes: int
+    steps: int  # training budget in env steps
+    env_step: np.ndarray  # (E,)
+    returns: np.ndarray  # (E, episodes) held-out returns
+
+    @property
+    def hit_rate(self) -> np.ndarray:
+        """(E,) mean held-out hit rate (return / passes) at each evaluation."""
+        return self.returns.mean(axis=1) / self.passes
+
+    @property
+    def final(self) -> float:
+        """Hit rate at the last evaluation."""
+        return float(self.hit_rate[-1])
+
+
+@dataclass
+class Group:
+    """The seeds of one (experiment, variant, method, latent kind)."""
+
+    experiment: str
+    variant: Variant
+    method: str
+    latent_kind: str | None
+    runs: list[Run] = field(default_factory=list)
+
+    @property
+    def params(self) -> dict[str, Any]:
+        return dict(self.variant)
+
+    @property
+    def label(self) -> str:
+        return self.method if self.latent_kind is None else f"{self.method} ({self.latent_kind})"
+
+    @property
+    def seeds(self) -> list[int]:
+        return sorted(r.seed for r in self.runs)
+
+    @property
+    def steps(self) -> np.ndarray:
+        """Evaluation env steps common to every seed."""
+        common = self.runs[0].env_step
+        for r in self.runs[1:]:
+            common = np.intersect1d(common, r.env_step)
+        return np.asarray(common)
+
+    @property
+    def curves(self) -> np.ndarray:
+        """(seeds, E) hit rate of every seed at the common evaluation steps."""
+        steps = self.steps
+        return np.stack([r.hit_rate[np.isin(r.env_step, steps)] for r in self.runs])
+
+    @property
+    def finals(self) -> np.ndarray:
+        """(seeds,) hit rate at the last common evaluation."""
+        return self.curves[:, -1]
+
+
+@dataclass
+class RunSet:
+    """What a runs root holds."""
+
+    root: Path
+    groups: list[Group]
+    incomplete: list[Path]  # run folders without DONE (or unreadable)
+    problems: dict[Path, str]  # unreadable run folders and why
+
+    @property
+    def runs(self) -> list[Run]:
+        return [r for g in self.groups for r in g.runs]
+
+    def select(
+        self, experiment: str, method: str | None = None, latent_kind: str | None = "any"
+    ) -> list[Group]:
+        """Groups of ``experiment`` (and ``method``, and betrans ``latent_kind`` if given)."""
+        out = [g for g in self.groups if g.experiment == experiment]
+        if method is not None:
+            out = [g for g in out if g.method == method]
+        if latent_kind != "any":
+            out = [g for g in out if g.latent_kind == latent_kind]
+        return out
+
+    def main_variant(self, experiment: str) -> Variant | None:
+        """The variant of ``experiment`` with the most runs (the only one, normally)."""
+        counts: dict[Variant, int] = {}
+        for g in self.select(experiment):
+            counts[g.variant] = counts.get(g.variant, 0) + len(g.runs)
+        return max(counts, key=lambda v: counts[v]) if counts else None
+
+    def group(
+        self, experiment: str, method: str, variant: Variant | None = None, latent_kind="any"
+    ) -> Group | None:
+        """The one group of ``method`` in ``experiment`` (main variant unless given)."""
+        variant = variant if variant is not None else self.main_variant(experiment)
+        groups = [g for g in self.select(experiment, method, latent_kind) if g.variant == variant]
+        if not groups:
+            return None
+        return max(groups, key=lambda g: len(g.runs))
+
+
+def variant_sort_key(variant: Variant) -> tuple:
+    """Sort variants by their values, numbers numerically."""
+    return tuple(
+        (k, 0, v, "") if isinstance(v, int | float) else (k, 1, 0, str(v)) for k, v in variant
+    )
+
+
+def _passes(train: dict[str, Any]) -> int:
+    env = train.get("env") or {}
+    if env.get("passes") is not None:
+        return int(env["passes"])
+    return int(PRESETS.get(train.get("preset", "fixed"), {}).get("passes", 5))
+
+
+def _variant(train: dict[str, Any]) -> Variant:
+    env = dict(train.get("env") or {})
+    env.pop("population", None)  # the human population is the same object across a grid
+    items = {
+        "preset": train.get("preset", "fixed"),
+        "travel_steps": int(train.get("travel_steps", 5)),
+        "n_targets": int(train.get("n_targets", 15)),
+        **{k: v for k, v in env.items() if isinstance(v, int | float | str | bool)},
+    }
+    return tuple(sorted(items.items()))
+
+
+def load_run(path: Path) -> Run:
+    """Load one complete run folder (raises on a missing or malformed file)."""
+    config = json.loads((path / "config.json").read_text())
+    train = config["train"]
+    method = train["method"]
+    latent_kind = None
+    if method == "betrans":
+        latent_kind = (train.get("latent") or {}).get("kind", DEFAULT_LATENT_KIND)
+    with np.load(path / "returns.npz") as z:
+        env_step = np.asarray(z["env_step"], dtype=float)
+        returns = np.asarray(z["returns"], dtype=float)
+    if returns.ndim != 2 or len(env_step) != len(returns) or len(env_step) == 0:
+        raise ValueError(f"returns.npz: env_step {env_step.shape} vs returns {returns.shape}")
+    return Run(
+        path=path,
+        experiment=train.get("experiment") or train.get("preset", "fixed"),
+        method=method,
+        latent_kind=latent_kind,
+        seed=int(train.get("seed", 0)),
+        variant=_variant(train),
+        passes=_passes(train),
+        steps=int(train.get("steps", env_step[-1])),
+        env_step=env_step,
+        returns=returns,
+    )
+
+
+def load_runs(root: Path | str) -> RunSet:
+    """Every run folder below ``root``, the complete ones loaded and grouped by seed."""
+    root = Path(root)
+    groups: dict[tuple, Group] = {}
+    incomplete: list[Path] = []
+    problems: dict[Path, str] = {}
+    for config in sorted(root.rglob("config.json")):
+        path = config.parent
+        needed = [DONE, "metrics.csv", "returns.npz"]
+        if not all((path / f).exists() for f in needed):
+            incomplete.append(path)
+            continue
+        try:
+            run = load_run(path)
+        except (OSError, KeyError, ValueError, json.JSONDecodeError) as e:
+            incomplete.append(path)
+            problems[path] = f"{type(e).__name__}: {e}"
+            continue
+        key = (run.experiment, run.variant, run.method, run.latent_kind)
+        if key not in groups:
+            groups[key] = Group(run.experiment, run.variant, run.method, run.latent_kind)
+        groups[key].runs.append(run)
+    order = {m: i for i, m in enumerate(METHODS)}
+    ordered = sorted(
+        groups.values(),
+        key=lambda g: (
+            g.experiment,
+            variant_sort_key(g.variant),
+            order.get(g.method, 99),
+            str(g.latent_kind),
+        ),
+    )
+    for g in ordered:
+        g.runs.sort(key=lambda r: r.seed)
+    return RunSet(root=root, groups=ordered, incomplete=incomplete, problems=problems)

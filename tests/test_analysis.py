@@ -1,0 +1,269 @@
+"""Analysis: statistics against hand computation, run loading, figures and the report."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.stats import trim_mean
+
+from betrans.analysis import build_report, load_runs, stats
+from betrans.analysis.claims import evaluate_claims
+from betrans.analysis.measures import Measures
+
+STEPS = np.arange(1, 11) * 1000.0  # ten evaluations
+
+
+def make_run(
+    root,
+    experiment,
+    method,
+    seed,
+    curve,
+    *,
+    preset=None,
+    travel_steps=5,
+    n_targets=15,
+    latent=None,
+    passes=5,
+    episodes=4,
+    done=True,
+    steps=STEPS,
+):
+    """A run folder whose held-out hit rate at evaluation i is ``curve[i]``."""
+    preset = preset or (experiment if experiment in ("noisy", "changing") else "fixed")
+    d = root / experiment / f"N{travel_steps}-K{n_targets}" / f"{preset}-{method}-s{seed}"
+    if latent:
+        d = d.parent / latent / d.name
+    d.mkdir(parents=True)
+    train = {
+        "method": method,
+        "preset": preset,
+        "seed": seed,
+        "steps": int(steps[-1]),
+        "travel_steps": travel_steps,
+        "n_targets": n_targets,
+        "env": {"passes": passes},
+        "latent": {"kind": latent} if latent else {},
+        "experiment": experiment,
+    }
+    (d / "config.json").write_text(json.dumps({"betrans_version": "0.1.0", "train": train}))
+    curve = np.asarray(curve, dtype=float)
+    returns = np.repeat((curve * passes)[:, None], episodes, axis=1)
+    rows = ["env_step,wall_s,updates,eval_return,eval_return_se,eval_hit_rate,train_return"]
+    rows += [f"{s:.0f},1.0,10,{c * passes},0.0,{c},0.0" for s, c in zip(steps, curve, strict=True)]
+    (d / "metrics.csv").write_text("\n".join(rows) + "\n")
+    np.savez(d / "returns.npz", env_step=np.asarray(steps, dtype=int), returns=returns)
+    if done:
+        (d / "DONE").write_text("{}")
+    return d
+
+
+def rise(t_half, top=1.0, noise=0.0, seed=0, steps=STEPS):
+    """A learning curve rising to ``top`` around step ``t_half``."""
+    rng = np.random.default_rng(seed)
+    c = top / (1 + np.exp(-(steps - t_half) / 700.0)) + rng.normal(0, noise, len(steps))
+    return np.clip(c, 0, 1)
+
+
+def paper_grid(root, seeds=3):
+    """A synthetic grid shaped like the paper's results (every claim should hold)."""
+    fine = np.arange(1, 101) * 100.0  # 100 evaluations: times resolved to 100 steps
+    speed = {"oracle": 2500, "lili": 4500, "rnn-lili": 4500, "betrans": 3500, "sac": 4000}
+    tops = {
+        "fixed": {"sac": 0.8},
+        "noisy": {"sac": 0.7, "lili": 0.85, "rnn-lili": 0.85},
+        "changing": {"sac": 0.6, "lili": 0.7, "rnn-lili": 0.72},
+        "long-history": {"sac": 0.3, "lili": 0.5, "rnn-lili": 0.55},
+    }
+    for exp, top in tops.items():
+        for method, t in speed.items():
+            for s in range(seeds):
+                curve = rise(t + 100 * s, top.get(method, 1.0), 0.01, s, fine)
+                passes = 1 if exp == "long-history" else 5
+                make_run(root, exp, method, s, curve, passes=passes, steps=fine)
+    for n, t in [(5, 3000), (10, 4500), (2, 2800)]:  # (T10 - T5) / T5 = 1500 / 4900 = 31%
+        for method in ("oracle", "betrans"):
+            for s in range(seeds):
+                curve = rise((t if method == "betrans" else 2000) + 20 * s, 1.0, 0.0, s, fine)
+                make_run(root, "sweep-travel-steps", method, s, curve, travel_steps=n, steps=fine)
+    for k in (3, 9, 15, 25):
+        for method in ("oracle", "sac", "lili", "rnn-lili", "betrans"):
+            for s in range(seeds):
+                top = 1.0 if k < 10 or method in ("oracle", "betrans") else 0.6
+                curve = rise(3000, top, 0.0, s, fine)
+                make_run(root, "sweep-targets", method, s, curve, n_targets=k, steps=fine)
+    for kind, t in [("discrete", 2500), ("continuous", 4000)]:  # 35% faster
+        for s in range(seeds):
+            curve = rise(t + 50 * s, 1.0, 0.0, s, fine)
+            make_run(root, "latent", "betrans", s, curve, latent=kind, steps=fine)
+
+
+# ------------------------------------------------------------------------------ statistics
+def test_mean_se_and_iqm_by_hand():
+    x = np.array([[0.0, 1.0], [0.5, 1.0], [1.0, 1.0]])
+    mean, se = stats.mean_se(x)
+    assert mean == pytest.approx([0.5, 1.0])
+    assert se == pytest.approx([0.5 / np.sqrt(3), 0.0])  # std ddof=1 of 0, .5, 1 is .5
+    one_mean, one_se = stats.mean_se(x[:1])
+    assert one_se == pytest.approx([0.0, 0.0])
+    # 8 values: drop the 2 lowest and 2 highest, mean of the middle four
+    v = np.array([10.0, 0.0, 3.0, 1.0, 2.0, 4.0, 100.0, -5.0])
+    assert stats.iqm(v) == pytest.approx((1 + 2 + 3 + 4) / 4)
+    assert stats.iqm(v) == pytest.approx(trim_mean(v, 0.25))
+    assert stats.iqm_tasks([v[:4], v[4:]]) == pytest.approx(2.5)
+
+
+def test_stratified_bootstrap_interval():
+    tasks = [np.array([0.1, 0.4, 0.5, 0.9]), np.array([0.6, 0.7, 0.8, 1.0, 0.2])]
+    point, lo, hi = stats.iqm_ci(tasks, reps=500, seed=3)
+    assert point == pytest.approx(stats.iqm(np.concatenate(tasks)))
+    assert lo <= point <= hi and lo < hi
+    assert stats.iqm_ci(tasks, reps=500, seed=3) == (point, lo, hi)  # deterministic
+    assert stats.iqm_ci(tasks, reps=500, seed=4) != (point, lo, hi)
+    # stratified: each resample keeps every task's size and draws only from that task
+    rng = np.random.default_rng(0)
+    r = stats.stratified_resample(tasks, rng)
+    assert [len(t) for t in r] == [4, 5]
+    assert set(r[0]) <= set(tasks[0]) and set(r[1]) <= set(tasks[1])
+    # constant scores give a zero-width interval
+    assert stats.iqm_ci([np.ones(5)], reps=50) == (1.0, 1.0, 1.0)
+
+
+def test_probability_of_improvement_by_hand():
+    poi = stats.probability_of_improvement
+    assert poi([np.array([2.0, 3.0])], [np.array([0.0, 1.0])]) == 1.0
+    assert poi([np.array([1.0, 1.0])], [np.array([1.0, 1.0])]) == 0.5
+    assert poi([np.array([0.0])], [np.array([1.0])]) == 0.0
+    # x = (1, 3) vs y = (2, 3): pairs 1>2 no, 1>3 no, 3>2 yes, 3=3 half -> 1.5 / 4
+    assert poi([np.array([1.0, 3.0])], [np.array([2.0, 3.0])]) == pytest.approx(0.375)
+    # averaged over tasks: 1 and 0.5 -> 0.75
+    assert poi([np.array([1.0]), np.array([1.0])], [np.array([0.0]), np.array([1.0])]) == 0.75
+    p, lo, hi = stats.probability_of_improvement_ci(
+        [np.array([0.9, 1.0, 0.8])], [np.array([0.1, 0.2, 0.3])], reps=200
+    )
+    assert (p, lo, hi) == (1.0, 1.0, 1.0)
+
+
+def test_moving_average_and_time_to_converge():
+    assert stats.moving_average([3.0, 0.0, 3.0, 6.0]) == pytest.approx([3, 1.5, 2, 3])
+    steps = np.array([10, 20, 30, 40, 50, 60])
+    # smoothed: .2, .3, .467, .733, .933, 1.0 -> first >= .95 (and staying) at step 60
+    curve = [0.2, 0.4, 0.8, 1.0, 1.0, 1.0]
+    assert stats.moving_average(curve)[4] == pytest.approx((0.8 + 1 + 1) / 3)
+    assert stats.time_to_converge(steps, curve, 1.0) == 60
+    # smoothed: .2, .6, .933, .967, .967, 1.0 -> from step 40 on
+    assert stats.time_to_converge(steps, [0.2, 1.0, 1.0, 0.9, 1.0, 1.0], 1.0) == 40
+    # reaches (smoothed .967 at 40) then drops (.9, .8 at 50, 60): not converged
+    assert stats.time_to_converge(steps, [1.0, 1.0, 1.0, 0.9, 0.7, 0.7], 1.0) == np.inf
+    # reaches, drops, comes back for good: converged where it comes back
+    c = [1.0, 1.0, 1.0, 0.5, 1.0, 1.0, 1.0, 1.0]
+    assert stats.time_to_converge(np.arange(8) * 10, c, 1.0) == 60
+    assert stats.time_to_converge(steps, np.full(6, 0.5), 1.0) == np.inf  # never
+    assert stats.time_to_converge(steps, np.full(6, 0.5), 0.5) == 10  # target relative
+    assert stats.time_to_converge(steps, [0.94] * 6, 1.0, window=1) == np.inf  # 5% band
+    assert stats.time_to_converge(steps, [0.95] * 6, 1.0, window=1) == 10
+
+
+def test_convergence_interval_over_seeds():
+    steps = np.arange(1, 7) * 10.0
+    curves = np.array([[0, 0, 1, 1, 1, 1], [0, 1, 1, 1, 1, 1], [0, 0, 0, 1, 1, 1.0]])
+    point, lo, hi = stats.convergence_ci(steps, curves, 1.0, window=1, reps=300)
+    assert point == 40  # the mean curve reaches 1.0 at the fourth evaluation
+    # a resample of only the fastest seed (chance 1/27 > 2.5%) reaches it at 20; any resample
+    # with the slowest seed at 40
+    assert lo == 20 and hi == 40
+    never = np.zeros((3, 6))
+    assert stats.convergence_ci(steps, never, 1.0, reps=50) == (np.inf, np.inf, np.inf)
+
+
+# ------------------------------------------------------------------------------ loading
+def test_load_runs_groups_seeds_and_excludes_incomplete(tmp_path):
+    make_run(tmp_path, "fixed", "oracle", 0, np.full(10, 1.0))
+    make_run(tmp_path, "fixed", "oracle", 1, np.full(10, 0.8))
+    make_run(tmp_path, "fixed", "sac", 0, np.full(10, 0.4))
+    half = make_run(tmp_path, "fixed", "sac", 1, np.full(10, 0.9), done=False)
+    make_run(tmp_path, "long-history", "lili", 0, np.full(10, 0.5), passes=1)
+    runs = load_runs(tmp_path)
+    assert runs.incomplete == [half]
+    keys = [(g.experiment, g.method, g.seeds) for g in runs.groups]
+    assert keys == [
+        ("fixed", "oracle", [0, 1]),
+        ("fixed", "sac", [0]),
+        ("long-history", "lili", [0]),
+    ]
+    oracle = runs.group("fixed", "oracle")
+    assert oracle.finals == pytest.approx([1.0, 0.8])
+    assert oracle.curves.shape == (2, 10)
+    assert runs.group("long-history", "lili").finals == pytest.approx([0.5])  # passes 1
+    m = Measures(runs, reps=100)
+    assert m.target("fixed", oracle.variant)[0] == pytest.approx(0.9)
+    assert m.target("noisy", oracle.variant)[0] == pytest.approx(0.9)  # same variant elsewhere
+    assert m.reaches(runs.group("fixed", "sac")) == "no"
+
+
+def test_latent_kind_separates_betrans_groups(tmp_path):
+    make_run(tmp_path, "latent", "betrans", 0, np.full(10, 1.0), latent="discrete")
+    make_run(tmp_path, "latent", "betrans", 0, np.full(10, 0.5), latent="continuous")
+    make_run(tmp_path, "fixed", "betrans", 0, np.full(10, 0.5))
+    runs = load_runs(tmp_path)
+    assert {g.label for g in runs.groups} == {
+        "betrans (discrete)",
+        "betrans (continuous)",
+    }
+    assert runs.group("latent", "betrans", latent_kind="discrete").finals == pytest.approx([1.0])
+
+
+# ------------------------------------------------------------------------------ report
+def _verdicts(report_text):
+    return [line for line in report_text.splitlines() if line.startswith("**Verdict (claim")]
+
+
+def test_build_report_paper_shaped_grid(tmp_path):
+    paper_grid(tmp_path / "runs")
+    make_run(tmp_path / "runs", "fixed", "sac", 9, np.zeros(10), done=False)
+    out = tmp_path / "report"
+    path = build_report(tmp_path / "runs", out, reps=300)
+    assert path == out / "report.md"
+    text = path.read_text()
+    for name in ("learning_curves", "sweep_travel_steps", "sweep_targets", "latent"):
+        assert (out / f"{name}.png").stat().st_size > 1000
+        assert (out / f"{name}.svg").exists()
+        assert f"({name}.png)" in text
+    assert (out / "aggregate_iqm.png").exists()
+    verdicts = _verdicts(text)
+    assert len(verdicts) == 7
+    assert "1 incomplete" in text and "sac-s9" in text
+    assert "## Final scores" in text and "## Probability of improvement" in text
+    # the synthetic grid was drawn so that every claim holds (claim 5: 31%, claim 7: 35%)
+    assert all(v.endswith(": holds**") for v in verdicts), text
+
+
+def test_report_with_some_experiments_missing(tmp_path):
+    for s in range(3):
+        make_run(tmp_path / "runs", "fixed", "oracle", s, rise(2500, seed=s))
+        make_run(tmp_path / "runs", "fixed", "betrans", s, rise(3000, seed=s))
+    path = build_report(tmp_path / "runs", tmp_path / "out", reps=100)
+    text = path.read_text()
+    verdicts = _verdicts(text)
+    assert len(verdicts) == 7
+    # claim 1 lacks SAC/LILI/RNN-LILI; claims 2-7 lack their experiments entirely
+    assert all("inconclusive (runs missing)" in v for v in verdicts)
+    assert (tmp_path / "out" / "learning_curves.png").exists()
+
+
+def test_report_reports_claims_that_fail(tmp_path):
+    """Verdicts follow the data: SAC at the optimum in fixed contradicts claim 1."""
+    for s in range(4):
+        for method in ("oracle", "sac", "lili", "rnn-lili", "betrans"):
+            make_run(tmp_path, "fixed", method, s, rise(3000, seed=s))
+    (c1,) = [c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200)) if c.number == 1]
+    assert c1.verdict == "does not hold"
+    assert any("sac" in line and "fails" in line for line in c1.measured)
+
+
+def test_build_report_on_empty_root(tmp_path):
+    path = build_report(tmp_path, tmp_path / "out", reps=50)
+    text = path.read_text()
+    assert "0 complete" in text
+    assert len(_verdicts(text)) == 7
+    assert (tmp_path / "out" / "sweep_targets.png").exists()
