@@ -121,7 +121,7 @@ def _in_band_part(
     line = f"{line}; {excluded:.0%} of resamples had a 'not reached' time"
     if hi < band[0] or lo > band[1]:
         claim.add(FAILS, line)
-    elif lo > 0 and excluded <= 1 - stats.CONFIDENCE:
+    elif lo > 0 and excluded <= (1 - stats.CONFIDENCE) / 2:
         claim.add(HOLDS, line)
     else:
         claim.add(UNCLEAR, line)
