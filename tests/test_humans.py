@@ -133,10 +133,7 @@ def test_high_frequency_human_follows_the_robot(preset, n, k):
     )
     choices = play(env, episodes=env.config.session_episodes + 1, seed=3)
     for c in choices:
-        first_of_session = c["episode"] == 0 and c["t"] == 1
-        anchor = c["robot"] if first_of_session else c["arrivals"][-1][1]
-        lo, hi = reach(c["robot"], n, k)
-        assert c["target"] == int(np.clip((anchor + c["delta"]) % k, lo, hi))
+        assert c["target"] == int(np.clip(c["robot"] + c["delta"], 0, k - 1))
 
 
 @pytest.mark.parametrize("n", [1, 3, 20])

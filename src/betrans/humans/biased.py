@@ -9,10 +9,9 @@ deterministic given its history and a perfect robot can reach the maximum return
   ``lf_episodes`` episodes of the session (1 in the paper's experiments 1-3, 10 in the
   long-history experiment 4); zero before any intercept.  A human whose mixture is then
   empty (``weights=(0, 1, 0)`` in its first episode) passes straight to the robot's row.
-* z_hf -- high frequency: the robot's row at its latest hit or miss of the session (at the
-  session's first choice: its row then), shifted by the human's own offset ``delta`` (drawn
-  once per human from +-1..+-2N), cyclically (modulo K) so that such a human keeps moving
-  instead of sticking at the field's edge.
+* z_hf -- high frequency: the robot's row at the choice moment (its latest hit or miss, or
+  the episode's first step) shifted by the human's own offset ``delta`` (drawn once per
+  human from +-1..+-2N).
 
 The mixture p(z) = w_c z_c + w_lf z_lf + w_hf z_hf (paper eq. "mixture") is reported,
 normalised, as ``info["latent"]``. The target is its argmax, clipped into the rows the robot
@@ -77,10 +76,8 @@ class BiasedHuman:
             counts = np.bincount(flat, weights=hit.ravel(), minlength=n * k).reshape(n, k)
             has = counts.max(axis=1) > 0
             z[rows[has], 1, counts[has].argmax(axis=1)] = 1.0
-        # z_hf: the robot's row at its latest hit or miss of the session (its row now before
-        # any), shifted by the human's offset, cyclically so that the human keeps moving
-        anchor = h.past_row[:, -1] if h.n_past else h.robot_row
-        z[rows, 2, (anchor + self.delta) % k] = 1.0
+        # (np.minimum/np.maximum rather than np.clip: far cheaper on small arrays)
+        z[rows, 2, np.minimum(np.maximum(h.robot_row + self.delta, 0), k - 1)] = 1.0
         return z
 
     def choose_batch(self, h: PassHistory) -> tuple[np.ndarray, np.ndarray]:
