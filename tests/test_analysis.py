@@ -267,3 +267,20 @@ def test_build_report_on_empty_root(tmp_path):
     assert "0 complete" in text
     assert len(_verdicts(text)) == 7
     assert (tmp_path / "out" / "sweep_targets.png").exists()
+
+
+def test_sweep_claims_follow_the_data(tmp_path):
+    """Claim 5 fails when N=10 converges as fast as N=5; claim 6 lacks the other methods."""
+    fine = np.arange(1, 61) * 100.0
+    for n in (5, 10):
+        for s in range(3):
+            curve = rise(2500 + 20 * s, 1.0, 0.0, s, fine)
+            make_run(
+                tmp_path, "sweep-travel-steps", "betrans", s, curve, travel_steps=n, steps=fine
+            )
+    claims = {c.number: c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200))}
+    assert claims[5].verdict == "does not hold", claims[5].measured
+    assert "increase 0.00" in claims[5].measured[0]
+    # N=10, K=15 is K/N = 1.5 < 2: BeTrans reaches the optimum, the other methods are missing
+    assert claims[6].verdict == "inconclusive (runs missing)"
+    assert any("oracle, sac, lili, rnn-lili" in line for line in claims[6].measured)
