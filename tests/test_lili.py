@@ -234,12 +234,6 @@ def sac_return(tmp_path_factory) -> float:
     return trainer.run(progress=False)["eval_return"]
 
 
-@pytest.mark.xfail(
-    reason="measured, seed 0, return out of 2: before the human change d0339f9 (z_hf anchors on "
-    "the latest hit/miss) SAC 0.12, LILI 0.74, RNN-LILI 0.70 (passed); after it SAC 0.50, "
-    "LILI 0.125, RNN-LILI 0.275 at 10k env steps. Not re-tuned.",
-    strict=False,
-)
 @pytest.mark.parametrize("method", METHODS)
 def test_lili_beats_sac_on_held_out_humans(method, sac_return, tmp_path):
     trainer = Trainer(TrainConfig(method=method, **LEARN), tmp_path)
