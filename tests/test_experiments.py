@@ -3,6 +3,7 @@ survives a crash, on local processes and on Ray; the reproduce/sweep/report comm
 
 import json
 import shutil
+import sys
 from collections import Counter
 
 import pytest
@@ -11,7 +12,7 @@ from betrans.agents.sac import SACConfig
 from betrans.cli import main
 from betrans.experiments import expand, run_grid
 from betrans.experiments.grid import ERROR, SUMMARY
-from betrans.experiments.presets import ALL_METHODS, FULL, QUICK, sweep_n_targets
+from betrans.experiments.presets import ALL_METHODS, FULL, QUICK, check_difficulty
 from betrans.training import DONE, TrainConfig
 
 
@@ -64,13 +65,14 @@ def test_presets_expand_quick_and_full(tmp_path):
         assert by["latent"] == 2 * p.seeds
         travel = [s.config for s in specs if s.experiment == "sweep-travel-steps"]
         assert all(c.n_targets / c.travel_steps > 2 for c in travel)  # the paper's K/N > 2
+        assert len({c.n_targets for c in travel}) == 1  # only N varies
         assert {5, 10} <= {c.travel_steps for c in travel}
         targets = [s.config for s in specs if s.experiment == "sweep-targets"]
         assert len({c.travel_steps for c in targets}) == 1
         assert min(c.n_targets / c.travel_steps for c in targets) < 2
         kinds = {s.variant: s.config.latent["kind"] for s in specs if s.experiment == "latent"}
         assert kinds == {"latent=continuous": "continuous", "latent=discrete": "discrete"}
-    assert len(quick) == 74 and len(full) == 750
+    assert len(quick) == 86 and len(full) == 750
     assert {s.config.steps for s in full} == {200_000}
     assert {s.config.steps for s in quick} == {QUICK.train["steps"]}
     f = next(s.config for s in full if s.experiment == "fixed")
@@ -95,7 +97,7 @@ def test_presets_options_and_errors(tmp_path):
     with pytest.raises(ValueError, match="seeds"):
         expand("fixed", "quick", seeds=0)
     with pytest.raises(ValueError, match="K/N > 2"):
-        sweep_n_targets(20)
+        check_difficulty(40, 20)
 
 
 # ---------------------------------------------------------------------------- the runner
@@ -126,6 +128,12 @@ def test_local_grid_skip_resume_and_crash(tmp_path):
     s = summary(tmp_path)  # the summary keeps the failed run of the first call
     assert Counter(e["status"] for e in s.values()) == {"done": 2, "skipped": 2, "failed": 1}
 
+    # a finished run whose config no longer matches is reported, not silently reused
+    changed = [(tiny("oracle", 0, steps=600), tmp_path / "tiny" / "default")]
+    res3 = run_grid(changed, backend="local", workers=1, progress=False)
+    assert [r.status for r in res3.runs] == ["failed"]
+    assert "different config" in res3.runs[0].error
+
     # the report, once the analysis package exists
     analysis = pytest.importorskip("betrans.analysis")
     report = analysis.build_report(tmp_path, tmp_path / "report")
@@ -144,20 +152,26 @@ def test_ray_grid(tmp_path):
     assert {e["status"] for e in summary(tmp_path).values()} == {"done"}
 
 
-def test_run_grid_bad_input(tmp_path):
+def test_run_grid_bad_input(tmp_path, monkeypatch):
     runs = tiny_grid(tmp_path)
+    with pytest.raises(ValueError, match="no runs"):
+        run_grid([])
     with pytest.raises(ValueError, match="backend"):
         run_grid(runs, backend="slurm")
     with pytest.raises(ValueError, match="workers"):
         run_grid(runs, workers=0)
     with pytest.raises(ValueError, match="share the folder"):
         run_grid(runs + runs[:1], progress=False)
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(ValueError, match=r"pip install 'betrans\[ray\]'"):
+        run_grid(runs, backend="ray")
+    assert not (tmp_path / SUMMARY).exists()  # nothing started
 
 
 # ---------------------------------------------------------------------------- the commands
 def test_cli_dry_runs_and_errors(tmp_path, capsys):
     assert main(["reproduce", "--quick", "--dry-run", "--out", str(tmp_path)]) == 0
-    assert capsys.readouterr().out.strip().endswith("74 runs")
+    assert capsys.readouterr().out.strip().endswith("86 runs")
     argv = ["reproduce", "--quick", "--dry-run", "--experiments", "fixed,noisy", "--seeds", "3"]
     assert main([*argv, "--out", str(tmp_path)]) == 0
     assert capsys.readouterr().out.strip().endswith(f"{2 * 5 * 3} runs")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from dataclasses import fields
 from typing import Any
 
@@ -237,18 +238,22 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "reproduce",
         help="run the paper's experiments and build the report",
-        description=(
+        description=textwrap.fill(
             "Run the paper's experiment grid (section Results) and build the figures and "
             "report.md from it. Runs land in OUT/<experiment>/<variant>/<preset>-<method>-"
             "s<seed>/, the grid's status in OUT/grid-summary.json, the report in OUT/report/. "
             "Finished runs (DONE) are skipped and interrupted ones resumed, so rerunning the "
             "same command continues where it stopped. A failed run is reported (its traceback "
-            "in <run>/error.txt) without stopping the others; the exit status is then 1.\n\n"
-            f"experiments:\n{lines}\n\n"
+            "in <run>/error.txt) without stopping the others; the exit status is then 1.",
+            79,
+        )
+        + f"\n\nexperiments:\n{lines}\n\n"
+        + textwrap.fill(
             f"profiles: full = {PROFILES['full'].seeds} seeds, paper settings (N=5, K=15, "
             f"{PROFILES['full'].train['steps']:,} env steps); --quick = "
             f"{PROFILES['quick'].seeds} seeds, a tiny co-pass and short runs (~10-15 min on 2 "
-            "cores with 2 workers; see docs/reproduce.md)."
+            "cores with 2 workers; see docs/reproduce.md).",
+            79,
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -385,12 +390,14 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=V1,V2",
-        help="a swept parameter and its values (repeat for more axes)",
+        help="a swept parameter and its values; repeat for more axes",
     )
     p.add_argument("--method", default="betrans", help="comma-separated methods")
     p.add_argument("--seeds", type=int, default=10, help="seeds 0..S-1 per point")
     p.add_argument("--preset", default="fixed", choices=sorted(PRESETS), help="paper experiment")
-    p.add_argument("--steps", type=int, default=None, help="env steps per run (default: profile)")
+    p.add_argument(
+        "--steps", type=int, default=None, help="env steps per run (None: the profile's)"
+    )
     p.add_argument("--quick", action="store_true", help="start from the quick profile's settings")
     p.add_argument("--name", default="sweep", help="experiment name (folder under --out)")
     p.add_argument("--out", default="runs", help="root folder of the runs")

@@ -169,6 +169,24 @@ def _common_root(specs: Sequence[RunSpec]) -> Path:
     return Path(os.path.commonpath([str(s.out.resolve()) for s in specs]))
 
 
+def _same_config(r: RunResult) -> bool:
+    """Whether the finished run in ``r.run_dir`` was trained with ``r``'s config."""
+    assert r.spec is not None
+    try:
+        old = json.loads((r.run_dir / "config.json").read_text()).get("train")
+    except (OSError, ValueError):
+        return False
+    return old == json.loads(json.dumps(r.spec.config.to_dict(), default=str))
+
+
+def _done_wall(run_dir: Path) -> float | None:
+    """The training wall time a finished run recorded in DONE (None if unreadable)."""
+    try:
+        return float(json.loads((run_dir / "DONE").read_text())["wall_s"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 class _Tracker:
     """Statuses of the grid, the progress bar and the atomic summary file."""
 
@@ -191,16 +209,27 @@ class _Tracker:
         self.todo = []
         for r in self.results:
             if (r.run_dir / "DONE").exists():
-                r.status = "skipped"
+                if _same_config(r):
+                    r.status = "skipped"
+                    r.wall_s = _done_wall(r.run_dir)
+                else:
+                    r.status = "failed"
+                    r.error = (
+                        f"{r.run_dir} holds a finished run with a different config (did the "
+                        "preset change?); delete the folder or choose another --out"
+                    )
             else:
                 self.todo.append(r)
         self.bar = tqdm(
             total=len(self.todo),
             desc="grid",
             unit="run",
-            disable=not progress,
+            disable=not progress or not self.todo,
             dynamic_ncols=True,
         )
+        for r in self.results:
+            if r.status == "failed":
+                self.bar.write(f"grid: FAILED {r.key}: {r.error}")
         if progress and len(self.todo) < len(self.results):
             self.bar.write(
                 f"grid: {len(self.results) - len(self.todo)} of {len(self.results)} runs "
@@ -274,7 +303,11 @@ def run_grid(
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     if address is not None and backend != "ray":
         raise ValueError("--address is for the ray backend only")
+    if backend == "ray":
+        _import_ray()  # a clear error before anything starts
     specs = as_specs(runs)
+    if not specs:
+        raise ValueError("the grid has no runs (check the experiments, methods and seeds)")
     workers = workers or os.cpu_count() or 1
     path = Path(summary) if summary else _common_root(specs) / SUMMARY
     tracker = _Tracker(specs, path, backend, workers, progress)
@@ -372,9 +405,9 @@ def _run_ray(tracker: _Tracker, workers: int, address: str | None) -> None:
         else:
             ray.init(address=address, log_to_driver=False)
         started = True
+    refs: dict[Any, RunResult] = {}
     try:
         task = ray.remote(num_cpus=1, max_retries=1)(run_one)
-        refs: dict[Any, RunResult] = {}
         for r in tracker.todo:
             assert r.spec is not None
             refs[task.remote(r.spec.config, str(r.spec.out))] = r
@@ -402,7 +435,7 @@ def _run_ray(tracker: _Tracker, workers: int, address: str | None) -> None:
                     tracker.set(order[nxt], "running")
                     nxt += 1
     except BaseException:
-        for ref in list(locals().get("refs", {})):
+        for ref in list(refs):
             ray.cancel(ref, force=True)
         raise
     finally:

@@ -10,9 +10,10 @@ Experiments (``EXPERIMENTS``):
   figure -- the co-pass preset of that name, each of the five methods (oracle, sac, lili,
   rnn-lili, betrans); variant ``default``.
 * ``sweep-travel-steps``: reward sparsity N (paper: 1..20; "31% longer to converge when N
-  doubled from 5 to 10"), methods betrans, sac, oracle. The paper keeps the task difficulty
-  K/N > 2; here K = min(40, 3 N) (3 = the default 15/5), so N stops at 19 (K is at most 40,
-  and N = 20 would need K > 40). Variant ``travel_steps=<N>``.
+  doubled from 5 to 10"), methods betrans, sac, oracle. Only N varies; K is held at the
+  profile's ``travel_targets``, chosen so that every point keeps the paper's task difficulty
+  K/N > 2 (full: K = 40, N = 1..19 -- N = 20 would need K > 40, beyond co-pass's 40
+  targets; quick: K = 25, N = 5 and 10). Variant ``travel_steps=<N>``.
 * ``sweep-targets``: number of targets K at fixed N (paper: 3..40; "all methods converged ...
   when the task difficulty ratio was less than 2"), including points with K/N < 2. Variant
   ``n_targets=<K>``.
@@ -60,6 +61,8 @@ class Profile:
     per_method: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: points of the sweeps
     travel_steps: tuple[int, ...] = ()
+    #: K of every point of the travel-steps sweep (K / max N must stay > 2)
+    travel_targets: int = 40
     n_targets: tuple[int, ...] = ()
     #: methods of the sweeps
     sweep_methods: dict[str, tuple[str, ...]] = field(default_factory=dict)
@@ -70,6 +73,7 @@ FULL = Profile(
     seeds=10,
     train={"steps": 200_000},
     travel_steps=(1, 2, 5, 10, 15, 19),
+    travel_targets=40,  # K/N = 40 .. 2.1
     n_targets=(3, 5, 8, 10, 15, 25, 40),  # at N = 5: difficulty 0.6 .. 8
     sweep_methods={
         "sweep-travel-steps": ("oracle", "sac", "betrans"),
@@ -83,11 +87,11 @@ QUICK = Profile(
     name="quick",
     seeds=2,
     train={
-        "steps": 6_000,
+        "steps": 10_000,
         "travel_steps": 3,
         "n_targets": 9,
         "learning_starts": 500,
-        "eval_every": 1_500,
+        "eval_every": 2_000,
         "eval_envs": 4,
         "eval_episodes": 3,
         "buffer_size": 20_000,
@@ -112,10 +116,11 @@ QUICK = Profile(
         "rnn-lili": {"hidden": 32, "latent_dim": 4, "batch_size": 16, "update_every": 32},
     },
     travel_steps=(5, 10),
+    travel_targets=25,  # K/N = 5 and 2.5
     n_targets=(3, 9, 18),  # at N = 3: difficulty 1, 3, 6
     sweep_methods={
         "sweep-travel-steps": ("oracle", "sac", "betrans"),
-        "sweep-targets": ("oracle", "sac", "betrans"),
+        "sweep-targets": ALL_METHODS,  # "all methods converged" at K/N < 2
     },
 )
 
@@ -150,16 +155,14 @@ class Variant:
     methods: tuple[str, ...]
 
 
-def sweep_n_targets(travel_steps: int) -> int:
-    """K for reward sparsity N in the travel-steps sweep: difficulty K/N = 3 (the default
-    15/5), capped at co-pass's 40 targets; the paper keeps K/N > 2."""
-    k = min(40, max(3, 3 * travel_steps))
-    if not k > 2 * travel_steps:
+def check_difficulty(n_targets: int, travel_steps: int) -> None:
+    """The paper keeps the task difficulty K/N > 2 in the travel-steps sweep."""
+    if not n_targets > 2 * travel_steps:
         raise ValueError(
-            f"travel_steps={travel_steps} cannot keep difficulty K/N > 2 with K <= 40 "
-            "(the paper's constraint); use travel_steps <= 19"
+            f"travel_steps={travel_steps} with n_targets={n_targets} has difficulty K/N = "
+            f"{n_targets / travel_steps:.2f}; the paper's travel-steps sweep keeps K/N > 2 "
+            "(co-pass has at most 40 targets, so travel_steps <= 19)"
         )
-    return k
 
 
 def _main(preset: str) -> Callable[[Profile], list[Variant]]:
@@ -171,11 +174,12 @@ def _main(preset: str) -> Callable[[Profile], list[Variant]]:
 
 def _travel(p: Profile) -> list[Variant]:
     methods = p.sweep_methods["sweep-travel-steps"]
+    k = p.travel_targets
+    for n in p.travel_steps:
+        check_difficulty(k, n)
     return [
         Variant(
-            f"travel_steps={n}",
-            {"preset": "fixed", "travel_steps": n, "n_targets": sweep_n_targets(n)},
-            methods,
+            f"travel_steps={n}", {"preset": "fixed", "travel_steps": n, "n_targets": k}, methods
         )
         for n in p.travel_steps
     ]
@@ -201,7 +205,7 @@ EXPERIMENTS: dict[str, tuple[str, Callable[[Profile], list[Variant]]]] = {
     "noisy": ("as fixed, Gaussian noise on the observed ball position", _main("noisy")),
     "changing": ("human target changes at every robot hit or miss", _main("changing")),
     "long-history": ("human target depends on the previous 10 episodes", _main("long-history")),
-    "sweep-travel-steps": ("reward sparsity N at difficulty K/N = 3 > 2", _travel),
+    "sweep-travel-steps": ("reward sparsity N at fixed K, difficulty K/N > 2", _travel),
     "sweep-targets": ("number of targets K at fixed N, difficulty below and above 2", _targets),
     "latent": ("BeTrans with a continuous vs a discrete (Gumbel-softmax) latent", _latent),
 }
