@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import threading
 import time
 import traceback
 from collections.abc import Iterable, Sequence
@@ -288,6 +290,18 @@ class _Tracker:
         self.bar.close()
 
 
+def _sigterm_as_interrupt() -> Any:
+    """SIGTERM (a job scheduler's stop) ends the grid like Ctrl-C: statuses are saved and the
+    interrupted runs resume from their checkpoints next time. Returns the old handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, handler)
+
+
 def run_grid(
     runs: Iterable[RunSpec | tuple[Any, str | Path]],
     backend: str = "local",
@@ -311,6 +325,7 @@ def run_grid(
     workers = workers or os.cpu_count() or 1
     path = Path(summary) if summary else _common_root(specs) / SUMMARY
     tracker = _Tracker(specs, path, backend, workers, progress)
+    previous = _sigterm_as_interrupt()
     try:
         if tracker.todo:
             if backend == "local":
@@ -320,6 +335,9 @@ def run_grid(
     except BaseException:
         tracker.interrupt()
         raise
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     tracker.bar.close()
     tracker.write()
     return GridResult(tracker.results, path, time.perf_counter() - tracker.t0)
@@ -361,6 +379,10 @@ def _run_local(tracker: _Tracker, workers: int) -> None:
                 if broken:
                     break
         except BaseException:
+            # stop the workers now (their runs resume from the last checkpoint), else the
+            # interpreter would wait at exit for the runs in flight to end
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
             pool.shutdown(wait=False, cancel_futures=True)
             raise
         pool.shutdown(wait=not broken, cancel_futures=True)
