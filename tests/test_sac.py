@@ -54,7 +54,7 @@ def test_losses_match_hand_computation(autotune: bool) -> None:
         q = agent.q(x).double().numpy()  # (2, B, A)
         q_targ_n = agent.q_target(x_next).double().numpy()
     alpha = 0.7
-    target_entropy = 0.89 * math.log(n_actions)
+    target_entropy = cfg.target_entropy_scale * math.log(n_actions)
 
     critic = [0.0, 0.0]
     actor = alpha_loss = entropy = q_sum = 0.0
