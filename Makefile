@@ -13,7 +13,7 @@ $(BIN)/betrans: pyproject.toml
 install: $(BIN)/betrans
 
 run: install
-	$(BIN)/betrans demo
+	$(BIN)/betrans reproduce --quick --out runs/quick
 
 test: install
 	$(BIN)/pytest

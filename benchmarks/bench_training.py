@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from betrans.agents.sac import DiscreteSAC
-from betrans.training import Trainer, TrainConfig
+from betrans.training import TrainConfig, Trainer
 
 
 class Timer:
@@ -59,10 +59,14 @@ def bench(method: str, steps: int, eval_every: int) -> None:
         DiscreteSAC.update, DiscreteSAC.act = originals
     hit = [r for r in trainer.rows if r["eval_hit_rate"] >= 0.95]
     first = f"{hit[0]['env_step']} env steps, {hit[0]['wall_s']:.0f} s" if hit else "not reached"
-    print(f"{method}: 95% of max return at: {first}; final hit rate "
-          f"{trainer.rows[-1]['eval_hit_rate']:.3f}")
-    print(f"  {steps / wall:,.0f} env steps/s, {trainer.updates / wall:,.0f} SAC updates/s, "
-          f"{wall:.0f} s total; outside network passes: {100 * (1 - net.seconds / wall):.1f}%")
+    print(
+        f"{method}: 95% of max return at: {first}; final hit rate "
+        f"{trainer.rows[-1]['eval_hit_rate']:.3f}"
+    )
+    print(
+        f"  {steps / wall:,.0f} env steps/s, {trainer.updates / wall:,.0f} SAC updates/s, "
+        f"{wall:.0f} s total; outside network passes: {100 * (1 - net.seconds / wall):.1f}%"
+    )
 
 
 def main() -> None:

@@ -252,13 +252,8 @@ def test_betrans_beats_plain_sac_on_held_out_humans(tmp_path):
 
     Measured while writing it, seed 0: SAC 0.553, BeTrans 0.769 hit rate, Oracle 0.85
     (seed 1, earlier code: SAC 0.50, BeTrans 0.59). Margin required: 0.05 hit rate. Takes
-    ~2 min on the 2-core machine, over the file's 90 s budget, so it is opt-in:
-    ``BETRANS_SLOW=1 pytest tests/test_betrans.py -k beats``.
+    ~1-2 min on the 2-core machine.
     """
-    import os
-
-    if os.environ.get("BETRANS_SLOW") != "1":
-        pytest.skip("learning test takes ~2 min; set BETRANS_SLOW=1")
     sac = learn("sac", tmp_path)
     bt = learn("betrans", tmp_path)
     assert bt > sac + 0.05, (sac, bt)

@@ -25,8 +25,11 @@ def _fill(capacity: int, num_envs: int, steps: int, episode_len: int, session_ep
             "next_target": rng.integers(0, 5, num_envs),
             "session": (g // (episode_len * session_eps)) * episode_len * session_eps,
         }
-        buf.add(*(step[k] for k in ["obs", "action", "reward", "next_obs", "done"]),
-                step["target"], step["next_target"])
+        buf.add(
+            *(step[k] for k in ["obs", "action", "reward", "next_obs", "done"]),
+            step["target"],
+            step["next_target"],
+        )
         log.append(step)
     return buf, log
 

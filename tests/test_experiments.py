@@ -66,13 +66,14 @@ def test_presets_expand_quick_and_full(tmp_path):
         travel = [s.config for s in specs if s.experiment == "sweep-travel-steps"]
         assert all(c.n_targets / c.travel_steps > 2 for c in travel)  # the paper's K/N > 2
         assert len({c.n_targets for c in travel}) == 1  # only N varies
-        assert {5, 10} <= {c.travel_steps for c in travel}
+        ns = {c.travel_steps for c in travel}
+        assert any(2 * n in ns for n in ns)  # a doubling of the travel steps (paper: 5 -> 10)
         targets = [s.config for s in specs if s.experiment == "sweep-targets"]
         assert len({c.travel_steps for c in targets}) == 1
         assert min(c.n_targets / c.travel_steps for c in targets) < 2
         kinds = {s.variant: s.config.latent["kind"] for s in specs if s.experiment == "latent"}
         assert kinds == {"latent=continuous": "continuous", "latent=discrete": "discrete"}
-    assert len(quick) == 86 and len(full) == 750
+    assert len(quick) == 76 and len(full) == 750
     assert {s.config.steps for s in full} == {200_000}
     assert {s.config.steps for s in quick} == {QUICK.train["steps"]}
     f = next(s.config for s in full if s.experiment == "fixed")
@@ -171,7 +172,7 @@ def test_run_grid_bad_input(tmp_path, monkeypatch):
 # ---------------------------------------------------------------------------- the commands
 def test_cli_dry_runs_and_errors(tmp_path, capsys):
     assert main(["reproduce", "--quick", "--dry-run", "--out", str(tmp_path)]) == 0
-    assert capsys.readouterr().out.strip().endswith("86 runs")
+    assert capsys.readouterr().out.strip().endswith("76 runs")
     argv = ["reproduce", "--quick", "--dry-run", "--experiments", "fixed,noisy", "--seeds", "3"]
     assert main([*argv, "--out", str(tmp_path)]) == 0
     assert capsys.readouterr().out.strip().endswith(f"{2 * 5 * 3} runs")

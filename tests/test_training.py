@@ -9,7 +9,7 @@ import torch
 
 from betrans.agents.sac import SACConfig
 from betrans.cli import main
-from betrans.training import DONE, Trainer, TrainConfig, train
+from betrans.training import DONE, TrainConfig, Trainer, train
 
 torch.set_num_threads(1)
 
@@ -127,11 +127,36 @@ def test_cli_reports_bad_values_cleanly(capsys, tmp_path):
 
 
 def test_cli_train_end_to_end(tmp_path, capsys):
-    argv = ["train", "--method", "sac", "--preset", "fixed", "--steps", "400", "--out",
-            str(tmp_path), "--travel-steps", "2", "--n-targets", "9", "--env", "passes=2",
-            "--learning-starts", "100", "--eval-every", "200", "--eval-envs", "2",
-            "--eval-episodes", "2", "--sac", "hidden=16", "--sac", "batch_size=16",
-            "--no-progress"]
+    argv = [
+        "train",
+        "--method",
+        "sac",
+        "--preset",
+        "fixed",
+        "--steps",
+        "400",
+        "--out",
+        str(tmp_path),
+        "--travel-steps",
+        "2",
+        "--n-targets",
+        "9",
+        "--env",
+        "passes=2",
+        "--learning-starts",
+        "100",
+        "--eval-every",
+        "200",
+        "--eval-envs",
+        "2",
+        "--eval-episodes",
+        "2",
+        "--sac",
+        "hidden=16",
+        "--sac",
+        "batch_size=16",
+        "--no-progress",
+    ]
     assert main(argv) == 0
     assert "held-out return" in capsys.readouterr().out
     assert (tmp_path / "fixed-sac-s0" / DONE).exists()

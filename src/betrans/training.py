@@ -386,6 +386,43 @@ class Trainer:
         return row
 
 
+class RunPolicy:
+    """The greedy robot of a run folder (trained, or as initialised when ``trained=False``),
+    as a ``policy(obs, info)`` for ``betrans.envs.render.record_rollout``; its ``on_step``
+    keeps the history its latent source reads."""
+
+    def __init__(self, run_dir: Path | str, trained: bool = True, num_envs: int = 1):
+        config = json.loads((Path(run_dir) / "config.json").read_text())
+        self.cfg = TrainConfig.from_dict(config["train"])
+        torch.manual_seed(self.cfg.seed)
+        env_cfg = self.cfg.env_config()
+        self.source = make_source(
+            self.cfg.method, OBS_DIM, N_ACTIONS, env_cfg, self.cfg.latent, self.cfg.seed
+        )
+        self.agent = DiscreteSAC(OBS_DIM + self.source.dim, N_ACTIONS, self.cfg.sac)
+        if trained:
+            state = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
+            self.agent.load_full_state(state["agent"])
+            self.source.load_state_dict(state["source"])
+        capacity = 50 * env_cfg.episode_steps
+        self.buffer = SequenceBuffer(capacity, num_envs, OBS_DIM)
+        everyone = np.ones(num_envs, dtype=bool)
+        self.buffer.origins(everyone, everyone)
+        self.ctx = self.source.new_context(self.buffer)
+
+    def __call__(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        z = self.source.act(obs, info, self.buffer, self.ctx)
+        x = torch.from_numpy(np.concatenate([obs, z], axis=1, dtype=np.float32))
+        with torch.no_grad():
+            return self.agent.act(x, greedy=True).numpy()
+
+    def on_step(self, obs, action, reward, next_obs, truncated, info, next_info) -> None:
+        done = np.full(len(action), bool(truncated))
+        self.buffer.add(obs, action, reward, next_obs, done, info["target"], next_info["target"])
+        if truncated:  # the next episode of the same session (record_rollout continues it)
+            self.buffer.origins(np.ones_like(done), np.zeros_like(done))
+
+
 def run_dir_for(cfg: TrainConfig, out: Path | str) -> Path:
     return Path(out) / cfg.run_name()
 

@@ -37,6 +37,10 @@ class Claim:
         self.parts.append(part)
         self.measured.append(f"{line} -> {part}")
 
+    def add_note(self, line: str) -> None:
+        """A measured line that is not a part of the verdict."""
+        self.measured.append(line)
+
     @property
     def verdict(self) -> str:
         if not self.parts:
@@ -274,19 +278,28 @@ def claim5(m: Measures) -> Claim:
         "not hold when it misses that range (or BeTrans never converges); else "
         "inconclusive.",
     )
-    pair = _pair(m.runs.select("sweep-travel-steps", "betrans"), "travel_steps", 10, 5)
+    groups = m.runs.select("sweep-travel-steps", "betrans")
+    # the paper's 5 -> 10 when the grid has it, else the smallest doubling it has
+    ns = sorted({g.params.get("travel_steps") for g in groups} - {None})
+    doublings = [(2 * n, n) for n in ns if 2 * n in ns]
+    doublings.sort(key=lambda d: d != (10, 5))
+    pair = next((p for d in doublings if (p := _pair(groups, "travel_steps", *d))), None)
     if pair is None:
-        c.add(MISSING, "no complete BeTrans runs at travel_steps 5 and 10")
+        c.add(MISSING, "no complete BeTrans runs at two travel steps N and 2N")
         return c
     g10, g5 = pair
-    never = [n for n, g in (("N=5", g5), ("N=10", g10)) if not np.isfinite(m.time(g).point)]
+    n2, n1 = g10.params["travel_steps"], g5.params["travel_steps"]
+    a, b = f"N={n1}", f"N={n2}"
+    if (n2, n1) != (10, 5):
+        c.add_note(f"the grid has no N=5 and N=10; compared the doubling {a} -> {b} instead")
+    never = [n for n, g in ((a, g5), (b, g10)) if not np.isfinite(m.time(g).point)]
     if never:
-        times = f"T(N=5) {m.time(g5).fmt(steps=True)}, T(N=10) {m.time(g10).fmt(steps=True)}"
+        times = f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)}"
         c.add(FAILS, f"{times}: BeTrans does not converge at {', '.join(never)}")
         return c
     point, lo, hi, excl = _ratio_interval(m, g10, g5, lambda a, b: a / b - 1)
     line = (
-        f"T(N=5) {m.time(g5).fmt(steps=True)}, T(N=10) {m.time(g10).fmt(steps=True)} env "
+        f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)} env "
         f"steps; increase {Interval(point, lo, hi).fmt(2)} (paper 0.31)"
     )
     _in_band_part(c, point, lo, hi, excl, ABOUT_31, line)

@@ -21,6 +21,8 @@ from betrans.analysis import stats
 from betrans.analysis.runs import Group, RunSet, Variant
 
 #: relative band below the Oracle's final that counts as "the optimum"
+#: below this Oracle final hit rate the run was too short to tell what the optimum is
+MIN_ORACLE = 0.5
 TOL = 0.05
 #: evaluations in the trailing moving average used for convergence
 WINDOW = 3
@@ -95,7 +97,10 @@ class Measures:
 
     def reaches(self, g: Group) -> str:
         """ "yes" / "no" / "unclear": is the final IQM within TOL of the Oracle's final?"""
-        threshold = (1 - TOL) * self.group_target(g)
+        target = self.group_target(g)
+        if target < MIN_ORACLE:  # the Oracle itself did not learn: the optimum is unknown
+            return "unclear"
+        threshold = (1 - TOL) * target
         f = self.final(g)
         if f.lo >= threshold:
             return "yes"

@@ -8,8 +8,10 @@ import numpy as np
 
 from betrans.analysis import figures, stats
 from betrans.analysis.claims import BASELINES, Claim, evaluate_claims
-from betrans.analysis.measures import TOL, WINDOW, Interval, Measures, describe_variant
+from betrans.analysis.measures import MIN_ORACLE, TOL, WINDOW, Interval, Measures, describe_variant
+from betrans.analysis.robot_figures import robot_figures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet, load_runs
+from betrans.training import atomic_write_text
 
 DEFINITIONS = f"""\
 - **Score**: held-out hit rate = return / passes (1 = every pass intercepted), per
@@ -24,7 +26,8 @@ DEFINITIONS = f"""\
   experiment and variant (else another experiment with the same N, K and env settings, else
   1.0).
 - **Reaches the optimum**: yes when the whole interval of the final IQM is at or above
-  (1 - {TOL:.2f}) x Oracle's final, no when the whole interval is below, unclear otherwise.
+  (1 - {TOL:.2f}) x Oracle's final, no when the whole interval is below, unclear otherwise
+  (and unclear whenever the Oracle's final is below {MIN_ORACLE}: its runs were too short).
 - **Time to converge**: first env step from which the trailing moving average (over
   {WINDOW} evaluations) of the seed-mean hit-rate curve stays at or above
   (1 - {TOL:.2f}) x Oracle's final until the end of training; "not reached" if it never does.
@@ -145,7 +148,7 @@ def write_report(runs: RunSet, m: Measures, out_dir: Path, figs: dict[str, list[
         png, svg = (p.name for p in paths)
         lines += [f"### {name}", "", f"![{name}]({png}) ([svg]({svg}))", ""]
     path = out_dir / "report.md"
-    path.write_text("\n".join(lines).rstrip() + "\n")
+    atomic_write_text(path, "\n".join(lines).rstrip() + "\n")
     return path
 
 
@@ -163,4 +166,5 @@ def build_report(
     m = Measures(runs, reps=reps, seed=seed)
     with np.errstate(divide="ignore", invalid="ignore"):
         figs = figures.all_figures(runs, m, out_dir)
-        return write_report(runs, m, out_dir, figs)
+    figs.update(robot_figures(runs, out_dir))
+    return write_report(runs, m, out_dir, figs)

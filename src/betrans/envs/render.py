@@ -244,6 +244,7 @@ def record_rollout(
     episodes: int = 5,
     seed: int | None = 0,
     env_index: int = 0,
+    on_step: Callable[..., None] | None = None,
 ) -> Rollout:
     """Play ``episodes`` episodes and keep every step of environment ``env_index``.
 
@@ -252,6 +253,8 @@ def record_rollout(
     again) or a ``CoPassConfig`` (a fresh one-environment core). ``policy(obs, info)`` gets
     the batched (B, 5) observations and the core's info arrays, as the scripted robots'
     ``act`` does, and returns B actions. Episodes continue one session of humans.
+    ``on_step(obs, actions, reward, next_obs, truncated, info, next_info)`` is called after
+    every step (a learned robot records its history there).
     """
     core, gym_env = _core_of(env)
     if gym_env is not None:
@@ -280,7 +283,10 @@ def record_rollout(
         while not done:
             actions = np.asarray(policy(obs, info)).astype(np.int64).reshape(core.num_envs)
             res = core.step(actions)
-            obs, done, info = res.obs, res.truncated, core.info()
+            next_info = core.info()
+            if on_step is not None:
+                on_step(obs, actions, res.reward, res.obs, res.truncated, info, next_info)
+            obs, done, info = res.obs, res.truncated, next_info
             keep(e, float(res.reward[env_index]))
     cfg = core.cfg
     arrays = {c: np.asarray(v) for c, v in rec.items()}

@@ -13,7 +13,7 @@ Experiments (``EXPERIMENTS``):
   doubled from 5 to 10"), methods betrans, sac, oracle. Only N varies; K is held at the
   profile's ``travel_targets``, chosen so that every point keeps the paper's task difficulty
   K/N > 2 (full: K = 40, N = 1..19 -- N = 20 would need K > 40, beyond co-pass's 40
-  targets; quick: K = 25, N = 5 and 10). Variant ``travel_steps=<N>``.
+  targets; quick: K = 9, N = 2 and 4). Variant ``travel_steps=<N>``.
 * ``sweep-targets``: number of targets K at fixed N (paper: 3..40; "all methods converged ...
   when the task difficulty ratio was less than 2"), including points with K/N < 2. Variant
   ``n_targets=<K>``.
@@ -88,16 +88,17 @@ QUICK = Profile(
     seeds=2,
     train={
         "steps": 10_000,
-        "travel_steps": 3,
+        "travel_steps": 2,
         "n_targets": 9,
         "learning_starts": 500,
         "eval_every": 2_000,
-        "eval_envs": 4,
-        "eval_episodes": 3,
+        "eval_envs": 16,
+        "eval_episodes": 5,
         "buffer_size": 20_000,
     },
     env={"passes": 3},
-    sac={"hidden": 64, "batch_size": 64},
+    # batch 128 halves the update cost; the Oracle still reaches ~0.9-1.0 in 10k steps here
+    sac={"batch_size": 128},
     latent={
         "betrans": {
             "n_layer": 1,
@@ -115,9 +116,9 @@ QUICK = Profile(
         "lili": {"hidden": 32, "latent_dim": 4, "batch_size": 16, "update_every": 32},
         "rnn-lili": {"hidden": 32, "latent_dim": 4, "batch_size": 16, "update_every": 32},
     },
-    travel_steps=(5, 10),
-    travel_targets=25,  # K/N = 5 and 2.5
-    n_targets=(3, 9, 18),  # at N = 3: difficulty 1, 3, 6
+    travel_steps=(2, 4),
+    travel_targets=9,  # K/N = 4.5 and 2.25
+    n_targets=(3, 12),  # at N = 2: difficulty 1.5 and 6
     sweep_methods={
         "sweep-travel-steps": ("oracle", "sac", "betrans"),
         "sweep-targets": ALL_METHODS,  # "all methods converged" at K/N < 2
