@@ -25,7 +25,7 @@ the target can always intercept.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -38,8 +38,7 @@ N_ACTIONS = 3  # 0: down one row, 1: stay, 2: up one row
 STREAMS = {"train": 0, "eval": 1}
 
 
-@dataclass
-class StepResult:
+class StepResult(NamedTuple):  # a NamedTuple: cheaper to make than a dataclass, every step
     obs: np.ndarray  # (B, 5) float32 robot observation
     reward: np.ndarray  # (B,) float32
     truncated: bool  # the episode ended (same for all environments)
