@@ -368,7 +368,9 @@ class Trainer:
             "wall_s": round(self.wall, 3),
             "updates": self.updates,
             "eval_return": float(returns.mean()),
-            "eval_return_se": float(returns.std(ddof=1) / np.sqrt(len(returns))),
+            "eval_return_se": (
+                float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else np.nan
+            ),
             "eval_hit_rate": float(returns.mean() / passes),
             "train_return": float(np.mean(self.train_returns)) if self.train_returns else np.nan,
         }
