@@ -109,6 +109,8 @@ def test_changed_config_in_same_folder_is_refused(tmp_path):
         ({"schedule": "often"}, "schedule"),
         ({"travel_steps": 50}, "travel_steps"),
         ({"env": {"obs_noise": -2}}, "obs_noise"),
+        ({"env": {"travel_steps": 3}}, "travel_steps"),
+        ({"env": {"speed": 3}}, "speed"),
         ({"sac": SACConfig(gamma=1.5)}, "gamma"),
         ({"latent": {"foo": 1}}, "latent options"),
     ],

@@ -109,7 +109,20 @@ class TrainConfig:
         self.env_config()  # validates travel_steps, n_targets and the env overrides
 
     def env_config(self, humans: str = "train") -> CoPassConfig:
-        kw = {k: v for k, v in self.env.items()}
+        own = {"travel_steps", "n_targets", "preset", "humans"}
+        allowed = {f.name for f in fields(CoPassConfig)} - own
+        bad = sorted(set(self.env) - allowed)
+        if bad:
+            hint = [k for k in bad if k in own]
+            raise ValueError(
+                f"unknown co-pass option(s) {bad} in env; valid: {sorted(allowed)}"
+                + (
+                    f" ({', '.join(hint)}: set it directly, e.g. --{hint[0].replace('_', '-')})"
+                    if hint
+                    else ""
+                )
+            )
+        kw = dict(self.env)
         if isinstance(kw.get("population"), dict):
             from betrans.humans.population import HumanPopulation
 
