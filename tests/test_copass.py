@@ -518,3 +518,10 @@ def test_copies_and_pickles_play_on_identically():
             env.reset()
             for clone in clones:
                 clone.reset()
+
+
+def test_unknown_argument_is_a_value_error_naming_it():
+    with pytest.raises(ValueError, match="travel_step"):
+        gym.make("betrans/CoPass-v0", travel_step=5)
+    with pytest.raises(ValueError, match="speed"):
+        CoPassVectorEnv(2, speed=3)

@@ -40,6 +40,7 @@ Every field of ``betrans.envs.config.CoPassConfig`` (``travel_steps``, ``n_targe
 
 from __future__ import annotations
 
+from dataclasses import fields
 from typing import Any
 
 import gymnasium as gym
@@ -55,6 +56,10 @@ RENDER_MODES = ("rgb_array", "ansi")
 
 
 def _config(config: CoPassConfig | None, kwargs: dict[str, Any]) -> CoPassConfig:
+    valid = {f.name for f in fields(CoPassConfig)}
+    unknown = sorted(set(kwargs) - valid)
+    if unknown:
+        raise ValueError(f"unknown co-pass argument(s) {unknown}; valid: {sorted(valid)}")
     if config is not None:
         return config.replace(**kwargs) if kwargs else config
     return CoPassConfig(**kwargs)
