@@ -100,18 +100,16 @@ QUICK = Profile(
     # batch 128 halves the update cost; the Oracle still reaches ~0.9-1.0 in 10k steps here
     sac={"batch_size": 128},
     latent={
+        # the settings of BeTrans's learning test (tests/test_betrans.py), known to learn at
+        # this scale: a small transformer fine-tuned every 100 env steps
         "betrans": {
             "n_layer": 1,
-            "n_embd": 48,
+            "n_embd": 32,
             "n_head": 4,
-            "chunk": 6,
-            "block_size": 60,
-            "pretrain_steps": 1_000,
-            "pretrain_updates": 30,
-            "batch_size": 16,
-            "dn_hidden": 64,
-            "update_every": 500,
-            "updates_per_round": 2,
+            "pretrain_steps": 2_000,
+            "pretrain_updates": 100,
+            "update_every": 100,
+            "updates_per_round": 5,
         },
         "lili": {"hidden": 32, "latent_dim": 4, "batch_size": 16, "update_every": 32},
         "rnn-lili": {"hidden": 32, "latent_dim": 4, "batch_size": 16, "update_every": 32},
