@@ -46,12 +46,13 @@ class Interval:
 
 
 def describe_variant(variant: Variant) -> str:
-    """Short text of a variant: N, K, difficulty K/N, and any env overrides."""
+    """Short text of a variant: preset, N, K, difficulty K/N, and any env overrides."""
     p = dict(variant)
     n, k = p.pop("travel_steps"), p.pop("n_targets")
-    p.pop("preset", None)
+    preset = p.pop("preset", None)
     extra = "".join(f", {key}={v}" for key, v in p.items())
-    return f"N={n}, K={k} (K/N={k / n:.2g}){extra}"
+    head = f"{preset}, " if preset else ""
+    return f"{head}N={n}, K={k} (K/N={k / n:.2g}){extra}"
 
 
 def difficulty(variant: Variant) -> float:
