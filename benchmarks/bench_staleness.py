@@ -20,27 +20,13 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_betrans import LEARN_LATENT, LEARN_STEPS  # noqa: E402
+from test_betrans import learn_config  # noqa: E402
 
-from betrans.training import TrainConfig, Trainer  # noqa: E402
+from betrans.training import Trainer  # noqa: E402
 
 
 def run(fraction: float, seed: int) -> tuple[float, float]:
-    cfg = TrainConfig(
-        method="betrans",
-        preset="changing",
-        seed=seed,
-        steps=LEARN_STEPS,
-        travel_steps=2,
-        n_targets=9,
-        env={"passes": 5},
-        learning_starts=1000,
-        eval_every=LEARN_STEPS,
-        eval_envs=16,
-        eval_episodes=4,
-        buffer_size=20_000,
-        latent={**LEARN_LATENT, "refresh_fraction": fraction},
-    )
+    cfg = learn_config("betrans", seed, refresh_fraction=fraction)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         hit = Trainer(cfg, Path(tmp)).run(progress=False)["eval_hit_rate"]

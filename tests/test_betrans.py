@@ -224,10 +224,11 @@ LEARN_LATENT = dict(
 )
 
 
-def learn(method: str, tmp_path, seed: int = 0) -> float:
-    from betrans.training import TrainConfig, Trainer
+def learn_config(method: str, seed: int = 0, **latent):
+    """The learning test's run (also used by benchmarks/bench_staleness.py)."""
+    from betrans.training import TrainConfig
 
-    cfg = TrainConfig(
+    return TrainConfig(
         method=method,
         preset="changing",
         seed=seed,
@@ -241,8 +242,14 @@ def learn(method: str, tmp_path, seed: int = 0) -> float:
         eval_envs=16,
         eval_episodes=4,
         buffer_size=20_000,
-        latent=LEARN_LATENT if method == "betrans" else {},
+        latent={**LEARN_LATENT, **latent} if method == "betrans" else {},
     )
+
+
+def learn(method: str, tmp_path, seed: int = 0) -> float:
+    from betrans.training import Trainer
+
+    cfg = learn_config(method, seed)
     (tmp_path / method).mkdir()
     return Trainer(cfg, tmp_path / method).run(progress=False)["eval_hit_rate"]
 
