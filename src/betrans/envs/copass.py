@@ -50,7 +50,7 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
 from betrans.envs.config import CoPassConfig
-from betrans.envs.core import N_ACTIONS, OBS_DIM, CoPassCore
+from betrans.envs.core import N_ACTIONS, OBS_DIM, CoPassCore, StepResult
 
 RENDER_MODES = ("rgb_array", "ansi")
 
@@ -74,55 +74,45 @@ def robot_spaces() -> tuple[spaces.Box, spaces.Discrete]:
     return spaces.Box(-1.0, 1.0, (OBS_DIM,), np.float32), spaces.Discrete(N_ACTIONS)
 
 
-class CoPassEnv(gym.Env):
-    """One co-pass game (see the module docstring)."""
+class SingleGame:
+    """What the gym env and the PettingZoo view share: one core, its info, trail and render."""
 
-    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 8}
-
-    def __init__(
+    def _setup(
         self,
-        config: CoPassConfig | None = None,
-        partner: object | None = None,
-        render_mode: str | None = None,
-        **kwargs: Any,
-    ):
+        config: CoPassConfig | None,
+        partner: object | None,
+        render_mode: str | None,
+        kwargs: dict[str, Any],
+    ) -> None:
         self.config = _config(config, kwargs)
         _check_render_mode(render_mode)
         self.render_mode = render_mode
         self.core = CoPassCore(self.config, 1, partner)
-        self.observation_space, self.action_space = robot_spaces()
         self._info: dict[str, Any] = {}
         self._trail: list[tuple[float, float]] = []
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
+    def _begin(self, seed: int | None) -> np.ndarray:
+        """Reset the core (a seed starts a fresh session); the robot's first observation."""
         if seed is not None:
             self.core.seed(seed)
         obs = self.core.reset()
         self._info = self._make_info()
         self._trail = []
-        return obs[0], self._fresh_info()
+        return obs[0]
 
-    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        try:
-            a = int(action)
-        except (TypeError, ValueError):
-            a = -1
-        if a != action or not 0 <= a < N_ACTIONS:  # a != action: 1.5, "1" and the like
-            raise ValueError(f"action must be 0, 1 or 2 (down, stay, up), got {action!r}")
+    def _advance(self, action: Any, human_action: np.ndarray | None = None) -> StepResult:
+        """One step of the core; the info is rebuilt only when it changed."""
         core = self.core
         pass_before, target_before = core.pass_index, core.target
-        res = core.step(a)  # an int indexes the move table faster than a 1-element array
+        res = core.step(action, human_action)
         if core.pass_index != pass_before or core.target is not target_before:
-            self._info = self._make_info()
+            self._info = self._make_info()  # a choice moment or an arrival
         if self.render_mode is not None:
             self._trail = [
                 *self._trail[-3 * core.N :],
                 (float(core.ball_col[0]), float(core.ball_row[0])),
             ]
-        return res.obs[0], float(res.reward[0]), False, res.truncated, self._fresh_info()
+        return res
 
     def _fresh_info(self) -> dict[str, Any]:
         info = dict(self._info)
@@ -143,6 +133,38 @@ class CoPassEnv(gym.Env):
         if self.render_mode == "ansi":
             return render_ansi(self.core, 0)
         return None
+
+
+class CoPassEnv(SingleGame, gym.Env):
+    """One co-pass game (see the module docstring)."""
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 8}
+
+    def __init__(
+        self,
+        config: CoPassConfig | None = None,
+        partner: object | None = None,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ):
+        self._setup(config, partner, render_mode, kwargs)
+        self.observation_space, self.action_space = robot_spaces()
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        return self._begin(seed), self._fresh_info()
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            a = -1
+        if a != action or not 0 <= a < N_ACTIONS:  # a != action: 1.5, "1" and the like
+            raise ValueError(f"action must be 0, 1 or 2 (down, stay, up), got {action!r}")
+        res = self._advance(a)  # an int indexes the move table faster than a 1-element array
+        return res.obs[0], float(res.reward[0]), False, res.truncated, self._fresh_info()
 
 
 class CoPassVectorEnv(gym.vector.VectorEnv):

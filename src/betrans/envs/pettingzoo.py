@@ -46,14 +46,14 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from betrans.envs.config import CoPassConfig
-from betrans.envs.copass import RENDER_MODES, _check_render_mode, _config, robot_spaces
-from betrans.envs.core import N_ACTIONS, CoPassCore
+from betrans.envs.copass import RENDER_MODES, SingleGame, robot_spaces
+from betrans.envs.core import N_ACTIONS
 
 AGENTS = ("robot", "human")
 HUMAN_OBS_DIM = 6  # ball column, ball row, ball vx, ball vy, robot row, human row
 
 
-class CoPassParallelEnv(ParallelEnv):
+class CoPassParallelEnv(SingleGame, ParallelEnv):
     """Co-pass with a robot agent and a human agent (see the module docstring)."""
 
     metadata = {
@@ -70,10 +70,8 @@ class CoPassParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         **kwargs: Any,
     ):
-        self.config = _config(config, kwargs)
-        _check_render_mode(render_mode)
-        self.render_mode = render_mode
-        self.core = core = CoPassCore(self.config, 1, partner)
+        self._setup(config, partner, render_mode, kwargs)
+        core = self.core
         self.possible_agents = list(AGENTS)
         self.agents: list[str] = []
         k = self.config.n_targets
@@ -84,8 +82,6 @@ class CoPassParallelEnv(ParallelEnv):
         r = core.row_scale
         self._human_scale = np.array([2.0 / core.N, r, 1.0, core.vy_scale, r, r])
         self._human_offset = np.array([-1.0, -1.0, 0.0, 0.0, -1.0, -1.0])
-        self._info: dict[str, Any] = {}
-        self._trail: list[tuple[float, float]] = []
 
     @property
     def defer_action(self) -> int:
@@ -102,12 +98,8 @@ class CoPassParallelEnv(ParallelEnv):
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """Start the next episode; ``seed`` starts a fresh session of humans (as the gym env)."""
-        if seed is not None:
-            self.core.seed(seed)
-        robot_obs = self.core.reset()[0]
+        robot_obs = self._begin(seed)
         self.agents = list(self.possible_agents)
-        self._info = self._make_info()
-        self._trail = []
         return {"robot": robot_obs, "human": self._human_obs()}, self._infos()
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
@@ -124,16 +116,7 @@ class CoPassParallelEnv(ParallelEnv):
                 f"human action must be a row 0..{self.defer_action - 1} or "
                 f"{self.defer_action} (defer), got {h!r}"
             )
-        core = self.core
-        pass_before, target_before = core.pass_index, core.target
-        res = core.step(np.array([a]), human_action=np.array([h]))
-        if core.pass_index != pass_before or core.target is not target_before:
-            self._info = self._make_info()  # a choice moment or an arrival
-        if self.render_mode is not None:
-            self._trail = [
-                *self._trail[-3 * core.N :],
-                (float(core.ball_col[0]), float(core.ball_row[0])),
-            ]
+        res = self._advance(np.array([a]), human_action=np.array([h]))
         obs = {"robot": res.obs[0], "human": self._human_obs()}
         reward = float(res.reward[0])
         rewards = dict.fromkeys(AGENTS, reward)
@@ -149,28 +132,8 @@ class CoPassParallelEnv(ParallelEnv):
         s = np.append(core.S[0], core.human_row[0])
         return (s * self._human_scale + self._human_offset).astype(np.float32)
 
-    def _make_info(self) -> dict[str, Any]:
-        info = self.core.info()
-        return {k: (v[0].item() if v.ndim == 1 else v[0]) for k, v in info.items()}
-
     def _infos(self) -> dict[str, dict[str, Any]]:
-        out = {}
-        for agent in AGENTS:
-            info = dict(self._info)
-            info["t"] = self.core.t
-            info["latent"] = info["latent"].copy()
-            info["weights"] = info["weights"].copy()
-            out[agent] = info
-        return out
-
-    def render(self) -> np.ndarray | str | None:
-        from betrans.envs.render import render_ansi, render_rgb
-
-        if self.render_mode == "rgb_array":
-            return render_rgb(self.core, 0, self._trail)
-        if self.render_mode == "ansi":
-            return render_ansi(self.core, 0)
-        return None
+        return {agent: self._fresh_info() for agent in AGENTS}
 
     def close(self) -> None:
         pass
