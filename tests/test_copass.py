@@ -9,21 +9,13 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import betrans  # noqa: F401  (registers betrans/CoPass-v0)
 from betrans.envs import ENV_ID, PRESETS, CoPassConfig, CoPassEnv, CoPassVectorEnv
 from betrans.humans.population import HumanPopulation
 from betrans.robots import OracleRobot, hit_rate
-
-PROPS = settings(
-    derandomize=True,
-    database=None,
-    max_examples=40,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow],
-)
 
 GRID = [
     (1, 3),
@@ -149,7 +141,7 @@ def mixed_actions(env: CoPassEnv, seed: int, p_oracle: float):
     return act
 
 
-@settings(PROPS, max_examples=60)
+@settings(max_examples=60)
 @given(kw=configs, seed=st.integers(0, 2**16), p_oracle=st.sampled_from([0.0, 0.7, 1.0]))
 def test_game_invariants(kw, seed, p_oracle):
     env = CoPassEnv(**kw)
@@ -184,7 +176,6 @@ def test_game_invariants(kw, seed, p_oracle):
             env.step(1)
 
 
-@PROPS
 @given(kw=configs, seed=st.integers(0, 2**16))
 def test_noise_leaves_true_state_alone(kw, seed):
     kw = {**kw, "ball_observed": True}

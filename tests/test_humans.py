@@ -6,21 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy import stats
 
 from betrans.envs import PRESETS, CoPassEnv
 from betrans.humans import BiasedHuman, HumanPopulation, PassHistory
 from betrans.humans.population import continuous_bernoulli_mean
-
-PROPS = settings(
-    derandomize=True,
-    database=None,
-    max_examples=40,
-    deadline=None,
-    suppress_health_check=[HealthCheck.too_slow],
-)
 
 
 def play(env: CoPassEnv, episodes: int, seed: int, p_random: float = 0.5):
@@ -165,7 +157,6 @@ mixed = st.builds(
 )
 
 
-@PROPS
 @given(kw=mixed, seed=st.integers(0, 2**16))
 def test_targets_stay_within_reach_and_follow_the_mixture(kw, seed):
     env = CoPassEnv(**kw)
@@ -203,7 +194,6 @@ def history(k: int, n: int, robot_row, past_row=None, past_hit=None, past_episod
     )
 
 
-@PROPS
 @given(
     k=st.integers(3, 40),
     n=st.integers(1, 20),
