@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from timing import matmul_peak_flops, timeit
 
 from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
@@ -24,22 +25,6 @@ from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents.betrans import BeTransLatent
 from betrans.training import Rollout, TrainConfig, Trainer
-
-
-def timeit(fn, reps: int, warmup: int = 2) -> float:
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return sorted(times)[len(times) // 2]
-
-
-def matmul_flops() -> float:
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    return 2 * 2048**3 / timeit(lambda: a @ b, 10)
 
 
 def bench_act(src: BeTransLatent, env_cfg: CoPassConfig, n_envs: int, steps: int = 48) -> tuple:
@@ -125,7 +110,7 @@ def main() -> None:
         counter[0] += 1
 
     t_step = timeit(step, 6)
-    peak = matmul_flops()
+    peak = matmul_peak_flops()
     flops = train_flops(src, 2 * src.cfg.chunk * 5, src.cfg.batch_size) / t_step
     print(
         f"(b) fine-tuning step, batch {src.cfg.batch_size} x {2 * src.cfg.chunk * 5} tokens: "

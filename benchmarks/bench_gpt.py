@@ -9,25 +9,12 @@ Run: python benchmarks/bench_gpt.py [--threads 1] [--n-layer 2]
 """
 
 import argparse
-import time
 
 import torch
+from timing import matmul_peak_flops, timeit
 
+from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents.gpt import TOKENS_PER_STEP, BehaviourTransformer, GPTConfig
-
-OBS_DIM, N_ACTIONS = 5, 3  # co-pass: ball column, row, velocity (2), robot row; 3 moves
-
-
-def timeit(fn, reps: int, warmup: int = 2) -> float:
-    """Median seconds per call."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return sorted(times)[len(times) // 2]
 
 
 def steps(B: int, T: int, extra_state: bool = False) -> dict:
@@ -68,9 +55,7 @@ def bench_training(cfg: GPTConfig) -> None:
         opt.step()
 
     t = timeit(train_step, reps=5)
-    a, b = torch.randn(2048, 2048), torch.randn(2048, 2048)
-    t_mm = timeit(lambda: torch.mm(a, b), reps=10)
-    peak = 2 * 2048**3 / t_mm
+    peak = matmul_peak_flops()
     achieved = matmul_flops(cfg, B, L) / t
     print(
         f"(a) training step, batch {B} x {L} tokens, n_layer={cfg.n_layer}: {t * 1e3:.1f} ms "
