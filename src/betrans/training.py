@@ -197,6 +197,13 @@ def evaluate(
     return returns.T.reshape(-1)  # human-major: all episodes of human 0, then human 1, ...
 
 
+def build_robot(cfg: TrainConfig) -> tuple[Any, DiscreteSAC]:
+    """The run's latent source and SAC agent, initialised from its seed (torch is seeded)."""
+    torch.manual_seed(cfg.seed)
+    source = make_source(cfg.method, OBS_DIM, N_ACTIONS, cfg.env_config(), cfg.latent, cfg.seed)
+    return source, DiscreteSAC(OBS_DIM + source.dim, N_ACTIONS, cfg.sac)
+
+
 class Rollout:
     """A vector env, the buffer that records it, and the latent source acting on it."""
 
@@ -235,12 +242,10 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, run_dir: Path):
         self.cfg, self.run_dir = cfg, run_dir
         torch.set_num_threads(cfg.threads)
-        torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng([cfg.seed, 7])
         self.gen = torch.Generator().manual_seed(cfg.seed)
         env_cfg = cfg.env_config()
-        self.source = make_source(cfg.method, OBS_DIM, N_ACTIONS, env_cfg, cfg.latent, cfg.seed)
-        self.agent = DiscreteSAC(OBS_DIM + self.source.dim, N_ACTIONS, cfg.sac)
+        self.source, self.agent = build_robot(cfg)
         env = CoPassVectorEnv(cfg.num_envs, config=env_cfg)
         capacity = max(1, cfg.buffer_size // cfg.num_envs)
         self.buffer = SequenceBuffer(capacity, cfg.num_envs, OBS_DIM)
@@ -409,12 +414,8 @@ class RunPolicy:
     def __init__(self, run_dir: Path | str, trained: bool = True, num_envs: int = 1):
         config = json.loads((Path(run_dir) / "config.json").read_text())
         self.cfg = TrainConfig.from_dict(config["train"])
-        torch.manual_seed(self.cfg.seed)
         env_cfg = self.cfg.env_config()
-        self.source = make_source(
-            self.cfg.method, OBS_DIM, N_ACTIONS, env_cfg, self.cfg.latent, self.cfg.seed
-        )
-        self.agent = DiscreteSAC(OBS_DIM + self.source.dim, N_ACTIONS, self.cfg.sac)
+        self.source, self.agent = build_robot(self.cfg)  # as the run began
         if trained:
             state = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
             self.agent.load_full_state(state["agent"])
