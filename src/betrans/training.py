@@ -1,24 +1,17 @@
 """One training run: collect -> update the latent source -> update SAC -> evaluate.
 
-A run is a pure function of its ``TrainConfig`` (seed included) that writes one run folder:
-
-    config.json     everything needed to rerun it (library version included)
-    metrics.csv     one row per evaluation on held-out humans
-    returns.npz     per-episode held-out returns of every evaluation (for statistics)
-    tb/             TensorBoard events
-    checkpoint.pt   the whole training state, written atomically at every evaluation
-    DONE            written last: the run is complete and is never recomputed
+A run is a pure function of its ``TrainConfig`` (seed included) that writes one run folder
+(config.json, metrics.csv, returns.npz, tb/, checkpoint.pt, DONE; see ``betrans.rundir``).
 
 Killing a run and starting the same command again resumes from the last checkpoint and ends
-with the same metrics as an uninterrupted run (wall-clock columns aside).
+with the same metrics as an uninterrupted run (wall-clock columns aside). One process at a
+time trains in a folder (it holds the folder's lock); a folder of another config is refused.
 """
 
 from __future__ import annotations
 
-import csv
 import io
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -33,8 +26,24 @@ from betrans.envs.config import PRESETS, CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents import make_source, methods
+from betrans.rundir import (  # the run folder (its helpers are still importable from here)
+    CHECKPOINT,
+    CONFIG,
+    DONE,
+    METRICS,
+    RETURNS,
+    TB,
+    atomic_write_bytes,
+    atomic_write_text,
+    check_run,
+    is_complete,  # noqa: F401 (public here before betrans.rundir)
+    locked,
+    read_config,
+    remove_stale_temps,
+    run_dir_for,
+    write_metrics_csv,
+)
 
-DONE = "DONE"
 SCHEDULES = {"step": (4, 1), "paper": (1000, 5)}  # (env steps per round, updates per round)
 
 
@@ -148,32 +157,6 @@ class TrainConfig:
 
     def run_name(self) -> str:
         return f"{self.preset}-{self.method}-s{self.seed}"
-
-
-# ---------------------------------------------------------------------------- atomic files
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old or the new file, never half."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
-
-
-def write_metrics_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    keys: list[str] = []
-    for row in rows:
-        keys += [k for k in row if k not in keys]
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(path, buf.getvalue())
 
 
 # ---------------------------------------------------------------------------- evaluation
@@ -298,7 +281,7 @@ class Trainer:
     def save_checkpoint(self) -> None:
         buf = io.BytesIO()
         torch.save(self.state(), buf)
-        atomic_write_bytes(self.run_dir / "checkpoint.pt", buf.getvalue())
+        atomic_write_bytes(self.run_dir / CHECKPOINT, buf.getvalue())
 
     # -- one SAC update on a sampled batch
     def sac_update(self) -> dict[str, float]:
@@ -319,7 +302,7 @@ class Trainer:
         from tqdm import tqdm
 
         cfg = self.cfg
-        writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
+        writer = SummaryWriter(str(self.run_dir / TB), purge_step=self.step or None)
         if not self.pretrained:
             t0 = time.perf_counter()
             for k, v in self.source.pretrain(progress=progress).items():
@@ -398,12 +381,16 @@ class Trainer:
         for k, v in row.items():
             if k != "env_step":
                 writer.add_scalar(k, v, self.step)
-        write_metrics_csv(self.run_dir / "metrics.csv", self.rows)
-        buf = io.BytesIO()
-        np.savez(buf, env_step=[r["env_step"] for r in self.rows], returns=np.stack(self.returns))
-        atomic_write_bytes(self.run_dir / "returns.npz", buf.getvalue())
+        self.write_results()
         self.next_eval += cfg.eval_every
         return row
+
+    def write_results(self) -> None:
+        """metrics.csv and returns.npz of every evaluation so far (atomically)."""
+        write_metrics_csv(self.run_dir / METRICS, self.rows)
+        buf = io.BytesIO()
+        np.savez(buf, env_step=[r["env_step"] for r in self.rows], returns=np.stack(self.returns))
+        atomic_write_bytes(self.run_dir / RETURNS, buf.getvalue())
 
 
 class RunPolicy:
@@ -412,12 +399,11 @@ class RunPolicy:
     keeps the history its latent source reads."""
 
     def __init__(self, run_dir: Path | str, trained: bool = True, num_envs: int = 1):
-        config = json.loads((Path(run_dir) / "config.json").read_text())
-        self.cfg = TrainConfig.from_dict(config["train"])
+        self.cfg = TrainConfig.from_dict(read_config(Path(run_dir))["train"])
         env_cfg = self.cfg.env_config()
         self.source, self.agent = build_robot(self.cfg)  # as the run began
         if trained:
-            state = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
+            state = torch.load(Path(run_dir) / CHECKPOINT, weights_only=False)
             self.agent.load_full_state(state["agent"])
             self.source.load_state_dict(state["source"])
         capacity = 50 * env_cfg.episode_steps
@@ -439,36 +425,29 @@ class RunPolicy:
             self.buffer.origins(np.ones_like(done), np.zeros_like(done))
 
 
-def run_dir_for(cfg: TrainConfig, out: Path | str) -> Path:
-    return Path(out) / cfg.run_name()
-
-
-def is_complete(run_dir: Path) -> bool:
-    return (run_dir / DONE).exists()
-
-
 def train(cfg: TrainConfig, out: Path | str, progress: bool = True) -> Path:
-    """Train one run into ``out/<preset>-<method>-s<seed>``; resume or skip as needed."""
+    """Train one run into ``out/<preset>-<method>-s<seed>``; resume or skip as needed.
+
+    Raises ``betrans.rundir.RunFolderError`` (a ``ValueError``) if the folder holds another
+    config or a garbled config.json or DONE, and ``RunLockedError`` if another process is
+    training in it."""
     import betrans
 
     run_dir = run_dir_for(cfg, out)
-    if is_complete(run_dir):
-        return run_dir
-    run_dir.mkdir(parents=True, exist_ok=True)
     config = {"betrans_version": betrans.__version__, "train": cfg.to_dict()}
-    config_path = run_dir / "config.json"
-    if config_path.exists():
-        old = json.loads(config_path.read_text())
-        if old.get("train") != json.loads(json.dumps(config["train"])):
-            raise ValueError(
-                f"{run_dir} holds a run with a different config; choose another --out or "
-                "delete the folder"
-            )
-    atomic_write_text(config_path, json.dumps(config, indent=2, default=str))
-    trainer = Trainer(cfg, run_dir)
-    ckpt = run_dir / "checkpoint.pt"
-    if ckpt.exists():
-        trainer.load(torch.load(ckpt, weights_only=False))
-    final = trainer.run(progress=progress)
-    atomic_write_text(run_dir / DONE, json.dumps(final, indent=2))
+    if check_run(run_dir, config["train"]):
+        return run_dir  # finished, with this config
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with locked(run_dir):
+        if check_run(run_dir, config["train"]):  # another process finished it meanwhile
+            return run_dir
+        remove_stale_temps(run_dir)
+        atomic_write_text(run_dir / CONFIG, json.dumps(config, indent=2, default=str))
+        trainer = Trainer(cfg, run_dir)
+        ckpt = run_dir / CHECKPOINT
+        if ckpt.exists():
+            trainer.load(torch.load(ckpt, weights_only=False))
+            trainer.write_results()  # a kill may have left them behind the checkpoint
+        final = trainer.run(progress=progress)
+        atomic_write_text(run_dir / DONE, json.dumps(final, indent=2))
     return run_dir

@@ -11,7 +11,7 @@ from betrans.analysis.claims import BASELINES, Claim, evaluate_claims
 from betrans.analysis.measures import MIN_ORACLE, TOL, WINDOW, Interval, Measures, describe_variant
 from betrans.analysis.robot_figures import robot_figures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet, load_runs
-from betrans.training import atomic_write_text
+from betrans.rundir import atomic_write_text
 
 DEFINITIONS = f"""\
 - **Score**: held-out hit rate = return / passes (1 = every pass intercepted), per

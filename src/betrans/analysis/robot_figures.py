@@ -12,7 +12,7 @@ from pathlib import Path
 from betrans.analysis.runs import Run, RunSet
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.render import plot_snapshots, plot_traces, record_rollout
-from betrans.training import RunPolicy
+from betrans.rundir import CHECKPOINT
 
 EPISODES = 5  # the paper's traces figure: five episodes
 SEED = 2024  # held-out humans of the figures
@@ -20,7 +20,7 @@ SEED = 2024  # held-out humans of the figures
 
 def pick_run(runs: RunSet) -> Run | None:
     """The run whose robot the figures show (see the module docstring)."""
-    complete = [r for r in runs.runs if (r.path / "checkpoint.pt").exists()]
+    complete = [r for r in runs.runs if (r.path / CHECKPOINT).exists()]
     for pool in (
         [r for r in complete if r.experiment == "fixed" and r.method == "betrans"],
         [r for r in complete if r.experiment == "fixed"],
@@ -33,6 +33,8 @@ def pick_run(runs: RunSet) -> Run | None:
 
 def robot_figures(runs: RunSet, out_dir: Path) -> dict[str, list[Path]]:
     """Write snapshots.{png,svg} and traces.{png,svg}; empty when no run has a checkpoint."""
+    from betrans.training import RunPolicy  # torch: only when a robot is drawn
+
     run = pick_run(runs)
     if run is None:
         return {}

@@ -1,13 +1,14 @@
 """Find run folders below a root, load the complete ones and group seeds together.
 
-A run folder is any folder holding ``config.json`` (see ``betrans.training``). It is complete
-when ``DONE``, ``metrics.csv`` and ``returns.npz`` are all there; others are listed as
-incomplete and never analysed. Scores are normalised hit rates: return / passes.
+A run folder is any folder holding ``config.json`` (see ``betrans.rundir``). It is complete
+when ``DONE``, ``metrics.csv`` and ``returns.npz`` are all there and readable; others are
+listed as incomplete (with the reason when a file is garbled) and never analysed. Scores are
+normalised hit rates: return / passes.
 """
 
 from __future__ import annotations
 
-import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -15,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from betrans.envs.config import PRESETS
-from betrans.training import DONE
+from betrans.rundir import CONFIG, DONE, METRICS, RETURNS, read_config, read_done
 
 #: the paper's methods, in the order tables and legends list them
 METHODS = ("oracle", "sac", "lili", "rnn-lili", "betrans")
@@ -165,15 +166,18 @@ def _variant(train: dict[str, Any]) -> Variant:
 
 def load_run(path: Path) -> Run:
     """Load one complete run folder (raises on a missing or malformed file)."""
-    config = json.loads((path / "config.json").read_text())
-    train = config["train"]
+    train = read_config(path)["train"]
+    read_done(path)
     method = train["method"]
     latent_kind = None
     if method == "betrans":
         latent_kind = (train.get("latent") or {}).get("kind", DEFAULT_LATENT_KIND)
-    with np.load(path / "returns.npz") as z:
-        env_step = np.asarray(z["env_step"], dtype=float)
-        returns = np.asarray(z["returns"], dtype=float)
+    try:
+        with np.load(path / RETURNS) as z:
+            env_step = np.asarray(z["env_step"], dtype=float)
+            returns = np.asarray(z["returns"], dtype=float)
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise ValueError(f"{path / RETURNS} is unreadable: {type(err).__name__}: {err}") from None
     if returns.ndim != 2 or len(env_step) != len(returns) or len(env_step) == 0:
         raise ValueError(f"returns.npz: env_step {env_step.shape} vs returns {returns.shape}")
     return Run(
@@ -196,15 +200,15 @@ def load_runs(root: Path | str) -> RunSet:
     groups: dict[tuple, Group] = {}
     incomplete: list[Path] = []
     problems: dict[Path, str] = {}
-    for config in sorted(root.rglob("config.json")):
+    for config in sorted(root.rglob(CONFIG)):
         path = config.parent
-        needed = [DONE, "metrics.csv", "returns.npz"]
+        needed = [DONE, METRICS, RETURNS]
         if not all((path / f).exists() for f in needed):
             incomplete.append(path)
             continue
         try:
             run = load_run(path)
-        except (OSError, KeyError, ValueError, json.JSONDecodeError) as e:
+        except (OSError, KeyError, TypeError, ValueError) as e:
             incomplete.append(path)
             problems[path] = f"{type(e).__name__}: {e}"
             continue

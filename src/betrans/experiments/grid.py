@@ -4,11 +4,13 @@
 each ``RunSpec`` (or ``(TrainConfig, out_folder)`` pair) as ``training.train(cfg, out,
 progress=False)``:
 
-* a run whose folder holds ``DONE`` is skipped (status ``skipped``);
+* a run whose folder holds ``DONE`` is skipped (status ``skipped``), unless the folder holds
+  another config or a garbled config.json or DONE (status ``failed``, the reason as error);
 * a half-written run (no ``DONE``) is handed to ``train``, which resumes it from its
   checkpoint (or starts it again);
 * a run that raises is caught: its traceback goes to ``<run>/error.txt``, its status is
-  ``failed`` with the error's last line, and the other runs go on;
+  ``failed`` with the error's last line, and the other runs go on (so is a run whose folder
+  another process is training: ``train`` refuses it, naming that process's pid);
 * ``<root>/grid-summary.json`` (root: the runs' common folder, or ``summary``) is rewritten
   atomically whenever a run changes state, with the status of every run (entries of other
   grids in the same root are kept).
@@ -38,9 +40,16 @@ from pathlib import Path
 from typing import Any
 
 from betrans.experiments.presets import RunSpec
+from betrans.rundir import (
+    ERROR,
+    RunFolderError,
+    atomic_write_text,
+    check_run,
+    is_complete,
+    read_done,
+)
 
 SUMMARY = "grid-summary.json"
-ERROR = "error.txt"
 BACKENDS = ("local", "ray")
 
 
@@ -171,24 +180,6 @@ def _common_root(specs: Sequence[RunSpec]) -> Path:
     return Path(os.path.commonpath([str(s.out.resolve()) for s in specs]))
 
 
-def _same_config(r: RunResult) -> bool:
-    """Whether the finished run in ``r.run_dir`` was trained with ``r``'s config."""
-    assert r.spec is not None
-    try:
-        old = json.loads((r.run_dir / "config.json").read_text()).get("train")
-    except (OSError, ValueError):
-        return False
-    return old == json.loads(json.dumps(r.spec.config.to_dict(), default=str))
-
-
-def _done_wall(run_dir: Path) -> float | None:
-    """The training wall time a finished run recorded in DONE (None if unreadable)."""
-    try:
-        return float(json.loads((run_dir / "DONE").read_text())["wall_s"])
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
 class _Tracker:
     """Statuses of the grid, the progress bar and the atomic summary file."""
 
@@ -210,18 +201,18 @@ class _Tracker:
         self.results = [RunResult(s.key, s.run_dir, "pending", spec=s) for s in specs]
         self.todo = []
         for r in self.results:
-            if (r.run_dir / "DONE").exists():
-                if _same_config(r):
-                    r.status = "skipped"
-                    r.wall_s = _done_wall(r.run_dir)
-                else:
-                    r.status = "failed"
-                    r.error = (
-                        f"{r.run_dir} holds a finished run with a different config (did the "
-                        "preset change?); delete the folder or choose another --out"
-                    )
-            else:
-                self.todo.append(r)
+            if not is_complete(r.run_dir):
+                self.todo.append(r)  # train checks the config (and resumes or refuses)
+                continue
+            assert r.spec is not None
+            try:
+                check_run(r.run_dir, r.spec.config.to_dict())  # True, or it raises
+            except RunFolderError as err:
+                r.status, r.error = "failed", str(err)
+                continue
+            r.status = "skipped"
+            wall = read_done(r.run_dir).get("wall_s")
+            r.wall_s = float(wall) if isinstance(wall, int | float) else None
         self.bar = tqdm(
             total=len(self.todo),
             desc="grid",
@@ -257,8 +248,6 @@ class _Tracker:
         self.bar.set_postfix(c, refresh=True)
 
     def write(self) -> None:
-        from betrans.training import atomic_write_text
-
         entries: dict[str, Any] = {}
         if self.summary.exists():
             try:

@@ -1,0 +1,188 @@
+"""The run folder: its layout, atomic writes, the DONE marker, the config check and the lock.
+
+One run (``betrans.training.train``) writes one folder ``<out>/<preset>-<method>-s<seed>``:
+
+    config.json     everything needed to rerun it (library version included)
+    metrics.csv     one row per evaluation on held-out humans
+    returns.npz     per-episode held-out returns of every evaluation (for statistics)
+    tb/             TensorBoard events
+    checkpoint.pt   the whole training state, written atomically at every evaluation
+    DONE            written last: the run is complete and is never recomputed
+    error.txt       the traceback of a grid run that failed (``betrans.experiments.grid``)
+    .lock           held (``flock``) by the one process training the run; holds its pid
+
+Every file but ``tb/`` is written atomically (a temporary ``.<name>.tmp<pid>`` then a rename),
+so a reader sees the old or the new file, never half of one. This module imports no torch:
+the analysis and the grid's parent process read run folders through it.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import re
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+CONFIG = "config.json"
+METRICS = "metrics.csv"
+RETURNS = "returns.npz"
+TB = "tb"
+CHECKPOINT = "checkpoint.pt"
+DONE = "DONE"
+ERROR = "error.txt"
+LOCK = ".lock"
+
+_TEMP = re.compile(r"^\..+\.tmp\d+$")  # atomic_write_bytes's temporary files
+
+
+class RunFolderError(ValueError):
+    """A run folder that cannot be used as asked: a garbled file, another run's config."""
+
+
+class RunLockedError(RunFolderError):
+    """Another process is training in this run folder."""
+
+
+def run_dir_for(cfg: Any, out: Path | str) -> Path:
+    """The folder of ``cfg``'s run (a ``TrainConfig``) below ``out``."""
+    return Path(out) / cfg.run_name()
+
+
+def is_complete(run_dir: Path) -> bool:
+    return (run_dir / DONE).exists()
+
+
+# ---------------------------------------------------------------------------- atomic files
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see the old or the new file, never half."""
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def write_metrics_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    keys: list[str] = []
+    for row in rows:
+        keys += [k for k in row if k not in keys]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+def remove_stale_temps(run_dir: Path) -> list[Path]:
+    """Delete the temporary files that killed writers left behind (call with the lock held:
+    then no other process is writing here). Returns what was removed."""
+    stale = [p for p in run_dir.iterdir() if _TEMP.match(p.name) and p.is_file()]
+    for p in stale:
+        p.unlink(missing_ok=True)
+    return stale
+
+
+# ---------------------------------------------------------------------------- reading
+def _read_json_dict(path: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunFolderError(f"{path} is missing") from None
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise RunFolderError(f"{path} is unreadable or not JSON (truncated?): {err}") from None
+    if not isinstance(doc, dict):
+        raise RunFolderError(f"{path} holds {type(doc).__name__}, not a JSON object")
+    return doc
+
+
+def read_config(run_dir: Path) -> dict[str, Any]:
+    """``config.json`` of a run folder; a missing, garbled or malformed one raises
+    ``RunFolderError`` naming the file."""
+    path = run_dir / CONFIG
+    doc = _read_json_dict(path)
+    if not isinstance(doc.get("train"), dict):
+        raise RunFolderError(f"{path} has no 'train' object (not a betrans run config)")
+    return doc
+
+
+def read_done(run_dir: Path) -> dict[str, Any]:
+    """The final metrics row that ``DONE`` records; a garbled one raises ``RunFolderError``."""
+    return _read_json_dict(run_dir / DONE)
+
+
+def as_json(train: dict[str, Any]) -> dict[str, Any]:
+    """A config dict as ``config.json`` stores and reads it back (tuples as lists, ...)."""
+    return json.loads(json.dumps(train, default=str))
+
+
+def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += [f"{k}.{d}" for d in _differences(a, b)]
+        elif a != b:
+            out.append(f"{k}: {a!r} -> {b!r}" if k in old and k in new else k)
+    return out
+
+
+def check_run(run_dir: Path, train: dict[str, Any]) -> bool:
+    """Whether ``run_dir`` holds a finished run of the config ``train`` (a
+    ``TrainConfig.to_dict()``): False when there is no run yet or it is unfinished.
+    Raises ``RunFolderError`` if it holds another config, or a garbled config.json or DONE."""
+    if not (run_dir / CONFIG).exists() and not is_complete(run_dir):
+        return False
+    old = read_config(run_dir)["train"]
+    diff = _differences(old, as_json(train))
+    if diff:
+        shown = "; ".join(f.split(": ")[0] if len(f) > 80 else f for f in diff[:4])
+        more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
+        state = "finished" if is_complete(run_dir) else "unfinished"
+        raise RunFolderError(
+            f"{run_dir} holds a {state} run with a different config ({shown}{more}); choose "
+            "another --out or delete the folder"
+        )
+    if not is_complete(run_dir):
+        return False
+    read_done(run_dir)
+    return True
+
+
+# ---------------------------------------------------------------------------- the lock
+@contextmanager
+def locked(run_dir: Path) -> Iterator[None]:
+    """Hold the run folder's exclusive lock (``<run>/.lock``, with this process's pid) for the
+    ``with`` block; raise ``RunLockedError`` naming the holder's pid if another process has it.
+    The kernel releases the lock when its holder exits, however it exits."""
+    import fcntl
+
+    path = run_dir / LOCK
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise RunLockedError(
+                f"{run_dir} is being trained by another process (pid {holder}); wait for it "
+                f"to end or stop it (its lock: {path})"
+            ) from None
+        pid = f"{os.getpid()}\n".encode()
+        os.pwrite(fd, pid, 0)
+        os.ftruncate(fd, len(pid))
+        try:
+            yield
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)

@@ -1,0 +1,264 @@
+"""The run folder (betrans.rundir): one writer at a time, a finished run is never reused for
+another config, resume repairs what a kill left behind, garbled files are named."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from betrans.agents.sac import SACConfig
+from betrans.analysis.runs import load_runs
+from betrans.cli import main
+from betrans.experiments import run_grid
+from betrans.training import DONE, TrainConfig, Trainer, train
+
+torch.set_num_threads(1)
+
+
+def tiny(**kw) -> TrainConfig:
+    base = dict(
+        method="oracle",
+        preset="fixed",
+        steps=400,
+        travel_steps=2,
+        n_targets=9,
+        env={"passes": 3},
+        learning_starts=100,
+        eval_every=200,
+        eval_envs=2,
+        eval_episodes=2,
+        sac=SACConfig(hidden=16, batch_size=16),
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+# the same run as tiny(), from the command line
+ARGV = (
+    "train --method oracle --preset fixed --steps 400 --travel-steps 2 --n-targets 9 "
+    "--env passes=3 --learning-starts 100 --eval-every 200 --eval-envs 2 --eval-episodes 2 "
+    "--sac hidden=16 --sac batch_size=16 --no-progress"
+).split()
+
+
+def rows(run_dir):
+    with open(run_dir / "metrics.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def crash_at_checkpoint(monkeypatch, n):
+    """Make the n-th checkpoint of the next train() the last thing it does."""
+    original = Trainer.save_checkpoint
+    calls = {"n": 0}
+
+    def save(self):
+        original(self)
+        calls["n"] += 1
+        if calls["n"] == n:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "save_checkpoint", save)
+    return original
+
+
+def write_config(run_dir, cfg):
+    run_dir.mkdir(parents=True, exist_ok=True)
+    doc = {"betrans_version": "0.1.0", "train": cfg.to_dict()}
+    (run_dir / "config.json").write_text(json.dumps(doc, default=str))
+
+
+# ---------------------------------------------------------------------------- one writer
+GATED = """
+import sys, time
+from pathlib import Path
+from betrans import training
+from betrans.cli import main
+
+gate, run = Path(sys.argv[1]), training.Trainer.run
+
+def gated(self, *args, **kw):  # hold the run folder until the test opens the gate
+    while not gate.exists():
+        time.sleep(0.05)
+    return run(self, *args, **kw)
+
+training.Trainer.run = gated
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def test_second_writer_of_a_run_folder_is_refused_with_the_holders_pid(tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    argv = [*ARGV, "--out", str(tmp_path)]
+    gate = tmp_path / "gate"
+    first = subprocess.Popen(
+        [sys.executable, "-c", GATED, str(gate), *argv],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    run = tmp_path / "fixed-oracle-s0"
+    try:
+        deadline = time.monotonic() + 120
+        while not (run / "config.json").exists():  # written once the first holds the folder
+            assert first.poll() is None, first.communicate()
+            assert time.monotonic() < deadline, "the first run never started"
+            time.sleep(0.1)
+        second = subprocess.run(
+            [sys.executable, "-m", "betrans.cli", *argv],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert second.returncode == 2, second
+        err = second.stderr.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("betrans: error: "), second.stderr
+        assert f"pid {first.pid}" in err[0] and "being trained" in err[0]
+        assert not (run / DONE).exists()
+    finally:
+        gate.touch()
+        out, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    assert (run / DONE).exists()
+    assert [int(r["env_step"]) for r in rows(run)] == [0, 200, 400]
+
+
+# ---------------------------------------------------------------------------- another config
+def test_finished_run_rerun_with_another_config_is_refused(tmp_path, capsys):
+    argv = [*ARGV, "--out", str(tmp_path)]
+    assert main(argv) == 0
+    capsys.readouterr()
+    done = (tmp_path / "fixed-oracle-s0" / DONE).read_text()
+    for extra, field in ((["--steps", "800"], "steps"), (["--sac", "q_lr=0.001"], "sac.q_lr")):
+        assert main(argv + extra) == 2
+        err = capsys.readouterr().err
+        assert "different config" in err and field in err, err
+    with pytest.raises(ValueError, match="different config"):
+        train(tiny(seed=0, eval_every=100), tmp_path, progress=False)
+    assert (tmp_path / "fixed-oracle-s0" / DONE).read_text() == done
+    assert main(argv) == 0  # the same config still reports the finished run
+    assert "held-out return" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------- resume repairs
+def test_resume_after_the_final_checkpoint_rewrites_truncated_results(tmp_path, monkeypatch):
+    original = crash_at_checkpoint(monkeypatch, 3)  # evaluations at 0, 200, 400: the last one
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(), tmp_path, progress=False)
+    run = tmp_path / "fixed-oracle-s0"
+    assert not (run / DONE).exists()
+    full, returns = rows(run), np.load(run / "returns.npz")["returns"]
+    assert len(full) == 3
+    lines = (run / "metrics.csv").read_text().splitlines()
+    (run / "metrics.csv").write_text("\n".join(lines[:2]) + "\n")  # header and one row
+    (run / "returns.npz").write_bytes(b"PK\x03\x04")  # a torn write
+    monkeypatch.setattr(Trainer, "save_checkpoint", original)
+    train(tiny(), tmp_path, progress=False)
+    assert (run / DONE).exists()
+    assert rows(run) == full
+    np.testing.assert_array_equal(np.load(run / "returns.npz")["returns"], returns)
+
+
+def test_stale_temporary_files_are_removed_on_resume(tmp_path, monkeypatch):
+    original = crash_at_checkpoint(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(), tmp_path, progress=False)
+    run = tmp_path / "fixed-oracle-s0"
+    stale = [".checkpoint.pt.tmp999999", ".metrics.csv.tmp12", ".config.json.tmp7"]
+    for name in stale:
+        (run / name).write_bytes(b"half a file")
+    (run / "notes.tmp1").write_text("not ours")  # not a temporary name: kept
+    monkeypatch.setattr(Trainer, "save_checkpoint", original)
+    train(tiny(), tmp_path, progress=False)
+    assert (run / DONE).exists()
+    assert sorted(p.name for p in run.glob(".*.tmp*")) == []
+    assert (run / "notes.tmp1").exists()
+
+
+# ---------------------------------------------------------------------------- garbled files
+GARBLED_CONFIGS = {
+    "truncated": '{"betrans_version": "0.1.0", "train": {"meth',
+    "not a dict": "[1, 2]",
+    "no train": '{"train": 3}',
+}
+
+
+@pytest.mark.parametrize("text", GARBLED_CONFIGS.values(), ids=GARBLED_CONFIGS.keys())
+def test_garbled_config_is_named(tmp_path, text):
+    run = tmp_path / "fixed-oracle-s0"
+    run.mkdir()
+    (run / "config.json").write_text(text)
+    with pytest.raises(ValueError, match=str(run / "config.json")):
+        train(tiny(), tmp_path, progress=False)
+
+
+def test_garbled_done_is_named(tmp_path):
+    run = tmp_path / "fixed-oracle-s0"
+    write_config(run, tiny())
+    (run / DONE).write_text('{"eval_ret')
+    with pytest.raises(ValueError, match=str(run / DONE)):
+        train(tiny(), tmp_path, progress=False)
+
+
+def test_grid_fails_locked_and_garbled_runs_with_the_reason(tmp_path):
+    from betrans.rundir import locked
+
+    out = tmp_path / "tiny" / "default"
+    runs = [(tiny(seed=s, experiment="tiny"), out) for s in range(3)]
+    held, bad_config, bad_done = (out / cfg.run_name() for cfg, _ in runs)
+    held.mkdir(parents=True)
+    write_config(bad_config, runs[1][0])
+    (bad_config / "config.json").write_text('{"train": {"meth')
+    (bad_config / DONE).write_text("{}")
+    write_config(bad_done, runs[2][0])
+    (bad_done / DONE).write_text("garbage")
+    with locked(held):  # as if another `betrans train` were training it
+        res = run_grid(runs, backend="local", workers=1, progress=False)
+    assert [r.status for r in res.runs] == ["failed"] * 3
+    assert f"pid {os.getpid()}" in res.runs[0].error
+    assert str(bad_config / "config.json") in res.runs[1].error
+    assert str(bad_done / DONE) in res.runs[2].error
+
+
+def test_analysis_lists_garbled_runs_as_incomplete_with_the_reason(tmp_path):
+    def run_folder(name):
+        d = tmp_path / name
+        d.mkdir()
+        train = {"method": "oracle", "preset": "fixed", "seed": 0, "steps": 400}
+        (d / "config.json").write_text(json.dumps({"train": {**train, "experiment": "x"}}))
+        (d / "metrics.csv").write_text("env_step,eval_return\n0,1.0\n")
+        np.savez(d / "returns.npz", env_step=[0], returns=np.ones((1, 4)))
+        (d / DONE).write_text("{}")
+        return d
+
+    good = run_folder("good")
+    garbled = {  # folder: (file, its garbled content)
+        "truncated": ("config.json", '{"train": {"meth'),
+        "not-a-dict": ("config.json", "[1]"),
+        "done": (DONE, "{garbage"),
+        "torn-npz": ("returns.npz", b"PK\x03\x04"),
+    }
+    for name, (file, content) in garbled.items():
+        path = run_folder(name) / file
+        path.write_bytes(content) if isinstance(content, bytes) else path.write_text(content)
+    runs = load_runs(tmp_path)
+    assert [r.path for r in runs.runs] == [good]
+    assert sorted(runs.incomplete) == sorted(tmp_path / name for name in garbled)
+    for name, (file, _) in garbled.items():
+        assert str(tmp_path / name / file) in runs.problems[tmp_path / name]
+
+
+def test_run_folder_reading_needs_no_torch():
+    code = (
+        "import sys, betrans.analysis.runs, betrans.experiments.grid, betrans.rundir; "
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
