@@ -32,7 +32,6 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     DONE,
     METRICS,
     RETURNS,
-    TB,
     atomic_write_bytes,
     atomic_write_text,
     check_run,
@@ -302,7 +301,7 @@ class Trainer:
         from tqdm import tqdm
 
         cfg = self.cfg
-        writer = SummaryWriter(str(self.run_dir / TB), purge_step=self.step or None)
+        writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
         if not self.pretrained:
             t0 = time.perf_counter()
             for k, v in self.source.pretrain(progress=progress).items():
