@@ -12,7 +12,7 @@ from betrans.agents.sac import SACConfig
 from betrans.cli import main
 from betrans.experiments import expand, run_grid
 from betrans.experiments.grid import ERROR, SUMMARY
-from betrans.experiments.presets import ALL_METHODS, FULL, QUICK, check_difficulty
+from betrans.experiments.presets import FULL, QUICK, check_difficulty, paper_methods
 from betrans.training import DONE, TrainConfig
 
 
@@ -55,13 +55,11 @@ def test_presets_expand_quick_and_full(tmp_path):
         assert {s.config.seed for s in specs} == set(range(p.seeds))
         by = Counter(s.experiment for s in specs)
         for main_exp in ("fixed", "noisy", "changing", "long-history"):
-            assert by[main_exp] == len(ALL_METHODS) * p.seeds
+            assert by[main_exp] == len(paper_methods()) * p.seeds
             preset = {s.config.preset for s in specs if s.experiment == main_exp}
             assert preset == {main_exp}
         assert by["sweep-travel-steps"] == len(p.travel_steps) * 3 * p.seeds
-        assert by["sweep-targets"] == len(p.n_targets) * len(p.sweep_methods["sweep-targets"]) * (
-            p.seeds
-        )
+        assert by["sweep-targets"] == len(p.n_targets) * len(paper_methods()) * p.seeds
         assert by["latent"] == 2 * p.seeds
         travel = [s.config for s in specs if s.experiment == "sweep-travel-steps"]
         assert all(c.n_targets / c.travel_steps > 2 for c in travel)  # the paper's K/N > 2
@@ -104,13 +102,14 @@ def test_presets_options_and_errors(tmp_path):
 # ---------------------------------------------------------------------------- the runner
 def test_local_grid_skip_resume_and_crash(tmp_path):
     runs = tiny_grid(tmp_path)
-    # an invalid LILI option raises inside train (when the latent source is built)
-    runs.append((tiny("lili", 0, latent={"no_such_option": 1}), tmp_path / "tiny" / "bad"))
+    # a LILI option of the right type but an invalid value raises inside train (when the
+    # latent source is built; unknown names and wrong types are refused by TrainConfig)
+    runs.append((tiny("lili", 0, latent={"reads": "nothing"}), tmp_path / "tiny" / "bad"))
     res = run_grid(runs, backend="local", workers=2, progress=False)
     assert res.summary_path == tmp_path / SUMMARY
     assert len(res.done) == 4 and len(res.failed) == 1 and not res.ok
     bad = res.failed[0]
-    assert "no_such_option" in bad.error
+    assert "reads" in bad.error
     assert "Traceback" in (bad.run_dir / ERROR).read_text()
     good = [r.run_dir for r in res.done]
     assert all((d / DONE).exists() for d in good)

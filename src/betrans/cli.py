@@ -7,11 +7,17 @@ import argparse
 import json
 import sys
 import textwrap
-from dataclasses import fields
-from typing import Any
+from typing import Any, NoReturn
 
-from betrans.agents.sac import SACConfig
 from betrans.envs.config import PRESETS
+from betrans.options import Option, coerce, option_table
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with errors on one line: ``betrans: error: ...`` and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"betrans: error: {message} (see `{self.prog} --help`)\n")
 
 
 def _kv(text: str) -> tuple[str, Any]:
@@ -25,118 +31,150 @@ def _kv(text: str) -> tuple[str, Any]:
         return key, value
 
 
+# ---------------------------------------------------------------------------- train
+#: dict-valued config fields and their KEY=VALUE flag (the rest: --NAME KEY=VALUE)
+_DICT_FLAGS = {"latent": "--latent-opt"}
+#: options of the train command that are not TrainConfig fields
+_TRAIN_EXTRAS = ("out", "no_progress", "latent_label", "sac_kv")
+
+
+def _converter(opt: Option) -> Any:
+    def convert(text: str) -> Any:
+        try:
+            return coerce(opt, text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err).split(" is invalid: ")[-1]) from None
+
+    convert.__name__ = opt.describe_type()  # argparse names the type in its errors
+    return convert
+
+
+def _help(text: str) -> str:
+    return text.replace("%", "%%")
+
+
+def add_config_options(
+    p: argparse.ArgumentParser,
+    cls: type,
+    prefix: str = "",
+    skip: tuple[str, ...] = (),
+    choices: dict[str, list[str]] | None = None,
+) -> None:
+    """One option per field of dataclass ``cls``, typed, documented from the field's comment
+    or docstring, default from the dataclass: ``--travel-steps 2``; a nested config
+    dataclass gives ``--sac.batch-size 64``; a dict field ``--env KEY=VALUE`` (repeatable)."""
+    choices = choices or {}
+    title = f"{cls.__name__} fields" + (f" (--{prefix}NAME)" if prefix else "")
+    group = p.add_argument_group(title)
+    for opt in option_table(cls).values():
+        if opt.name in skip:
+            continue
+        dest = prefix + opt.name
+        if opt.nested:
+            add_config_options(p, opt.type, f"{dest}.")
+            continue
+        if opt.is_dict:
+            group.add_argument(
+                _DICT_FLAGS.get(dest, "--" + dest.replace("_", "-")),
+                dest=dest,
+                type=_kv,
+                action="append",
+                default=[],
+                metavar="KEY=VALUE",
+                help=_help(f"{opt.doc} (repeatable)"),
+            )
+            continue
+        group.add_argument(
+            "--" + dest.replace("_", "-"),
+            dest=dest,
+            type=_converter(opt),
+            default=argparse.SUPPRESS,
+            choices=choices.get(dest),
+            metavar=None if dest in choices else opt.describe_type().upper().replace(" ", ""),
+            help=_help(f"{opt.doc} (default: {opt.default!r})"),
+        )
+
+
+def config_values(args: argparse.Namespace, cls: type, prefix: str = "") -> dict[str, Any]:
+    """The values of ``cls``'s fields given on the command line (nested configs as dicts,
+    dict fields from their KEY=VALUE pairs); fields not given are left out."""
+    out: dict[str, Any] = {}
+    for opt in option_table(cls).values():
+        dest = prefix + opt.name
+        if opt.nested:
+            sub = config_values(args, opt.type, f"{dest}.")
+            if sub:
+                out[opt.name] = sub
+        elif hasattr(args, dest):
+            value = getattr(args, dest)
+            out[opt.name] = dict(value) if opt.is_dict else value
+    return out
+
+
 def _add_train_parser(sub: argparse._SubParsersAction) -> None:
-    from betrans.latents import methods
+    from betrans import methods
     from betrans.training import SCHEDULES, TrainConfig
 
-    d = TrainConfig()
+    listing = "\n".join(f"  {m.name:<9} {m.summary}" for m in methods.all_methods())
     p = sub.add_parser(
         "train",
         help="train one robot and write its run folder",
-        description=(
+        description=textwrap.fill(
             "Train one robot (discrete SAC conditioned on the method's latent) on co-pass, "
             "evaluating it on held-out humans as it goes. Writes OUT/<preset>-<method>-s<seed>/ "
             "with config.json, metrics.csv, returns.npz, TensorBoard events (tb/), "
             "checkpoint.pt and a DONE marker. Rerunning the same command resumes an "
-            "interrupted run and skips a finished one."
-        ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+            "interrupted run and skips a finished one. Every option below is a field of "
+            "TrainConfig (betrans.training) or of its SACConfig (--sac.NAME).",
+            79,
+        )
+        + f"\n\nmethods (betrans.methods):\n{listing}",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument(
-        "--method", default=d.method, choices=methods(), help="how the robot knows its partner"
-    )
-    p.add_argument("--preset", default=d.preset, choices=sorted(PRESETS), help="paper experiment")
-    p.add_argument("--seed", type=int, default=d.seed, help="seed of the run")
-    p.add_argument("--steps", type=int, default=d.steps, help="environment steps to train")
-    p.add_argument("--out", default="runs", help="folder that receives the run folder")
-    p.add_argument("--travel-steps", type=int, default=d.travel_steps, help="N, 1..20")
-    p.add_argument("--n-targets", type=int, default=d.n_targets, help="K, 3..40")
-    p.add_argument("--num-envs", type=int, default=d.num_envs, help="parallel environments")
-    p.add_argument(
-        "--learning-starts", type=int, default=d.learning_starts, help="random steps first"
-    )
-    p.add_argument(
-        "--schedule",
-        default=d.schedule,
-        choices=sorted(SCHEDULES),
-        help="step: 1 SAC update per 4 env steps (CleanRL); paper: 5 per 1000",
-    )
-    p.add_argument(
-        "--eval-every", type=int, default=d.eval_every, help="env steps between evaluations"
-    )
-    p.add_argument(
-        "--eval-envs", type=int, default=d.eval_envs, help="held-out humans per evaluation"
-    )
-    p.add_argument(
-        "--eval-episodes", type=int, default=d.eval_episodes, help="episodes per held-out human"
-    )
-    p.add_argument(
-        "--buffer-size", type=int, default=d.buffer_size, help="replay capacity (transitions)"
-    )
-    p.add_argument("--threads", type=int, default=d.threads, help="torch threads")
+    choices = {"method": methods.names(), "preset": sorted(PRESETS), "schedule": sorted(SCHEDULES)}
+    add_config_options(p, TrainConfig, choices=choices)
+    labels = ", ".join(f"{m.name}: {m.label}" for m in methods.all_methods() if m.label is not None)
     p.add_argument(
         "--latent",
-        choices=["continuous", "discrete"],
+        dest="latent_label",
         default=None,
-        help="BeTrans latent kind (shorthand for --latent-opt kind=...)",
-    )
-    p.add_argument(
-        "--env",
-        type=_kv,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="co-pass option, e.g. obs_noise=1 passes=3 ball_observed=false",
+        metavar="LABEL",
+        help=f"the method's variant label: shorthand for --latent-opt OPTION=LABEL with the "
+        f"method's label option ({labels}; betrans: continuous or discrete)",
     )
     p.add_argument(
         "--sac",
+        dest="sac_kv",
         type=_kv,
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="SAC option: " + ", ".join(f.name for f in fields(SACConfig)),
+        help="SAC option as KEY=VALUE, the same as --sac.KEY VALUE (repeatable)",
     )
-    p.add_argument(
-        "--latent-opt",
-        type=_kv,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="option of the method's latent source (see docs/methods.md)",
-    )
+    p.add_argument("--out", default="runs", help="folder that receives the run folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_train)
 
 
-def _train(args: argparse.Namespace) -> int:
-    from betrans.training import TrainConfig, train
+def _train_config(args: argparse.Namespace) -> Any:
+    """The TrainConfig of ``betrans train``'s options (ValueError naming a bad one)."""
+    from betrans import methods
+    from betrans.training import TrainConfig
 
-    latent = dict(args.latent_opt)
-    if args.latent:
-        latent["kind"] = args.latent
-    sac_fields = {f.name for f in fields(SACConfig)}
-    bad = [k for k, _ in args.sac if k not in sac_fields]
-    if bad:
-        raise ValueError(f"unknown --sac option(s) {bad}; valid: {sorted(sac_fields)}")
-    cfg = TrainConfig(
-        method=args.method,
-        preset=args.preset,
-        seed=args.seed,
-        steps=args.steps,
-        travel_steps=args.travel_steps,
-        n_targets=args.n_targets,
-        env=dict(args.env),
-        num_envs=args.num_envs,
-        learning_starts=args.learning_starts,
-        schedule=args.schedule,
-        buffer_size=args.buffer_size,
-        eval_every=args.eval_every,
-        eval_envs=args.eval_envs,
-        eval_episodes=args.eval_episodes,
-        threads=args.threads,
-        sac=SACConfig(**dict(args.sac)),
-        latent=latent,
-    )
+    kw = config_values(args, TrainConfig)
+    kw["sac"] = {**dict(args.sac_kv), **kw.get("sac", {})}
+    if args.latent_label is not None:
+        method = methods.get(kw.get("method", TrainConfig.method))
+        if method.label is None:
+            raise ValueError(f"--latent: method {method.name!r} has no variant label option")
+        kw["latent"] = {**kw.get("latent", {}), method.label: args.latent_label}
+    return TrainConfig(**kw)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from betrans.training import train
+
+    cfg = _train_config(args)
     run_dir = train(cfg, args.out, progress=not args.no_progress)
     final = json.loads((run_dir / "DONE").read_text())
     print(
@@ -303,20 +341,28 @@ def _sweep_specs(args: argparse.Namespace) -> list:
     import itertools
     from pathlib import Path
 
+    from betrans import methods
     from betrans.envs.config import CoPassConfig
     from betrans.experiments.presets import PROFILES, RunSpec, make_config
-    from betrans.latents import methods as known_methods
-    from betrans.training import TrainConfig
+    from betrans.training import ENV_SET_DIRECTLY, TrainConfig
 
-    train_fields = {f.name for f in fields(TrainConfig)} - {"env", "sac", "latent", "method"}
-    train_fields -= {"seed", "experiment"}
-    env_fields = {f.name for f in fields(CoPassConfig)} - {
-        "travel_steps",
-        "n_targets",
-        "preset",
-        "humans",
+    meths = _split(args.method) or ["betrans"]
+    bad = [m for m in meths if m not in methods.names()]
+    if bad:
+        raise ValueError(f"unknown method(s) {bad}; known: {methods.names()}")
+    # the same field tables as `betrans train` (betrans.options)
+    train_fields = {
+        k
+        for k, o in option_table(TrainConfig).items()
+        if not (o.nested or o.is_dict) and k not in ("method", "seed", "experiment")
     }
-    sac_fields = {f.name for f in fields(SACConfig)}
+    env_fields = set(option_table(CoPassConfig)) - set(ENV_SET_DIRECTLY)
+    tables = {
+        "sac": set(option_table(option_table(TrainConfig)["sac"].type)),
+        "env": env_fields,
+        "latent": {k for m in meths for k in methods.get(m).option_table()},
+    }
+    what = {"sac": "SAC option", "env": "co-pass option", "latent": f"latent option of {meths}"}
     axes: list[tuple[str, list[Any]]] = []
     for text in args.param:
         if "=" not in text:
@@ -324,11 +370,10 @@ def _sweep_specs(args: argparse.Namespace) -> list:
         key, values = text.split("=", 1)
         key = key.strip().replace("-", "_")
         head, _, tail = key.partition(".")
-        if head in ("sac", "latent", "env") and tail:
-            if head == "sac" and tail not in sac_fields:
-                raise ValueError(f"unknown SAC option {tail!r}; known: {sorted(sac_fields)}")
-            if head == "env" and tail not in env_fields:
-                raise ValueError(f"unknown co-pass option {tail!r}; known: {sorted(env_fields)}")
+        if head in tables and tail:
+            if tail not in tables[head]:
+                known = ", ".join(sorted(tables[head])) or "none"
+                raise ValueError(f"unknown {what[head]} {tail!r}; known: {known}")
         elif key not in train_fields and key not in env_fields:
             raise ValueError(
                 f"unknown sweep parameter {key!r}: expected a TrainConfig field "
@@ -341,10 +386,6 @@ def _sweep_specs(args: argparse.Namespace) -> list:
         if key in [k for k, _ in axes]:
             raise ValueError(f"--param {key} given twice")
         axes.append((key, parsed))
-    meths = _split(args.method) or ["betrans"]
-    bad = [m for m in meths if m not in known_methods()]
-    if bad:
-        raise ValueError(f"unknown method(s) {bad}; known: {known_methods()}")
     profile = PROFILES["quick" if args.quick else "full"]
     base: dict[str, Any] = {"preset": args.preset}
     if args.steps is not None:
@@ -439,7 +480,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="betrans",
         description="BeTrans: robots that collaborate with a non-stationary human (co-pass).",
     )

@@ -27,15 +27,19 @@ from typing import Any
 import numpy as np
 import torch
 
+from betrans import methods
 from betrans.agents.sac import DiscreteSAC, SACConfig
 from betrans.buffers import SequenceBuffer
 from betrans.envs.config import PRESETS, CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
-from betrans.latents import make_source, methods
+from betrans.latents import make_source
+from betrans.options import coerce_all, option_table
 
 DONE = "DONE"
 SCHEDULES = {"step": (4, 1), "paper": (1000, 5)}  # (env steps per round, updates per round)
+#: CoPassConfig fields that TrainConfig sets itself (not through ``env``)
+ENV_SET_DIRECTLY = ("travel_steps", "n_targets", "preset", "humans")
 
 
 @dataclass
@@ -83,10 +87,15 @@ class TrainConfig:
     experiment: str = ""
 
     def __post_init__(self) -> None:
+        """Validate everything (method, options, types, ranges) before anything is written."""
         if isinstance(self.sac, dict):
-            self.sac = SACConfig(**self.sac)
-        if self.method not in methods():
-            raise ValueError(f"method must be one of {methods()}, got {self.method!r}")
+            self.sac = SACConfig(**coerce_all(option_table(SACConfig), self.sac, "SAC option(s)"))
+        if not isinstance(self.sac, SACConfig):
+            raise ValueError(f"sac must be a SACConfig or a dict of its fields, got {self.sac!r}")
+        method = methods.get(self.method)  # ValueError listing the registered methods
+        for name in ("env", "latent"):
+            if not isinstance(getattr(self, name), dict):
+                raise ValueError(f"{name} must be a dict, got {getattr(self, name)!r}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         if self.schedule not in SCHEDULES:
@@ -106,10 +115,23 @@ class TrainConfig:
             if not isinstance(v, int) or isinstance(v, bool) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
         self.sac.validate()
-        self.env_config()  # validates travel_steps, n_targets and the env overrides
+        env_cfg = self.env_config()  # validates travel_steps, n_targets and the env overrides
+        self.latent = method.check_options(self.latent, env_cfg)
+
+    # a pickled config (a grid worker's) carries its method's registry entry, so a method
+    # registered at runtime in the parent is known in the worker too
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "_method_entry": methods.find(self.method)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        entry = state.pop("_method_entry", None)
+        if entry is not None and methods.find(entry.name) != entry:
+            methods.register(entry, replace=True)
+        self.__dict__.update(state)
 
     def env_config(self, humans: str = "train") -> CoPassConfig:
-        own = {"travel_steps", "n_targets", "preset", "humans"}
+        own = set(ENV_SET_DIRECTLY)
         allowed = {f.name for f in fields(CoPassConfig)} - own
         bad = sorted(set(self.env) - allowed)
         if bad:
@@ -122,11 +144,15 @@ class TrainConfig:
                     else ""
                 )
             )
-        kw = dict(self.env)
+        table = {k: v for k, v in option_table(CoPassConfig).items() if k in allowed}
+        kw = coerce_all(table, self.env, "co-pass option(s)")
         if isinstance(kw.get("population"), dict):
             from betrans.humans.population import HumanPopulation
 
-            kw["population"] = HumanPopulation(**kw["population"])
+            pop = option_table(HumanPopulation, "population")
+            kw["population"] = HumanPopulation(
+                **coerce_all(pop, kw["population"], "population option(s)")
+            )
         return CoPassConfig(
             travel_steps=self.travel_steps,
             n_targets=self.n_targets,

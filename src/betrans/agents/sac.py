@@ -60,7 +60,10 @@ class SACConfig:
     adam_eps: float = 1e-4
 
     def validate(self) -> None:
-        """Raise ValueError naming the first field outside its valid range."""
+        """Raise ValueError naming the first field of the wrong type or outside its range."""
+        from betrans.options import check_fields
+
+        check_fields(self)
 
         def bad(name: str, valid: str) -> ValueError:
             return ValueError(f"SACConfig.{name}={getattr(self, name)!r} is invalid: {valid}")

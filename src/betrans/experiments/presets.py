@@ -37,9 +37,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from betrans import methods as registry
 from betrans.envs.config import PRESETS
 
-ALL_METHODS = ("oracle", "sac", "lili", "rnn-lili", "betrans")
+
+def paper_methods() -> tuple[str, ...]:
+    """The methods of the paper's comparison (oracle, baselines, BeTrans; betrans.methods)."""
+    return tuple(registry.with_role(*registry.ROLES))
 
 
 @dataclass(frozen=True)
@@ -64,8 +68,8 @@ class Profile:
     #: K of every point of the travel-steps sweep (K / max N must stay > 2)
     travel_targets: int = 40
     n_targets: tuple[int, ...] = ()
-    #: methods of the sweeps
-    sweep_methods: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    #: methods of the sweeps (None: the paper's methods)
+    sweep_methods: dict[str, tuple[str, ...] | None] = field(default_factory=dict)
 
 
 FULL = Profile(
@@ -77,7 +81,7 @@ FULL = Profile(
     n_targets=(3, 5, 8, 10, 15, 25, 40),  # at N = 5: difficulty 0.6 .. 8
     sweep_methods={
         "sweep-travel-steps": ("oracle", "sac", "betrans"),
-        "sweep-targets": ALL_METHODS,
+        "sweep-targets": None,
     },
 )
 
@@ -119,7 +123,7 @@ QUICK = Profile(
     n_targets=(3, 12),  # at N = 2: difficulty 1.5 and 6
     sweep_methods={
         "sweep-travel-steps": ("oracle", "sac", "betrans"),
-        "sweep-targets": ALL_METHODS,  # "all methods converged" at K/N < 2
+        "sweep-targets": None,  # "all methods converged" at K/N < 2
     },
 )
 
@@ -166,28 +170,31 @@ def check_difficulty(n_targets: int, travel_steps: int) -> None:
 
 def _main(preset: str) -> Callable[[Profile], list[Variant]]:
     def variants(p: Profile) -> list[Variant]:
-        return [Variant("default", {"preset": preset}, ALL_METHODS)]
+        return [Variant("default", {"preset": preset}, paper_methods())]
 
     return variants
 
 
+def _sweep_methods(p: Profile, experiment: str) -> tuple[str, ...]:
+    chosen = p.sweep_methods[experiment]
+    return paper_methods() if chosen is None else chosen
+
+
 def _travel(p: Profile) -> list[Variant]:
-    methods = p.sweep_methods["sweep-travel-steps"]
+    meths = _sweep_methods(p, "sweep-travel-steps")
     k = p.travel_targets
     for n in p.travel_steps:
         check_difficulty(k, n)
     return [
-        Variant(
-            f"travel_steps={n}", {"preset": "fixed", "travel_steps": n, "n_targets": k}, methods
-        )
+        Variant(f"travel_steps={n}", {"preset": "fixed", "travel_steps": n, "n_targets": k}, meths)
         for n in p.travel_steps
     ]
 
 
 def _targets(p: Profile) -> list[Variant]:
-    methods = p.sweep_methods["sweep-targets"]
+    meths = _sweep_methods(p, "sweep-targets")
     return [
-        Variant(f"n_targets={k}", {"preset": "fixed", "n_targets": k}, methods) for k in p.n_targets
+        Variant(f"n_targets={k}", {"preset": "fixed", "n_targets": k}, meths) for k in p.n_targets
     ]
 
 
@@ -241,8 +248,12 @@ def make_config(
     kw.update(copy.deepcopy(profile.per_method.get(method, {})))
     over = copy.deepcopy(overrides)
     latent = {**profile.latent.get(method, {}), **over.pop("latent", {})}
-    if method != "betrans":
-        latent.pop("kind", None)
+    # an option of other methods only (a swept latent.kind on betrans,sac) is not this one's;
+    # an option no method has stays, for TrainConfig to reject
+    own = registry.get(method).option_table()
+    if set(latent) - set(own):
+        others = {k for m in registry.all_methods() if m.name != method for k in m.option_table()}
+        latent = {k: v for k, v in latent.items() if k in own or k not in others}
     env_over = over.pop("env", {})
     sac = {**profile.sac, **over.pop("sac", {})}
     kw.update(over)
@@ -277,9 +288,9 @@ def expand(
     seed_list = _seed_list(p.seeds if seeds is None else seeds)
     keep = None if methods is None else set(methods)
     if keep is not None:
-        bad = sorted(keep - set(ALL_METHODS))
+        bad = sorted(keep - set(registry.names()))
         if bad:
-            raise ValueError(f"unknown method(s) {bad}; known: {list(ALL_METHODS)}")
+            raise ValueError(f"unknown method(s) {bad}; known: {registry.names()}")
     specs: list[RunSpec] = []
     for name in parse_experiments(names):
         _, variants = EXPERIMENTS[name]
