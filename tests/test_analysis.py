@@ -201,7 +201,7 @@ def test_load_runs_groups_seeds_and_excludes_incomplete(tmp_path):
     assert m.reaches(runs.group("fixed", "sac")) == "no"
 
 
-def test_latent_kind_separates_betrans_groups(tmp_path):
+def test_variant_label_separates_betrans_groups(tmp_path):
     make_run(tmp_path, "latent", "betrans", 0, np.full(10, 1.0), latent="discrete")
     make_run(tmp_path, "latent", "betrans", 0, np.full(10, 0.5), latent="continuous")
     make_run(tmp_path, "fixed", "betrans", 0, np.full(10, 0.5))
@@ -210,7 +210,7 @@ def test_latent_kind_separates_betrans_groups(tmp_path):
         "betrans (discrete)",
         "betrans (continuous)",
     }
-    assert runs.group("latent", "betrans", latent_kind="discrete").finals == pytest.approx([1.0])
+    assert runs.group("latent", "betrans", label="discrete").finals == pytest.approx([1.0])
 
 
 # ------------------------------------------------------------------------------ report

@@ -13,11 +13,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from betrans import methods as registry
 from betrans.analysis import stats
 from betrans.analysis.measures import TOL, Interval, Measures, describe_variant, difficulty
-from betrans.analysis.runs import METHODS, Group
+from betrans.analysis.runs import Group
 
-BASELINES = ("lili", "rnn-lili", "sac")
+
+def baselines() -> list[str]:
+    """The paper's baselines (role "baseline" in betrans.methods: sac, lili, rnn-lili)."""
+    return registry.with_role("baseline")
+
+
+def paper_methods() -> list[str]:
+    """The methods of the paper's comparison: the Oracle, the baselines and BeTrans."""
+    return registry.with_role(*registry.ROLES)
+
+
 HOLDS, FAILS, UNCLEAR, MISSING = "holds", "fails", "unclear", "missing"
 #: claim 5's "31% longer", read as 31 +- 10 percentage points; claim 7's stated range
 ABOUT_31 = (0.21, 0.41)
@@ -141,13 +152,14 @@ def claim1(m: Measures) -> Claim:
         "Experiment `fixed`: Oracle, LILI, RNN-LILI and BeTrans reach the optimum, SAC does "
         "not; BeTrans's time to converge is shorter than that of LILI, RNN-LILI and SAC.",
     )
-    groups = {k: m.runs.group("fixed", k) for k in METHODS}
-    for k in ("oracle", "lili", "rnn-lili", "betrans"):
-        _expect_reach(m, c, groups[k], k, want=True)
+    groups = {k: m.runs.group("fixed", k) for k in paper_methods()}
+    for k in paper_methods():
+        if k != "sac":
+            _expect_reach(m, c, groups[k], k, want=True)
     _expect_reach(m, c, groups["sac"], "sac", want=False)
     if groups["betrans"] is None:
         return c
-    for k in BASELINES:
+    for k in baselines():
         _faster(m, c, groups["betrans"], groups[k], "betrans", k)
     return c
 
@@ -201,7 +213,7 @@ def claim3(m: Measures) -> Claim:
         "Experiment `changing`: BeTrans reaches the optimum; LILI, RNN-LILI and SAC do not.",
     )
     _expect_reach(m, c, m.runs.group("changing", "betrans"), "betrans", want=True)
-    for k in BASELINES:
+    for k in baselines():
         _expect_reach(m, c, m.runs.group("changing", k), k, want=False)
     return c
 
@@ -216,7 +228,7 @@ def claim4(m: Measures) -> Claim:
         "widening = gap(`long-history`) - gap(`fixed`). Holds when the widening's interval "
         "is wholly > 0, does not hold when wholly <= 0.",
     )
-    names = ("betrans", *BASELINES)
+    names = ("betrans", *baselines())
     exps = ("fixed", "long-history")
     groups = {(e, k): m.runs.group(e, k) for e in exps for k in names}
     missing = [f"{k} in {e}" for (e, k), g in groups.items() if g is None]
@@ -328,7 +340,7 @@ def claim6(m: Measures) -> Claim:
     for g in easy:
         name = f"{g.experiment} {describe_variant(g.variant)} {g.label}"
         _expect_reach(m, c, g, name, want=True)
-    absent = sorted(set(METHODS) - {g.method for g in easy}, key=METHODS.index)
+    absent = registry.ordered(set(paper_methods()) - {g.method for g in easy})
     if absent:
         c.add(MISSING, f"methods without runs at K/N < 2: {', '.join(absent)}")
     return c
@@ -348,8 +360,8 @@ def claim7(m: Measures) -> Claim:
     variants = sorted({g.variant for g in groups}, key=str)
     pairs = []
     for v in variants:
-        d = m.runs.group("latent", "betrans", v, latent_kind="discrete")
-        k = m.runs.group("latent", "betrans", v, latent_kind="continuous")
+        d = m.runs.group("latent", "betrans", v, label="discrete")
+        k = m.runs.group("latent", "betrans", v, label="continuous")
         if d is not None and k is not None:
             pairs.append((v, d, k))
     if not pairs:

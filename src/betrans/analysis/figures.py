@@ -21,18 +21,15 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import FormatStrFormatter
 
+from betrans import methods as registry
 from betrans.analysis import stats
 from betrans.analysis.measures import Measures, describe_variant
-from betrans.analysis.runs import MAIN_EXPERIMENTS, METHODS, Group, RunSet
+from betrans.analysis.runs import MAIN_EXPERIMENTS, Group, RunSet
 
-COLOURS = {
-    "oracle": "black",
-    "sac": "tab:gray",
-    "lili": "tab:blue",
-    "rnn-lili": "tab:green",
-    "betrans": "tab:red",
-}
-LATENT_COLOURS = {"discrete": "tab:red", "continuous": "tab:purple"}
+#: curves of a method the registry does not know (e.g. a plugin's runs read elsewhere)
+UNKNOWN_COLOUR = "tab:orange"
+#: colours of variant labels the method gives none for
+LABEL_COLOURS = ("tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 TITLES = {
     "fixed": "1. Fixed behaviour",
     "noisy": "2. Noisy observations",
@@ -41,12 +38,22 @@ TITLES = {
 }
 
 
+def colour(method: str) -> str:
+    """A method's colour (betrans.methods)."""
+    m = registry.find(method)
+    return m.colour if m is not None else UNKNOWN_COLOUR
+
+
+def label_colour(method: str, label, i: int) -> str:
+    """The colour of the ``i``-th variant label of ``method`` where labels are compared."""
+    m = registry.find(method)
+    given = m.label_colours if m is not None else {}
+    return given.get(label, LABEL_COLOURS[i % len(LABEL_COLOURS)])
+
+
 def _style(g: Group) -> dict:
-    if g.method == "betrans" and g.latent_kind == "discrete":
-        colour = LATENT_COLOURS["discrete"]
-    else:
-        colour = COLOURS.get(g.method, "tab:orange")
-    return {"color": colour, "linestyle": "--" if g.method == "oracle" else "-"}
+    m = registry.find(g.method)
+    return {"color": colour(g.method), "linestyle": m.linestyle if m is not None else "-"}
 
 
 def _save(fig, out_dir: Path, name: str) -> list[Path]:
@@ -98,7 +105,7 @@ def learning_curves(runs: RunSet, out_dir: Path) -> list[Path]:
     fig = Figure(figsize=(16, 4.2))
     axes = fig.subplots(1, 4)  # not sharey: an empty first panel would hide the labels
     for ax, exp in zip(axes, MAIN_EXPERIMENTS, strict=True):
-        groups = [g for m in METHODS if (g := runs.group(exp, m)) is not None]
+        groups = [g for m in runs.methods if (g := runs.group(exp, m)) is not None]
         ax.set_title(TITLES[exp] + (f" ({_seeds(groups)})" if groups else ""), fontsize=10)
         if not groups:
             _no_runs(ax)
@@ -116,10 +123,10 @@ def learning_curves(runs: RunSet, out_dir: Path) -> list[Path]:
 
 
 def _sweep_series(runs: RunSet, experiment: str) -> dict[tuple, list[Group]]:
-    """Groups of a sweep by (method, latent kind), ordered along the sweep."""
+    """Groups of a sweep by (method, variant label), ordered along the sweep."""
     series: dict[tuple, list[Group]] = {}
     for g in runs.select(experiment):
-        series.setdefault((g.method, g.latent_kind), []).append(g)
+        series.setdefault((g.method, g.variant_label), []).append(g)
     return series
 
 
@@ -222,19 +229,23 @@ def sweep_targets(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
 def latent(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
     groups = runs.select("latent", "betrans")
     variants = sorted({g.variant for g in groups}, key=str) or [None]
+    # the labels the method names colours for first (discrete, continuous), then the others
+    known = list(registry.get("betrans").label_colours)
+    kinds = known + sorted({g.variant_label for g in groups} - set(known), key=str)
     fig = Figure(figsize=(5 * len(variants), 3.8))
     axes = fig.subplots(1, len(variants), squeeze=False)
     for ax, v in zip(axes[0], variants, strict=True):
         ax.set_title("BeTrans latents" + (f": {describe_variant(v)}" if v else ""), fontsize=10)
         shown = False
-        for kind in ("discrete", "continuous"):
-            g = runs.group("latent", "betrans", v, latent_kind=kind) if v else None
+        for i, kind in enumerate(kinds):
+            g = runs.group("latent", "betrans", v, label=kind) if v else None
             if g is not None:
                 t = m.time(g)
                 when = f"converged at {t.point:,.0f}" if np.isfinite(t.point) else "not converged"
-                _curve(ax, g, f"{kind} (n={len(g.runs)}; {when})", LATENT_COLOURS[kind])
+                c = label_colour("betrans", kind, i)
+                _curve(ax, g, f"{kind} (n={len(g.runs)}; {when})", c)
                 if np.isfinite(t.point):
-                    ax.axvline(t.point, color=LATENT_COLOURS[kind], ls=":", lw=1)
+                    ax.axvline(t.point, color=c, ls=":", lw=1)
                 shown = True
         if not shown:
             _no_runs(ax)
@@ -251,7 +262,7 @@ def latent(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
 def aggregate_iqm(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
     fig = Figure(figsize=(11, 3.6))
     ax_a, ax_e = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 2]})
-    methods = [k for k in METHODS if any(runs.group(e, k) for e in MAIN_EXPERIMENTS)]
+    methods = [k for k in runs.methods if any(runs.group(e, k) for e in MAIN_EXPERIMENTS)]
     if not methods:
         _no_runs(ax_a)
         _no_runs(ax_e)
@@ -259,7 +270,7 @@ def aggregate_iqm(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
         tasks = [g.finals for e in MAIN_EXPERIMENTS if (g := runs.group(e, k)) is not None]
         point, lo, hi = stats.iqm_ci(tasks, reps=m.reps, seed=m.seed)
         ax_a.errorbar(
-            point, i, xerr=[[point - lo], [hi - point]], fmt="o", color=COLOURS[k], capsize=4
+            point, i, xerr=[[point - lo], [hi - point]], fmt="o", color=colour(k), capsize=4
         )
         ax_a.text(1.08, i, f"{len(tasks)}/4", va="center", fontsize=7, color="0.4")
         labelled = False
@@ -275,7 +286,7 @@ def aggregate_iqm(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
                 xerr=[[f.point - f.lo], [f.hi - f.point]],
                 fmt="o",
                 ms=4,
-                color=COLOURS[k],
+                color=colour(k),
                 capsize=2,
                 label=None if labelled else k,
             )

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from betrans import methods as registry
 from betrans.analysis import figures, stats
-from betrans.analysis.claims import BASELINES, Claim, evaluate_claims
+from betrans.analysis.claims import Claim, evaluate_claims
 from betrans.analysis.measures import MIN_ORACLE, TOL, WINDOW, Interval, Measures, describe_variant
 from betrans.analysis.robot_figures import robot_figures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet, load_runs
@@ -102,9 +103,11 @@ def _final_table(runs: RunSet, m: Measures) -> list[str]:
 
 
 def _improvement_table(runs: RunSet, m: Measures) -> list[str]:
-    others = ("oracle", *BASELINES)
+    # every other method: the Oracle and the baselines, then any other method with runs
+    compared = {*registry.with_role("oracle", "baseline"), *runs.methods}
+    others = [k for k in registry.ordered(compared) if k != "betrans"]
     lines = [
-        "P(BeTrans > baseline) on final scores, 95% stratified bootstrap interval; the last "
+        "P(BeTrans > other method) on final scores, 95% stratified bootstrap interval; the last "
         "row pools the experiments where both have runs (tasks as strata).",
         "",
         "| experiment | " + " | ".join(f"vs {k}" for k in others) + " |",

@@ -14,15 +14,12 @@ from typing import Any
 
 import numpy as np
 
+from betrans import methods as registry
 from betrans.envs.config import PRESETS
 from betrans.training import DONE
 
-#: the paper's methods, in the order tables and legends list them
-METHODS = ("oracle", "sac", "lili", "rnn-lili", "betrans")
 #: the four experiments of the paper's learning-curve figure
 MAIN_EXPERIMENTS = ("fixed", "noisy", "changing", "long-history")
-#: betrans's latent kind when the config does not name one (betrans.latents.betrans)
-DEFAULT_LATENT_KIND = "continuous"
 
 Variant = tuple[tuple[str, Any], ...]
 
@@ -34,7 +31,8 @@ class Run:
     path: Path
     experiment: str
     method: str
-    latent_kind: str | None  # betrans only: "continuous" or "discrete"
+    #: the value of its method's label option (betrans: kind); None if the method has none
+    variant_label: Any
     seed: int
     variant: Variant  # environment settings: preset, travel_steps, n_targets, env overrides
     passes: int
@@ -55,12 +53,12 @@ class Run:
 
 @dataclass
 class Group:
-    """The seeds of one (experiment, variant, method, latent kind)."""
+    """The seeds of one (experiment, variant, method, variant label)."""
 
     experiment: str
     variant: Variant
     method: str
-    latent_kind: str | None
+    variant_label: Any
     runs: list[Run] = field(default_factory=list)
 
     @property
@@ -69,7 +67,9 @@ class Group:
 
     @property
     def label(self) -> str:
-        return self.method if self.latent_kind is None else f"{self.method} ({self.latent_kind})"
+        if self.variant_label is None:
+            return self.method
+        return f"{self.method} ({self.variant_label})"
 
     @property
     def seeds(self) -> list[int]:
@@ -108,15 +108,18 @@ class RunSet:
     def runs(self) -> list[Run]:
         return [r for g in self.groups for r in g.runs]
 
-    def select(
-        self, experiment: str, method: str | None = None, latent_kind: str | None = "any"
-    ) -> list[Group]:
-        """Groups of ``experiment`` (and ``method``, and betrans ``latent_kind`` if given)."""
+    @property
+    def methods(self) -> list[str]:
+        """The methods that have runs, in the registry's display order."""
+        return registry.ordered(g.method for g in self.groups)
+
+    def select(self, experiment: str, method: str | None = None, label: Any = "any") -> list[Group]:
+        """Groups of ``experiment`` (and ``method``, and variant ``label`` if given)."""
         out = [g for g in self.groups if g.experiment == experiment]
         if method is not None:
             out = [g for g in out if g.method == method]
-        if latent_kind != "any":
-            out = [g for g in out if g.latent_kind == latent_kind]
+        if label != "any":
+            out = [g for g in out if g.variant_label == label]
         return out
 
     def main_variant(self, experiment: str) -> Variant | None:
@@ -127,11 +130,11 @@ class RunSet:
         return max(counts, key=lambda v: counts[v]) if counts else None
 
     def group(
-        self, experiment: str, method: str, variant: Variant | None = None, latent_kind="any"
+        self, experiment: str, method: str, variant: Variant | None = None, label: Any = "any"
     ) -> Group | None:
         """The one group of ``method`` in ``experiment`` (main variant unless given)."""
         variant = variant if variant is not None else self.main_variant(experiment)
-        groups = [g for g in self.select(experiment, method, latent_kind) if g.variant == variant]
+        groups = [g for g in self.select(experiment, method, label) if g.variant == variant]
         if not groups:
             return None
         return max(groups, key=lambda g: len(g.runs))
@@ -168,9 +171,8 @@ def load_run(path: Path) -> Run:
     config = json.loads((path / "config.json").read_text())
     train = config["train"]
     method = train["method"]
-    latent_kind = None
-    if method == "betrans":
-        latent_kind = (train.get("latent") or {}).get("kind", DEFAULT_LATENT_KIND)
+    entry = registry.find(method)  # None: a method not registered here; no label then
+    label = entry.label_of(train.get("latent")) if entry is not None else None
     with np.load(path / "returns.npz") as z:
         env_step = np.asarray(z["env_step"], dtype=float)
         returns = np.asarray(z["returns"], dtype=float)
@@ -180,7 +182,7 @@ def load_run(path: Path) -> Run:
         path=path,
         experiment=train.get("experiment") or train.get("preset", "fixed"),
         method=method,
-        latent_kind=latent_kind,
+        variant_label=label,
         seed=int(train.get("seed", 0)),
         variant=_variant(train),
         passes=_passes(train),
@@ -208,18 +210,17 @@ def load_runs(root: Path | str) -> RunSet:
             incomplete.append(path)
             problems[path] = f"{type(e).__name__}: {e}"
             continue
-        key = (run.experiment, run.variant, run.method, run.latent_kind)
+        key = (run.experiment, run.variant, run.method, run.variant_label)
         if key not in groups:
-            groups[key] = Group(run.experiment, run.variant, run.method, run.latent_kind)
+            groups[key] = Group(run.experiment, run.variant, run.method, run.variant_label)
         groups[key].runs.append(run)
-    order = {m: i for i, m in enumerate(METHODS)}
     ordered = sorted(
         groups.values(),
         key=lambda g: (
             g.experiment,
             variant_sort_key(g.variant),
-            order.get(g.method, 99),
-            str(g.latent_kind),
+            registry.sort_key(g.method),
+            str(g.variant_label),
         ),
     )
     for g in ordered:
