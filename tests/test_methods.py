@@ -129,6 +129,14 @@ def test_train_help_documents_every_field():
     assert "const" not in text  # no toy method registered here
 
 
+def test_methods_command_lists_registered_methods_and_options(const, capsys):
+    assert main(["methods"]) == 0
+    out = capsys.readouterr().out
+    assert "betrans (BeTrans)" in out and "--latent-opt kind=<str>  (default 'continuous')" in out
+    assert "const (Const): a constant latent (test); variant label: value" in out
+    assert "--latent-opt value=<float>  (default 1.0)" in out
+
+
 def test_nested_and_legacy_sac_options_agree():
     parse = build_parser().parse_args
     a = _train_config(parse(["train", "--sac.batch-size", "16", "--sac.grad-clip", "none"]))

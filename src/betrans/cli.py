@@ -184,6 +184,29 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_methods_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "methods",
+        help="list the methods and their --latent-opt options",
+        description="Every registered method (betrans.methods; built-ins and entry points in "
+        "the 'betrans.methods' group) with its options: type, default and meaning.",
+    )
+    p.set_defaults(func=_methods)
+
+
+def _methods(args: argparse.Namespace) -> int:
+    from betrans import methods
+
+    for m in methods.all_methods():
+        label = f"; variant label: {m.label}" if m.label else ""
+        print(f"{m.name} ({m.title}): {m.summary or m.source}{label}")
+        for opt in m.option_table().values():
+            print(f"  --latent-opt {opt.name}=<{opt.describe_type()}>  (default {opt.default!r})")
+            if opt.doc:
+                print(textwrap.fill(opt.doc, 79, initial_indent=" " * 6, subsequent_indent=" " * 6))
+    return 0
+
+
 def _add_demo_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="play co-pass with scripted robots and print hit rates")
     p.add_argument("--preset", default="fixed", choices=sorted(PRESETS))
@@ -486,6 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train_parser(sub)
+    _add_methods_parser(sub)
     _add_demo_parser(sub)
     _add_reproduce_parser(sub)
     _add_sweep_parser(sub)

@@ -81,7 +81,7 @@ class TrainConfig:
     threads: int = 1
     # discrete SAC hyperparameters
     sac: SACConfig = field(default_factory=SACConfig)
-    # options of the latent source (see betrans.latents)
+    # options of the method's latent source (`betrans methods` lists them)
     latent: dict[str, Any] = field(default_factory=dict)
     # name of the experiment this run belongs to (set by the grid runner; for analysis only)
     experiment: str = ""
