@@ -15,7 +15,7 @@ from betrans.cli import _train_config, build_parser, main
 from betrans.latents.base import LatentSource
 from betrans.methods import Method
 from betrans.options import option_table
-from betrans.training import DONE, TrainConfig
+from betrans.training import DONE, TrainConfig, build_robot
 
 
 class ConstLatent(LatentSource):
@@ -75,9 +75,10 @@ def test_register_conflict_and_options(const):
     with pytest.raises(ValueError, match="already registered"):
         methods.register(Method("const", f"{__name__}:ConstLatent", colour="red"))
     assert "const" in methods.names()
-    # options introspected from the constructor, typed: CLI strings converted
-    assert TrainConfig(method="const", latent={"value": "0.5"}).latent == {"value": 0.5}
-    assert TrainConfig(method="const", latent={"value": 2}).latent == {"value": 2}  # kept
+    # options introspected from the constructor, typed: CLI strings converted for the
+    # source, the config kept as given (its config.json is what was asked for)
+    cfg = TrainConfig(method="const", latent={"value": "0.5"})
+    assert cfg.latent == {"value": "0.5"} and build_robot(cfg)[0].value == 0.5
     with pytest.raises(ValueError, match=r"const\.value='abc' is invalid"):
         TrainConfig(method="const", latent={"value": "abc"})
     with pytest.raises(ValueError, match="valid: value"):
@@ -87,7 +88,7 @@ def test_register_conflict_and_options(const):
         TrainConfig(method="lili", latent={"latnt_dim": 4})
     with pytest.raises(ValueError, match="n_layer"):
         TrainConfig(method="betrans", latent={"n_layer": "two"})
-    assert TrainConfig(method="betrans", latent={"n_layer": "1"}).latent == {"n_layer": 1}
+    assert methods.get("betrans").check_options({"n_layer": "1"}) == {"n_layer": 1}
 
 
 def test_pickled_config_carries_its_method(const):

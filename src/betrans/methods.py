@@ -105,9 +105,11 @@ class Method:
                 raise ValueError(f"latent options of {self.name!r}: {err}") from None
             validate = getattr(opts, "validate", None)
             if callable(validate) and env_cfg is not None:
-                # validate's parameters are read from the env config by name
+                # validate's parameters are read from the env config by name (skipped when
+                # it needs something the env config does not have)
                 params = inspect.signature(validate).parameters
-                validate(**{p: getattr(env_cfg, p) for p in params if hasattr(env_cfg, p)})
+                if all(hasattr(env_cfg, p) for p in params):
+                    validate(**{p: getattr(env_cfg, p) for p in params})
         return out
 
     def label_of(self, options: dict[str, Any] | None) -> Any:
@@ -279,7 +281,8 @@ def make_source(
 ) -> Any:
     """The ``LatentSource`` of ``method`` with these options."""
     m = get(method)
-    return m.source_class()(obs_dim, n_actions, env_cfg, seed=seed, **(options or {}))
+    typed = m.check_options(options or {})
+    return m.source_class()(obs_dim, n_actions, env_cfg, seed=seed, **typed)
 
 
 __all__ = [

@@ -116,7 +116,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
         self.sac.validate()
         env_cfg = self.env_config()  # validates travel_steps, n_targets and the env overrides
-        self.latent = method.check_options(self.latent, env_cfg)
+        # checked, kept as given (config.json unchanged); make_source converts the strings
+        method.check_options(self.latent, env_cfg)
 
     # a pickled config (a grid worker's) carries its method's registry entry, so a method
     # registered at runtime in the parent is known in the worker too
