@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 import betrans  # noqa: F401  (registers betrans/CoPass-v0)
 from betrans.envs import ENV_ID, PRESETS, CoPassConfig, CoPassEnv, CoPassVectorEnv
+from betrans.envs.pettingzoo import CoPassParallelEnv, parallel_env
 from betrans.humans.population import HumanPopulation
 from betrans.robots import OracleRobot, hit_rate
 
@@ -416,6 +417,27 @@ def test_seeded_reset_starts_a_new_session():
         ({"population": {"weights": (2, 0, 0)}}, r"weights.*\[0, 1\]"),
         ({"population": "many"}, r"population.*HumanPopulation"),
         ({"render_mode": "video"}, r"render_mode.*rgb_array"),
+        # wrong types that were accepted silently (or ended in a TypeError)
+        ({"stochastic": "no"}, r"stochastic must be True or False, got 'no'"),
+        ({"stochastic": 1}, r"stochastic must be True or False"),
+        ({"ball_observed": "false"}, r"ball_observed must be True or False"),
+        ({"obs_noise": float("inf")}, r"obs_noise must be a finite number >= 0, got inf"),
+        ({"obs_noise": float("nan")}, r"obs_noise must be a finite number >= 0, got nan"),
+        ({"obs_noise": True}, r"obs_noise.*>= 0"),
+        ({"passes": True}, r"passes.*1\.\.1000, got True"),
+        ({"session_episodes": 2.5}, r"session_episodes.*>= 1"),
+        ({"history_memory": True}, r"history_memory.*1\.\.1000"),
+        ({"preset": ["fixed"]}, r"preset must be one of"),
+        ({"humans": ["eval"]}, r"humans.*'train' or 'eval'"),
+        ({"target_changes": ["pass"]}, r"target_changes.*'episode' or 'pass'"),
+        ({"population": {"lam_c": "0.3"}}, r"lam_c must be a number.*\(0, 1\), got '0.3'"),
+        ({"population": {"lam_hf": None}}, r"lam_hf must be a number.*\(0, 1\)"),
+        ({"population": {"lam_lf": float("nan")}}, r"lam_lf.*\(0, 1\)"),
+        ({"population": {"weights": "100"}}, r"weights.*three numbers"),
+        ({"population": {"weights": (float("nan"), 0, 1)}}, r"weights.*three numbers"),
+        ({"population": {"weights": (True, 0, 0)}}, r"weights.*three numbers"),
+        ({"population": {"weights": 5}}, r"weights.*three numbers"),
+        ({"population": {"lam": 0.3}}, r"unknown population field\(s\) \['lam'\]"),
     ],
 )
 @pytest.mark.filterwarnings("ignore:.*render_mode='video'")
@@ -443,7 +465,28 @@ def test_bad_population_lambda(lam):
             HumanPopulation(**{name: lam})
 
 
-@pytest.mark.parametrize("num_envs", [0, -3, 2.0])
+def test_numpy_scalars_are_accepted_as_plain_values():
+    cfg = CoPassConfig(travel_steps=np.int64(3), obs_noise=np.float32(1.0), stochastic=np.True_)
+    assert (cfg.travel_steps, cfg.obs_noise, cfg.stochastic) == (3, 1.0, True)
+    assert type(cfg.travel_steps) is int and type(cfg.stochastic) is bool
+    plain = CoPassConfig(travel_steps=3, obs_noise=1.0, stochastic=True)
+    assert cfg == plain
+    assert CoPassVectorEnv(np.int64(2)).num_envs == 2
+
+
+@pytest.mark.parametrize("make", [CoPassEnv, lambda: CoPassVectorEnv(2), parallel_env])
+def test_step_before_reset_asks_for_reset(make):
+    env = make()
+    action = {"robot": 1} if isinstance(env, CoPassParallelEnv) else env.action_space.sample()
+    with pytest.raises(gym.error.ResetNeeded, match=r"call reset\(\) before step\(\)"):
+        env.step(action)
+    with pytest.raises(RuntimeError, match="no episode yet"):  # also a RuntimeError
+        env.step(action)
+    env.reset(seed=0)
+    env.step(action)
+
+
+@pytest.mark.parametrize("num_envs", [0, -3, 2.0, True, "2"])
 def test_bad_num_envs(num_envs):
     with pytest.raises(ValueError, match="num_envs.*>= 1"):
         CoPassVectorEnv(num_envs)

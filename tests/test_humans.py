@@ -297,3 +297,28 @@ def test_population_round_trips_through_config_dict():
 
     cfg = CoPassConfig(population=HumanPopulation(lam_c=0.3, weights=(1, 0, 0)))
     assert CoPassConfig.from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "pattern"),
+    [
+        ({"stochastic": "no"}, r"stochastic must be True or False, got 'no'"),
+        ({"stochastic": 0}, r"stochastic must be True or False"),
+        ({"lf_episodes": 1.5}, r"lf_episodes must be an integer >= 1, got 1.5"),
+        ({"lf_episodes": "3"}, r"lf_episodes must be an integer >= 1"),
+        ({"lf_episodes": True}, r"lf_episodes must be an integer >= 1"),
+        ({"n_targets": 9.0}, r"n_targets must be an integer >= 1"),
+        ({"travel_steps": 0}, r"travel_steps must be an integer >= 1"),
+        ({"population": {"lam_c": 0.3}}, r"population must be a HumanPopulation or None"),
+    ],
+)
+def test_biased_human_rejects_bad_arguments(kwargs, pattern):
+    args = {"n_targets": 9, "travel_steps": 2, **kwargs}
+    with pytest.raises(ValueError, match=pattern):
+        BiasedHuman(**args)
+
+
+def test_population_values_are_stored_as_floats():
+    pop = HumanPopulation(lam_c=np.float32(0.25), weights=[np.int64(1), 0, np.float64(0.5)])
+    assert pop.lam_c == 0.25 and type(pop.lam_c) is float
+    assert pop.weights == (1.0, 0.0, 0.5) and all(type(w) is float for w in pop.weights)

@@ -113,20 +113,22 @@ class TrainConfig:
         allowed = {f.name for f in fields(CoPassConfig)} - own
         bad = sorted(set(self.env) - allowed)
         if bad:
-            hint = [k for k in bad if k in own]
+            hints = [
+                "humans is set by the trainer (train and eval streams) and cannot be overridden"
+                if k == "humans"
+                else f"{k}: set it directly (--{k.replace('_', '-')})"
+                for k in bad
+                if k in own
+            ]
             raise ValueError(
                 f"unknown co-pass option(s) {bad} in env; valid: {sorted(allowed)}"
-                + (
-                    f" ({', '.join(hint)}: set it directly, e.g. --{hint[0].replace('_', '-')})"
-                    if hint
-                    else ""
-                )
+                + (f" ({'; '.join(hints)})" if hints else "")
             )
         kw = dict(self.env)
         if isinstance(kw.get("population"), dict):
             from betrans.humans.population import HumanPopulation
 
-            kw["population"] = HumanPopulation(**kw["population"])
+            kw["population"] = HumanPopulation.from_dict(kw["population"])
         return CoPassConfig(
             travel_steps=self.travel_steps,
             n_targets=self.n_targets,

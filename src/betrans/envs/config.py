@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
+from betrans.checks import check_bool, check_int, is_real
 from betrans.humans.population import HumanPopulation
 
 #: The paper's experiments (section "Experiment"): how the simulated human behaves.
@@ -27,14 +28,6 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 #: Paper's noise: variance 1 unit in x (columns) and 0.5 unit in y (rows).
 NOISE_VARIANCE = (1.0, 0.5)
-
-
-def _check_int(name: str, value: Any, lo: int, hi: int | None) -> None:
-    ok = isinstance(value, int) and not isinstance(value, bool)
-    if ok and value >= lo and (hi is None or value <= hi):
-        return
-    rng = f"{lo}..{hi}" if hi is not None else f">= {lo}"
-    raise ValueError(f"{name} must be an integer in {rng}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -60,34 +53,40 @@ class CoPassConfig:
     history_memory: int = 10  # episodes of arrivals a partner is shown
 
     def __post_init__(self) -> None:
-        if self.preset not in PRESETS:
+        if not isinstance(self.preset, str) or self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         defaults = {"passes": 5, "session_episodes": 10, **PRESETS[self.preset]}
         for key, value in defaults.items():
             if getattr(self, key) is None:
                 object.__setattr__(self, key, value)
-        _check_int("travel_steps", self.travel_steps, 1, 20)
-        _check_int("n_targets", self.n_targets, 3, 40)
-        _check_int("passes", self.passes, 1, 1000)
-        _check_int("lf_episodes", self.lf_episodes, 1, 1000)
-        _check_int("session_episodes", self.session_episodes, 1, None)
-        _check_int("history_memory", self.history_memory, 1, 1000)
-        if self.target_changes not in ("episode", "pass"):
+        for name, lo, hi in [
+            ("travel_steps", 1, 20),
+            ("n_targets", 3, 40),
+            ("passes", 1, 1000),
+            ("lf_episodes", 1, 1000),
+            ("session_episodes", 1, None),
+            ("history_memory", 1, 1000),
+        ]:
+            object.__setattr__(self, name, check_int(name, getattr(self, name), lo, hi))
+        if not isinstance(self.target_changes, str) or self.target_changes not in (
+            "episode",
+            "pass",
+        ):
             raise ValueError(
                 f"target_changes must be 'episode' or 'pass', got {self.target_changes!r}"
             )
         noise = self.obs_noise
-        if isinstance(noise, bool) or not isinstance(noise, int | float) or not noise >= 0:
-            raise ValueError(f"obs_noise must be a number >= 0, got {noise!r}")
+        if not is_real(noise) or not noise >= 0:
+            raise ValueError(f"obs_noise must be a finite number >= 0, got {noise!r}")
         object.__setattr__(self, "obs_noise", float(noise))
-        if self.humans not in ("train", "eval"):
+        if not isinstance(self.humans, str) or self.humans not in ("train", "eval"):
             raise ValueError(f"humans must be 'train' or 'eval', got {self.humans!r}")
         if isinstance(self.population, dict):
-            object.__setattr__(self, "population", HumanPopulation(**self.population))
+            object.__setattr__(self, "population", HumanPopulation.from_dict(self.population))
         if not isinstance(self.population, HumanPopulation):
             raise ValueError(f"population must be a HumanPopulation, got {self.population!r}")
-        if not isinstance(self.ball_observed, bool):
-            raise ValueError(f"ball_observed must be True or False, got {self.ball_observed!r}")
+        for name in ("ball_observed", "stochastic"):
+            object.__setattr__(self, name, check_bool(name, getattr(self, name)))
 
     @property
     def episode_steps(self) -> int:
@@ -113,7 +112,7 @@ class CoPassConfig:
             pop = dict(d["population"])
             if pop.get("weights") is not None:
                 pop["weights"] = tuple(pop["weights"])
-            d["population"] = HumanPopulation(**pop)
+            d["population"] = HumanPopulation.from_dict(pop)
         return cls(**d)
 
     def replace(self, **changes: Any) -> CoPassConfig:

@@ -28,7 +28,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from gymnasium.error import ResetNeeded as GymResetNeeded
 
+from betrans.checks import check_int
 from betrans.envs.config import NOISE_VARIANCE, CoPassConfig
 from betrans.humans.biased import BiasedHuman
 from betrans.humans.partner import PassHistory, VectorPartner, as_vector_partner
@@ -36,6 +38,11 @@ from betrans.humans.partner import PassHistory, VectorPartner, as_vector_partner
 OBS_DIM = 5  # ball column, ball row, ball vx, ball vy, robot row
 N_ACTIONS = 3  # 0: down one row, 1: stay, 2: up one row
 STREAMS = {"train": 0, "eval": 1}
+
+
+class ResetNeeded(GymResetNeeded, RuntimeError):
+    """``step()`` before the first ``reset()`` or after the episode ended (gymnasium's
+    ``ResetNeeded``, and a ``RuntimeError``)."""
 
 
 class StepResult(NamedTuple):  # a NamedTuple: cheaper to make than a dataclass, every step
@@ -57,10 +64,8 @@ class CoPassCore:
     """The game state of ``num_envs`` co-pass environments and its transition."""
 
     def __init__(self, cfg: CoPassConfig, num_envs: int = 1, partner: object | None = None):
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         self.cfg = cfg
-        self.num_envs = num_envs
+        self.num_envs = num_envs = check_int("num_envs", num_envs, 1)
         self.partner = make_partner(cfg, partner)
         n, k, b = cfg.travel_steps, cfg.n_targets, num_envs
         self.N, self.K, self.T = n, k, cfg.episode_steps
@@ -80,7 +85,9 @@ class CoPassCore:
         self._affine = np.vstack([np.diag(self._scale), self._offset])
         self._zeros = np.zeros(b, dtype=np.float32)
         self.seed(None)
-        self.t = 0
+        self.t = self.T  # no episode yet: step() asks for reset() first
+        self.pass_index = 0
+        self.target = np.full(b, -1, dtype=np.int64)
         self.episode = -1  # episode index within the session; -1: no session yet
         self.episodes_total = 0
 
@@ -135,7 +142,9 @@ class CoPassCore:
         the partner's target at a choice moment where it is < n_targets."""
         n, S = self.N, self.S
         if self.t >= self.T:
-            raise RuntimeError("episode is over: call reset() before step()")
+            if self.episode < 0:
+                raise ResetNeeded("no episode yet: call reset() before step()")
+            raise ResetNeeded("episode is over: call reset() before step()")
         self.robot_row = self._move[self.robot_row, action]
         S[:, 4] = self.robot_row
         self.t = t = self.t + 1

@@ -47,7 +47,7 @@ from pettingzoo import ParallelEnv
 
 from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import RENDER_MODES, SingleGame, robot_spaces
-from betrans.envs.core import N_ACTIONS
+from betrans.envs.core import N_ACTIONS, ResetNeeded
 
 AGENTS = ("robot", "human")
 HUMAN_OBS_DIM = 6  # ball column, ball row, ball vx, ball vy, robot row, human row
@@ -104,7 +104,8 @@ class CoPassParallelEnv(SingleGame, ParallelEnv):
 
     def step(self, actions: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if not self.agents:
-            raise RuntimeError("episode is over: call reset() before step()")
+            when = "no episode yet" if self.core.episode < 0 else "episode is over"
+            raise ResetNeeded(f"{when}: call reset() before step()")
         if "robot" not in actions:
             raise ValueError("actions must hold the robot's action")
         a = int(actions["robot"])

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from betrans.checks import check_bool, check_int
 from betrans.humans.partner import PassHistory
 from betrans.humans.population import HumanPopulation
 
@@ -38,13 +39,13 @@ class BiasedHuman:
         lf_episodes: int = 1,
         stochastic: bool = False,
     ):
-        if lf_episodes < 1:
-            raise ValueError(f"lf_episodes must be >= 1, got {lf_episodes}")
-        self.n_targets = n_targets
-        self.travel_steps = travel_steps
+        if population is not None and not isinstance(population, HumanPopulation):
+            raise ValueError(f"population must be a HumanPopulation or None, got {population!r}")
+        self.n_targets = check_int("n_targets", n_targets, 1)
+        self.travel_steps = check_int("travel_steps", travel_steps, 1)
         self.population = population or HumanPopulation()
-        self.lf_episodes = lf_episodes
-        self.stochastic = stochastic
+        self.lf_episodes = check_int("lf_episodes", lf_episodes, 1)
+        self.stochastic = check_bool("stochastic", stochastic)
         self.weights = np.zeros((0, 3))
         self.preference = np.zeros(0, dtype=np.int64)
         self.delta = np.zeros(0, dtype=np.int64)

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from betrans.checks import is_real
+
 COMPONENTS = ("w_c", "w_lf", "w_hf")
 
 
@@ -51,18 +53,31 @@ class HumanPopulation:
     def __post_init__(self) -> None:
         for name in ("lam_c", "lam_lf", "lam_hf"):
             value = getattr(self, name)
-            if not 0.0 < float(value) < 1.0:
+            if not is_real(value) or not 0.0 < value < 1.0:
                 raise ValueError(
-                    f"population {name} must be in the open interval (0, 1), got {value}"
+                    f"population {name} must be a number in the open interval (0, 1), got {value!r}"
                 )
+            object.__setattr__(self, name, float(value))
         if self.weights is not None:
-            w = tuple(float(x) for x in self.weights)
-            if len(w) != 3 or any(not 0.0 <= x <= 1.0 for x in w) or sum(w) <= 0.0:
+            w = self.weights
+            ok = isinstance(w, tuple | list) or (isinstance(w, np.ndarray) and w.ndim == 1)
+            ok = ok and len(w) == 3
+            ok = ok and all(is_real(x) and 0.0 <= x <= 1.0 for x in w) and sum(w) > 0.0
+            if not ok:
                 raise ValueError(
                     "population weights must be three numbers (w_c, w_lf, w_hf) in [0, 1] "
-                    f"with a positive sum, got {self.weights}"
+                    f"with a positive sum, got {self.weights!r}"
                 )
-            object.__setattr__(self, "weights", w)
+            object.__setattr__(self, "weights", tuple(float(x) for x in w))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> HumanPopulation:
+        """A population from its fields as a dict (JSON, ``--env population={...}``)."""
+        valid = ("lam_c", "lam_lf", "lam_hf", "weights")
+        unknown = sorted(set(d) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown population field(s) {unknown}; valid: {list(valid)}")
+        return cls(**d)
 
     @property
     def lams(self) -> tuple[float, float, float]:
