@@ -190,9 +190,29 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
         (["sweep", "--method", "nope", "--dry-run"], "unknown method"),
         (["sweep", "--backend", "local", "--address", "auto"], "ray backend only"),
         (["report", str(tmp_path / "missing")], "no such folder"),
+        # bad co-pass options end in one line and exit status 2, before anything runs
+        (["train", "--env", "stochastic=no"], "stochastic must be True or False, got 'no'"),
+        (["train", "--env", "obs_noise=Infinity"], "obs_noise must be a finite number >= 0"),
+        (["train", "--env", "obs_noise=NaN"], "obs_noise must be a finite number >= 0"),
+        (["train", "--env", "passes=true"], "passes must be an integer in 1..1000, got True"),
+        (["train", "--env", 'population={"lam": 0.3}'], "unknown population field(s)"),
+        (["train", "--env", "travel_steps=3"], "travel_steps: set it directly (--travel-steps)"),
+        (["train", "--env", "humans=eval"], "humans is set by the trainer"),
+        (["sweep", "--param", "stochastic=no", "--dry-run"], "stochastic must be True or False"),
     ]:
-        assert main(argv) == 2, argv
-        assert msg in capsys.readouterr().err, argv
+        assert main([*argv, "--out", str(tmp_path / "bad")]) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err, argv
+        assert err.splitlines()[-1].startswith("betrans: error: "), argv
+        assert err.count("betrans: error:") == 1 and "Traceback" not in err, argv
+        if "humans" in argv[-1]:
+            assert "--humans" not in err  # no such flag
+    assert not (tmp_path / "bad").exists()
+    # a repeated sweep value is one run, listed once
+    argv = ["sweep", "--param", "travel_steps=2,2,3", "--method", "sac", "--seeds", "1"]
+    assert main([*argv, "--dry-run", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("travel_steps=2/") == 1 and out.strip().endswith("2 runs")
 
 
 def test_cli_sweep_runs(tmp_path, capsys):

@@ -336,6 +336,11 @@ def _sweep_specs(args: argparse.Namespace) -> list:
                 f"({', '.join(sorted(env_fields))}), sac.<option> or latent.<option>"
             )
         parsed = [_kv(f"{key}={v.strip()}")[1] for v in values.split(",") if v.strip()]
+        # a repeated value (travel_steps=2,2) names one run folder: list it once
+        unique: dict[str, Any] = {}
+        for v in parsed:
+            unique.setdefault(f"{v}", v)
+        parsed = list(unique.values())
         if not parsed:
             raise ValueError(f"--param {key} has no values")
         if key in [k for k, _ in axes]:
