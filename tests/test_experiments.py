@@ -2,9 +2,14 @@
 survives a crash, on local processes and on Ray; the reproduce/sweep/report commands."""
 
 import json
+import os
 import shutil
+import signal
+import subprocess
 import sys
+import time
 from collections import Counter
+from pathlib import Path
 
 import pytest
 
@@ -167,6 +172,86 @@ def test_run_grid_bad_input(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match=r"pip install 'betrans\[ray\]'"):
         run_grid(runs, backend="ray")
     assert not (tmp_path / SUMMARY).exists()  # nothing started
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (from /proc)."""
+    kids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                kids.append(int(d.name))
+    return kids
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie nobody reaps counts as gone)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_killed_grid_leaves_no_orphan_workers_and_resumes(tmp_path):
+    """SIGKILL of a sweep's parent ends its workers within seconds; another grid in the same
+    root marks the dead grid's runs interrupted; the rerun resumes them and ends done."""
+    argv = [sys.executable, "-m", "betrans.cli", "sweep", "--param", "eval_every=500"]
+    argv += ["--param", "eval_envs=2", "--param", "eval_episodes=1"]
+    argv += ["--method", "sac", "--seeds", "2", "--quick", "--steps", "1500", "--workers", "2"]
+    argv += ["--no-progress", "--out", str(tmp_path), "--name", "killed"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    variant = "eval_every=500,eval_envs=2,eval_episodes=1"
+    runs = [tmp_path / "killed" / variant / f"fixed-sac-s{s}" for s in (0, 1)]
+    parent = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 180
+        # both runs training and checkpointed once (at 500 of 1500 steps)
+        while not all((d / "checkpoint.pt").exists() for d in runs):
+            assert parent.poll() is None, parent.stderr.read().decode()
+            assert time.monotonic() < deadline, "the runs did not start"
+            time.sleep(0.2)
+        workers = _children(parent.pid)
+        assert len(workers) >= 2  # (and multiprocessing's resource tracker)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        t0 = time.monotonic()
+        while any(_alive(p) for p in workers) and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
+        gone_s = time.monotonic() - t0
+        left = [p for p in workers if _alive(p)]
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+        for p in workers:  # never leave a runaway worker behind
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+    print(f"workers {workers} gone {gone_s:.2f} s after SIGKILL of the grid")
+    assert not left, f"orphan workers {left} still alive {gone_s:.0f} s after the parent died"
+    assert gone_s < 5
+    assert not any((d / DONE).exists() for d in runs)
+    killed = {k: e for k, e in summary(tmp_path).items() if k.startswith("killed/")}
+    assert {e["status"] for e in killed.values()} == {"running"}  # what a dead grid leaves
+
+    # another grid in the same root: the dead grid's runs are no longer shown running
+    other = ["sweep", "--method", "oracle", "--seeds", "1", "--quick", "--steps", "200"]
+    other += ["--param", "eval_envs=2", "--param", "eval_episodes=1"]
+    assert main([*other, "--no-progress", "--out", str(tmp_path), "--name", "other"]) == 0
+    s = summary(tmp_path)
+    assert {s[k]["status"] for k in killed} == {"interrupted"}
+    # the rerun resumes both runs from their checkpoints and finishes them
+    rerun = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert all((d / DONE).exists() for d in runs)
+    s = summary(tmp_path)
+    assert "running" not in {e["status"] for e in s.values()}
+    assert {s[k]["status"] for k in killed} == {"done"}
 
 
 # ---------------------------------------------------------------------------- the commands

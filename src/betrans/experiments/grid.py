@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import threading
 import time
 import traceback
@@ -134,11 +135,41 @@ def run_one(config: Any, out: str) -> tuple[str, float, str | None]:
     return "done", time.perf_counter() - t0, None
 
 
-def _worker_init() -> None:
+def _worker_init(parent_pid: int | None = None) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if parent_pid is not None:
+        _exit_with_parent(parent_pid)
     import torch
 
     torch.set_num_threads(1)
+
+
+def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """End this worker when the grid process ``parent_pid`` dies (even by SIGKILL), so that
+    no orphan goes on training (and writing its run folder) beside a rerun of the grid.
+
+    A daemon thread waits on the parent's sentinel (a pipe the parent holds open on POSIX, a
+    process handle on Windows: ready when the parent is gone), and checks every ``poll_s``
+    seconds that this process still has its parent (``os.getppid()`` changes when the parent
+    dies on POSIX), the fallback where there is no sentinel."""
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    parent = mp.parent_process()
+    sentinel = parent.sentinel if parent is not None and parent.pid == parent_pid else None
+
+    def watch() -> None:
+        while True:
+            if sentinel is not None:
+                if wait([sentinel], timeout=poll_s):
+                    break
+            else:
+                time.sleep(poll_s)
+            if os.name == "posix" and os.getppid() != parent_pid:
+                break
+        os._exit(1)  # no cleanup: the run resumes from its last (atomic) checkpoint
+
+    threading.Thread(target=watch, name="betrans-exit-with-parent", daemon=True).start()
 
 
 # ---------------------------------------------------------------------------- the grid
@@ -189,6 +220,23 @@ def _done_wall(run_dir: Path) -> float | None:
         return None
 
 
+def _owner_dead(owner: Any) -> bool:
+    """Whether the grid process ``owner`` ("host:pid") of a summary entry is gone: only
+    knowable for a process of this host on POSIX (else False: the entry is left as it is)."""
+    host, _, pid = str(owner).rpartition(":")
+    if os.name != "posix" or host != socket.gethostname() or not pid.isdigit():
+        return False
+    if int(pid) == os.getpid():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except OSError:  # (PermissionError: alive, another user's)
+        return False
+    return False
+
+
 class _Tracker:
     """Statuses of the grid, the progress bar and the atomic summary file."""
 
@@ -204,6 +252,7 @@ class _Tracker:
 
         self.summary = summary
         self.root = summary.parent
+        self.owner = f"{socket.gethostname()}:{os.getpid()}"
         self.meta = {"backend": backend, "workers": workers}
         self.started = datetime.now(UTC).isoformat(timespec="seconds")
         self.t0 = time.perf_counter()
@@ -266,8 +315,11 @@ class _Tracker:
                     entries[e["key"]] = e
             except (json.JSONDecodeError, KeyError, TypeError):
                 entries = {}
+        for e in entries.values():  # another grid's runs: did that grid die?
+            if e.get("status") in ("running", "pending") and _owner_dead(e.get("owner")):
+                e["status"] = "interrupted"
         for r in self.results:
-            entries[r.key] = r.to_json(self.root)
+            entries[r.key] = {**r.to_json(self.root), "owner": self.owner}
         counts: dict[str, int] = {}
         for r in self.results:
             counts[r.status] = counts.get(r.status, 0) + 1
@@ -355,6 +407,7 @@ def _run_local(tracker: _Tracker, workers: int) -> None:
             max_workers=min(workers, len(queue)),
             mp_context=mp.get_context("spawn"),
             initializer=_worker_init,
+            initargs=(os.getpid(),),
         )
         broken = False
         inflight: dict[Any, RunResult] = {}
