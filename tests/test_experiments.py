@@ -284,6 +284,7 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
         (["train", "--env", "travel_steps=3"], "travel_steps: set it directly (--travel-steps)"),
         (["train", "--env", "humans=eval"], "humans is set by the trainer"),
         (["sweep", "--param", "stochastic=no", "--dry-run"], "stochastic must be True or False"),
+        (["train", "--env", "stochastic=False"], "got 'False' (a string: on the command line"),
     ]:
         assert main([*argv, "--out", str(tmp_path / "bad")]) == 2, argv
         err = capsys.readouterr().err

@@ -27,7 +27,8 @@ def check_bool(name: str, value: Any) -> bool:
     """``True`` or ``False`` (a Python or numpy bool; not 0/1, not "no")."""
     if isinstance(value, bool | np.bool_):
         return bool(value)
-    raise ValueError(f"{name} must be True or False, got {value!r}")
+    hint = " (a string: on the command line write true or false)" if isinstance(value, str) else ""
+    raise ValueError(f"{name} must be True or False, got {value!r}{hint}")
 
 
 def is_real(value: Any) -> bool:
