@@ -144,14 +144,16 @@ class TrainConfig:
         allowed = {f.name for f in fields(CoPassConfig)} - own
         bad = sorted(set(self.env) - allowed)
         if bad:
-            hint = [k for k in bad if k in own]
+            hints = [
+                "humans is set by the trainer (train and eval streams) and cannot be overridden"
+                if k == "humans"
+                else f"{k}: set it directly (--{k.replace('_', '-')})"
+                for k in bad
+                if k in own
+            ]
             raise ValueError(
                 f"unknown co-pass option(s) {bad} in env; valid: {sorted(allowed)}"
-                + (
-                    f" ({', '.join(hint)}: set it directly, e.g. --{hint[0].replace('_', '-')})"
-                    if hint
-                    else ""
-                )
+                + (f" ({'; '.join(hints)})" if hints else "")
             )
         table = {k: v for k, v in option_table(CoPassConfig).items() if k in allowed}
         kw = coerce_all(table, self.env, "co-pass option(s)")
