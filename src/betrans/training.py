@@ -29,6 +29,7 @@ import torch
 
 from betrans.agents.sac import DiscreteSAC, SACConfig
 from betrans.buffers import SequenceBuffer
+from betrans.checks import check_int
 from betrans.envs.config import PRESETS, CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
@@ -102,9 +103,7 @@ class TrainConfig:
             ("threads", 1),
             ("seed", 0),
         ]:
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-                raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+            check_int(name, getattr(self, name), lo)
         self.sac.validate()
         self.env_config()  # validates travel_steps, n_targets and the env overrides
 

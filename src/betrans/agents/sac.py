@@ -24,6 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from betrans.checks import check_int
+
 
 @dataclass
 class SACConfig:
@@ -65,10 +67,8 @@ class SACConfig:
         def bad(name: str, valid: str) -> ValueError:
             return ValueError(f"SACConfig.{name}={getattr(self, name)!r} is invalid: {valid}")
 
-        if not isinstance(self.hidden, int) or self.hidden < 1:
-            raise bad("hidden", "must be an int >= 1")
-        if not isinstance(self.n_hidden_layers, int) or self.n_hidden_layers < 1:
-            raise bad("n_hidden_layers", "must be an int >= 1")
+        check_int("SACConfig.hidden", self.hidden, 1)
+        check_int("SACConfig.n_hidden_layers", self.n_hidden_layers, 1)
         if not 0.0 <= self.gamma < 1.0:
             raise bad("gamma", "must be in [0, 1)")
         if not 0.0 < self.tau <= 1.0:
@@ -77,8 +77,7 @@ class SACConfig:
             raise bad("policy_lr", "must be > 0")
         if not self.q_lr > 0.0:
             raise bad("q_lr", "must be > 0")
-        if not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise bad("batch_size", "must be an int >= 1")
+        check_int("SACConfig.batch_size", self.batch_size, 1)
         if not (self.alpha_init > 0.0 and math.isfinite(self.alpha_init)):
             raise bad("alpha_init", "must be finite and > 0")
         if not 0.0 <= self.target_entropy_scale <= 1.0:

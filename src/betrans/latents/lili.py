@@ -60,9 +60,10 @@ import torch
 import torch.nn as nn
 
 from betrans.buffers import SequenceBuffer
+from betrans.checks import check_int
 from betrans.latents.base import LatentSource
+from betrans.latents.gaussian import LOG_STD_MAX, LOG_STD_MIN, gaussian_kl
 
-LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
 READS = ("arrivals", "all")
 ENCODERS = ("mlp", "gru")
 
@@ -150,8 +151,7 @@ class LILILatent(LatentSource):
             ("update_every", update_every, 1),
             ("updates_per_round", updates_per_round, 1),
         ]:
-            if not isinstance(v, int) or isinstance(v, bool) or v < lo:
-                raise ValueError(f"{self.name} option {key} must be an integer >= {lo}, got {v!r}")
+            check_int(f"{self.name} option {key}", v, lo)
         if not float(beta) >= 0 or not float(lr) > 0:
             raise ValueError(f"beta must be >= 0 and lr > 0, got beta={beta!r}, lr={lr!r}")
         self.latent_dim, self.hidden, self.encoder_kind, self.reads = (
@@ -309,7 +309,7 @@ class LILILatent(LatentSource):
         err = ((pred - batch["target"]) ** 2).sum(-1)
         m = batch["mask"].float()
         recon = (err * m).sum() / m.sum().clamp(min=1.0)
-        kl = (0.5 * (mu**2 + (2 * log_std).exp()) - log_std - 0.5).sum(-1).mean()
+        kl = gaussian_kl(mu, log_std).mean()
         return {"loss": recon + beta * kl, "recon": recon, "kl": kl}
 
     def update(self, buffer: SequenceBuffer, rng: np.random.Generator) -> dict[str, float]:
