@@ -77,6 +77,20 @@ def test_window_never_crosses_a_session_start():
     assert np.all(origin == (g // 10) * 10)
 
 
+def test_window_reaching_past_a_session_end_masks_the_next_session():
+    buf, log = _fill(100, 2, 40, 5, 2)  # sessions begin at 0, 10, 20, 30
+    w = buf.window(np.array([13, 24]), np.array([0, 1]), 8, np.array([0, 10]))
+    steps = np.array([13, 24])[:, None] + np.arange(-7, 1)[None, :]
+    want = (steps >= np.array([0, 10])[:, None]) & (steps < np.array([10, 20])[:, None])
+    np.testing.assert_array_equal(w.mask, want)
+    assert w.obs.dtype == w.next_obs.dtype == w.reward.dtype == np.float32
+    assert not w.obs[~w.mask].any() and not w.reward[~w.mask].any() and not w.done[~w.mask].any()
+    assert (w.target[~w.mask] == -1).all()
+    i, j = np.nonzero(w.mask)
+    expect = [log[g]["target"][e] for g, e in zip(steps[i, j], i, strict=True)]
+    np.testing.assert_array_equal(w.target[i, j], expect)
+
+
 def test_episode_origin_and_wraparound():
     buf, _ = _fill(10, 2, 33, 4, 100)
     assert buf.size == 10 and buf.oldest == 23

@@ -27,6 +27,7 @@ class Window:
     reward: np.ndarray
     next_obs: np.ndarray
     done: np.ndarray
+    target: np.ndarray  # ground truth at obs (oracle, sanity checks), -1 where masked
     mask: np.ndarray  # True where the step exists and belongs to the same session
 
 
@@ -116,21 +117,25 @@ class SequenceBuffer:
         """Transitions ``end - length + 1 .. end`` of each (end, env), oldest first.
 
         ``origin`` is the global step where the window's session began: steps before it
-        (another human) or no longer in the ring are masked out and zero-filled.
+        (another human), after the session's end (the next human, when ``end`` reaches past
+        it) or no longer in the ring are masked out and zero-filled (target: -1).
         """
-        end, env = np.asarray(end), np.asarray(env)
+        end, env, origin = np.asarray(end), np.asarray(env), np.asarray(origin)
         g = end[:, None] + np.arange(1 - length, 1)[None, :]  # (n, L)
-        mask = (g >= np.maximum(np.asarray(origin), self.oldest)[:, None]) & (g >= 0)
+        mask = (g >= np.maximum(origin, self.oldest)[:, None]) & (g >= 0)
         mask &= g < self.total
         s = np.where(mask, g, 0) % self.capacity
         e = np.broadcast_to(env[:, None], s.shape)
+        mask &= self.session_origin[s, e] == origin[:, None]
         m3 = mask[..., None]
+        zero = np.float32(0.0)
         return Window(
-            obs=np.where(m3, self.obs[s, e], 0.0),
+            obs=np.where(m3, self.obs[s, e], zero),
             action=np.where(mask, self.action[s, e], 0),
-            reward=np.where(mask, self.reward[s, e], 0.0),
-            next_obs=np.where(m3, self.next_obs[s, e], 0.0),
+            reward=np.where(mask, self.reward[s, e], zero),
+            next_obs=np.where(m3, self.next_obs[s, e], zero),
             done=mask & self.done[s, e],
+            target=np.where(mask, self.target[s, e], -1),
             mask=mask,
         )
 
