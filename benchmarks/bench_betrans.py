@@ -24,7 +24,7 @@ from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents.betrans import BeTransLatent
-from betrans.training import Rollout, TrainConfig, Trainer
+from betrans.training import Rollout, TrainConfig, Trainer, collect_random, pretrain
 
 
 def bench_act(src: BeTransLatent, env_cfg: CoPassConfig, n_envs: int, steps: int = 48) -> tuple:
@@ -95,7 +95,7 @@ def main() -> None:
             f"  {n:3d} envs: act {t_act * 1e3:7.2f} ms  full-window forward "
             f"{t_full * 1e3:7.2f} ms  ({t_full / t_act:4.1f}x)"
         )
-    buf = src.collect_random(4000, seed=0)
+    buf = collect_random(env_cfg, 4000, src.cfg.pretrain_envs, seed=0)
     rng = np.random.default_rng(0)
     windows = [src.sample_windows(buf, rng, src.cfg.batch_size) for _ in range(4)]
     src.model.train()
@@ -119,7 +119,7 @@ def main() -> None:
     )
     lat = {"n_layer": args.n_layer, "pretrain_updates": args.pretrain_updates}
     t0 = time.perf_counter()
-    BeTransLatent(OBS_DIM, N_ACTIONS, env_cfg, **lat).pretrain()
+    pretrain(BeTransLatent(OBS_DIM, N_ACTIONS, env_cfg, **lat), env_cfg)
     t_pre = time.perf_counter() - t0
     t_bt = run_trainer("betrans", args.steps, lat) - t_pre
     t_sac = run_trainer("sac", args.steps, {})

@@ -1,6 +1,6 @@
 """Speed of the BeTrans GPT on CPU: a pre-training step, and per-env-step inference.
 
-(a) One training step (pretrain_losses, backward, Adam) at batch 32 x 125 tokens, and its
+(a) One training step (prediction_losses, backward, Adam) at batch 32 x 125 tokens, and its
     matmul FLOP/s as a share of a 2048 x 2048 fp32 torch.mm timed in the same process.
 (b) Per env step cost of the latent for 1, 16 and 64 environments: recomputing a full window
     (24 steps + s_t = 121 tokens) against appending 5 tokens to a KV cache.
@@ -11,9 +11,11 @@ Run: python benchmarks/bench_gpt.py [--threads 1] [--n-layer 2]
 import argparse
 
 import torch
+import torch.nn.functional as F
 from timing import matmul_peak_flops, timeit
 
 from betrans.envs.core import N_ACTIONS, OBS_DIM
+from betrans.latents.betrans.losses import prediction_losses
 from betrans.latents.gpt import TOKENS_PER_STEP, BehaviourTransformer, GPTConfig
 
 
@@ -47,9 +49,11 @@ def bench_training(cfg: GPTConfig) -> None:
     model = BehaviourTransformer(cfg).train()
     opt = torch.optim.Adam(model.parameters(), lr=4e-4)
     batch = steps(B, L // TOKENS_PER_STEP)
+    batch["actions"] = F.one_hot(batch["actions"], N_ACTIONS).float()
+    mask = torch.ones(batch["rewards"].shape, dtype=torch.bool)
 
     def train_step() -> None:
-        loss = model.pretrain_losses(batch)["total"]
+        loss = prediction_losses(model.readouts(model(**batch)), batch, mask)["total"]
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

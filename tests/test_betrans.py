@@ -12,8 +12,11 @@ from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents import make_source
-from betrans.latents.betrans import BeTransLatent
-from betrans.training import Rollout
+from betrans.latents.betrans import BeTransLatent, losses
+from betrans.latents.betrans.store import next_is_successor
+from betrans.latents.betrans.windows import window_start
+from betrans.latents.gaussian import gaussian_kl
+from betrans.training import Rollout, collect_random, pretrain
 
 torch.set_num_threads(1)
 
@@ -82,7 +85,7 @@ def test_registered_and_options_validated():
 
 def test_pretraining_lowers_prediction_losses_on_held_out_data():
     src = tiny(pretrain_steps=2000, pretrain_updates=150)
-    held = src.collect_random(800, seed=99, humans="eval")
+    held = collect_random(ENV.replace(humans="eval"), 800, 4, seed=99)
     rng = np.random.default_rng(0)
     windows = [src.sample_windows(held, rng, 32) for _ in range(4)]
 
@@ -92,7 +95,7 @@ def test_pretraining_lowers_prediction_losses_on_held_out_data():
 
     keys = ("next_state", "reward", "done", "action")
     before = {k: loss(k) for k in keys}
-    src.pretrain()
+    pretrain(src, ENV)
     after = {k: loss(k) for k in keys}
     for k in ("next_state", "done"):  # predictable: far lower
         assert after[k] < 0.5 * before[k], (k, before, after)
@@ -108,8 +111,8 @@ def test_dn_with_true_target_predicts_reward():
     rng = np.random.default_rng(0)
 
     def v_of(d, informed):
-        idx = d["first"][:, None] + np.arange(src.cfg.chunk)[None]
-        tgt = torch.from_numpy(d["target"][np.arange(len(idx))[:, None], idx]).clamp(min=0)
+        idx = d.first[:, None] + np.arange(src.cfg.chunk)[None]
+        tgt = torch.from_numpy(d.w.target[np.arange(len(idx))[:, None], idx]).clamp(min=0)
         v = F.one_hot(tgt, src.dim).float()
         return v if informed else torch.zeros_like(v)
 
@@ -133,7 +136,7 @@ def test_dn_with_true_target_predicts_reward():
 @pytest.mark.parametrize("kind", ["continuous", "discrete"])
 def test_fast_path_equals_full_window_forward(kind):
     src = tiny(kind=kind)
-    src.pretrain()
+    pretrain(src, ENV)
     train_buf, seen, ro = play(src, 3, 70, seed=3)  # the training rollout: recorded
     check_act(src, train_buf, seen)
     check_sac(src, train_buf)
@@ -163,7 +166,7 @@ def test_windows_never_cross_a_session_start():
     e = np.array([0, 1])
     o = buf.session_origin[buf.slot(g), e]
     assert (o == session).all()
-    ws = src.window_start(g, o)
+    ws = window_start(g, o, src.cfg.chunk)
     assert (ws >= session).all()
     # changing history before the session start changes nothing
     z = src.encode(buf, g, e, o)
@@ -264,3 +267,97 @@ def test_betrans_beats_plain_sac_on_held_out_humans(tmp_path):
     sac = learn("sac", tmp_path)
     bt = learn("betrans", tmp_path)
     assert bt > sac + 0.05, (sac, bt)
+
+
+def test_gaussian_kl_by_hand():
+    mean = torch.tensor([[1.0, 0.0], [0.0, 0.0]])
+    log_std = torch.tensor([[0.0, np.log(2.0)], [0.0, 0.0]])
+    # 0.5 (1 + 1 - 1 - 0) + 0.5 (0 + 4 - 1 - 2 ln 2) = 2 - ln 2; N(0, I) against itself: 0
+    expect = torch.tensor([2 - np.log(2.0), 0.0])
+    torch.testing.assert_close(gaussian_kl(mean, log_std), expect)
+    q = torch.distributions.Normal(mean, log_std.exp())
+    p = torch.distributions.Normal(torch.zeros(2), torch.ones(2))
+    kl = torch.distributions.kl_divergence(q, p).sum(-1)
+    torch.testing.assert_close(gaussian_kl(mean, log_std), kl)
+    valid = torch.tensor([True, False])
+    torch.testing.assert_close(losses.latent_kl(mean, log_std, valid), expect[0])
+
+
+def test_forecast_and_dn_losses_ignore_masked_steps():
+    g = torch.Generator().manual_seed(0)
+    s_hat, s_next = torch.randn(3, 2, 4, generator=g), torch.randn(3, 2, 4, generator=g)
+    r_hat, r_next = torch.randn(3, 2, generator=g), torch.randn(3, 2, generator=g)
+    mask = torch.tensor([[True, False], [True, True], [False, False]])
+    out = losses.forecast_losses(s_hat, r_hat, s_next, r_next, mask)
+    j_s = ((s_hat - s_next) ** 2).mean(-1)[mask].mean()
+    j_r = ((r_hat - r_next) ** 2)[mask].mean()
+    torch.testing.assert_close(out["s"], j_s)
+    torch.testing.assert_close(out["r"], j_r)
+    torch.testing.assert_close(out["sr"], j_s + j_r)
+    s_hat[~mask] += 100.0  # errors on masked steps change nothing
+    r_hat[~mask] -= 100.0
+    again = losses.forecast_losses(s_hat, r_hat, s_next, r_next, mask)
+    torch.testing.assert_close(again["sr"], out["sr"])
+    none = losses.forecast_losses(s_hat, r_hat, s_next, r_next, torch.zeros_like(mask))
+    assert none["sr"].item() == 0.0  # no valid step: 0, not NaN
+    kl = torch.tensor(3.0)
+    j = losses.dn_losses(out, kl, 0.5)
+    torch.testing.assert_close(j["total"], out["sr"] + 1.5)
+    assert j["kl"] is kl
+    assert "kl" not in losses.dn_losses(out, None, 0.5)
+    assert losses.dn_losses(out, None, 0.5)["total"] is out["sr"]
+
+
+def test_prediction_losses_masked_and_equal_to_plain_means_when_all_valid():
+    g = torch.Generator().manual_seed(1)
+    B, T, n_a, d = 2, 3, 5, 4
+    out = {
+        "next_state": torch.randn(B, T, d, generator=g),
+        "reward": torch.randn(B, T, generator=g),
+        "action_logits": torch.randn(B, T, n_a, generator=g),
+        "done_logit": torch.randn(B, T, generator=g),
+    }
+    acts = torch.randint(0, n_a, (B, T), generator=g)
+    tok = {
+        "next_states": torch.randn(B, T, d, generator=g),
+        "rewards": torch.randn(B, T, generator=g),
+        "actions": F.one_hot(acts, n_a).float(),
+        "dones": (torch.rand(B, T, generator=g) > 0.5).float(),
+    }
+    full = losses.prediction_losses(out, tok, torch.ones(B, T, dtype=torch.bool))
+    mse_s = F.mse_loss(out["next_state"], tok["next_states"])
+    torch.testing.assert_close(full["next_state"], mse_s)
+    torch.testing.assert_close(full["reward"], F.mse_loss(out["reward"], tok["rewards"]))
+    ce = F.cross_entropy(out["action_logits"].flatten(0, 1), acts.flatten())
+    torch.testing.assert_close(full["action"], ce)
+    bce = F.binary_cross_entropy_with_logits(out["done_logit"], tok["dones"])
+    torch.testing.assert_close(full["done"], bce)
+    parts = sum(full[k] for k in ("next_state", "reward", "action", "done"))
+    torch.testing.assert_close(full["total"], parts)
+    mask = torch.tensor([[True, True, False], [False, True, False]])
+    part = losses.prediction_losses(out, tok, mask)
+    for k in out:
+        out[k][~mask] += 50.0
+    torch.testing.assert_close(losses.prediction_losses(out, tok, mask)["total"], part["total"])
+
+
+def test_one_next_state_rule_in_act_refresh_and_store():
+    """z_next of g is z of g+1 exactly where g ends no episode (and hence no session);
+    elsewhere it is read apart, with the final observation, in g's session."""
+    src = tiny()
+    buf, _, _ = play(src, 2, 90, seed=8)  # the training rollout: spans sessions
+    g, e = all_steps(buf)
+    rule = next_is_successor(buf, g, e)
+    s = buf.slot(g)
+    np.testing.assert_array_equal(rule, ~buf.done[s, e])
+    session = ENV.episode_steps * ENV.session_episodes
+    assert not next_is_successor(buf, np.array([session - 1]), np.array([0]))[0]
+    for refreshed in (False, True):
+        if refreshed:
+            src.refresh(buf, 1.0)
+        z, z_next = src.sac_latents(buf, g, e)
+        z_succ, _ = src.sac_latents(buf, g + 1, e)
+        torch.testing.assert_close(z_next[rule], z_succ[rule], atol=1e-5, rtol=0)
+        apart = torch.from_numpy(~rule)
+        torch.testing.assert_close(z_next[apart], src.next_latent(buf, g[~rule], e[~rule]))
+        assert (z_next[apart] - z_succ[apart]).abs().max() > 1e-4  # the final obs matters

@@ -2,7 +2,9 @@
 
 import pytest
 import torch
+import torch.nn.functional as F
 
+from betrans.latents.betrans.losses import prediction_losses
 from betrans.latents.gpt import (
     TOKENS_PER_STEP,
     BehaviourTransformer,
@@ -209,21 +211,28 @@ def synthetic_batch(g: torch.Generator, B: int = 16, T: int = 4) -> dict:
     }
 
 
+def pretrain_losses(model: BehaviourTransformer, batch: dict) -> dict:
+    """The pre-training losses on windows of full steps, every step valid."""
+    tok = {**batch, "actions": F.one_hot(batch["actions"], model.config.n_actions).float()}
+    mask = torch.ones(batch["rewards"].shape, dtype=torch.bool)
+    return prediction_losses(model.readouts(model(**tok)), tok, mask)
+
+
 def test_pretraining_learns():
     model = make_model(n_layer=1, latent_kind="discrete").train()
     opt = torch.optim.Adam(model.parameters(), lr=4e-4)
     g = torch.Generator().manual_seed(0)
     held_out = synthetic_batch(torch.Generator().manual_seed(123), B=64)
     with torch.no_grad():
-        initial = model.pretrain_losses(held_out)
+        initial = pretrain_losses(model, held_out)
     assert set(initial) == {"next_state", "reward", "action", "done", "total"}
     for _ in range(200):
-        loss = model.pretrain_losses(synthetic_batch(g))["total"]
+        loss = pretrain_losses(model, synthetic_batch(g))["total"]
         opt.zero_grad()
         loss.backward()
         opt.step()
     with torch.no_grad():
-        final = model.pretrain_losses(held_out)
+        final = pretrain_losses(model, held_out)
     assert final["total"] < 0.3 * initial["total"], (initial, final)
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -34,6 +35,7 @@ from betrans.envs.config import PRESETS, CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents import make_source, methods
+from betrans.latents.base import LatentSource, NoLatent
 
 DONE = "DONE"
 SCHEDULES = {"step": (4, 1), "paper": (1000, 5)}  # (env steps per round, updates per round)
@@ -234,6 +236,32 @@ class Rollout:
         return reward, done
 
 
+def collect_random(env_cfg: CoPassConfig, steps: int, n_envs: int, seed: int) -> SequenceBuffer:
+    """``steps`` random-action co-pass steps (summed over ``n_envs`` environments, rounded up
+    to whole lock-steps) in a buffer: envs reset with ``seed``, actions drawn from a numpy
+    generator seeded with ``seed``, no latent."""
+    per_env = max(1, math.ceil(steps / n_envs))
+    env = CoPassVectorEnv(n_envs, config=env_cfg)
+    buffer = SequenceBuffer(per_env, n_envs, OBS_DIM)
+    rollout = Rollout(env, buffer, NoLatent(OBS_DIM, N_ACTIONS, env_cfg), seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(per_env):
+        rollout.step(rng.integers(0, N_ACTIONS, size=n_envs))
+    return buffer
+
+
+def pretrain(
+    source: LatentSource, env_cfg: CoPassConfig, progress: bool = False
+) -> dict[str, float]:
+    """Pre-train ``source`` on the random-action data it asks for (``pretrain_data``) from
+    environments configured by ``env_cfg``; returns its final losses ({} if it asks none)."""
+    request = source.pretrain_data()
+    if request is None:
+        return {}
+    buffer = collect_random(env_cfg, request.steps, request.envs, request.seed)
+    return source.pretrain(buffer, progress=progress)
+
+
 # ---------------------------------------------------------------------------- the run
 class Trainer:
     """The state of one run; ``run()`` drives it to the end, checkpointing as it goes."""
@@ -321,7 +349,7 @@ class Trainer:
         writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
         if not self.pretrained:
             t0 = time.perf_counter()
-            for k, v in self.source.pretrain(progress=progress).items():
+            for k, v in pretrain(self.source, cfg.env_config(), progress).items():
                 writer.add_scalar(f"pretrain/{k}", v, 0)
             self.wall += time.perf_counter() - t0
             self.pretrained = True

@@ -21,12 +21,24 @@ trains its own networks in ``update`` on its own schedule.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
 from betrans.buffers import SequenceBuffer
+
+
+@dataclass(frozen=True)
+class PretrainData:
+    """What a source asks the trainer to collect before training: ``steps`` random-action
+    co-pass steps (summed over ``envs`` parallel environments, training humans), the
+    environments reset and the actions drawn with ``seed``."""
+
+    steps: int
+    envs: int
+    seed: int
 
 
 class LatentSource:
@@ -61,8 +73,13 @@ class LatentSource:
         z = torch.zeros((len(g), self.dim))
         return z, z
 
-    def pretrain(self, progress: bool = False) -> dict[str, float]:
-        """Train before the RL loop starts (BeTrans). Returns final losses."""
+    def pretrain_data(self) -> PretrainData | None:
+        """The random-action data ``pretrain`` wants, collected by the trainer; None: none."""
+        return None
+
+    def pretrain(self, buffer: SequenceBuffer, progress: bool = False) -> dict[str, float]:
+        """Train before the RL loop starts on the data of ``pretrain_data`` (BeTrans).
+        Returns final losses."""
         return {}
 
     def update(self, buffer: SequenceBuffer, rng: np.random.Generator) -> dict[str, float]:

@@ -41,7 +41,6 @@ then starts a new one. The cache is for inference (no gradients); call ``eval()`
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
@@ -49,14 +48,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
+from betrans.latents.gaussian import LOG_STD_MAX, LOG_STD_MIN
+
 TOKENS_PER_STEP = 5
 """Tokens per timestep: s_t, a_t, r_{t+1}, s_{t+1}, d_{t+1}."""
-
-TOKEN_TYPES = ("state", "action", "reward", "next_state", "done")
-"""Token type at window position p is ``TOKEN_TYPES[p % TOKENS_PER_STEP]``."""
-
-LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
-"""Clamp on the Gaussian latent's log-std (keeps exp() and the KL finite)."""
 
 
 @dataclass
@@ -471,23 +466,3 @@ class BehaviourTransformer(nn.Module):
             "done_logit": self.done_head(ha).squeeze(-1),  # (B, n_a)
             **self.latent_params(hs),
         }
-
-    def pretrain_losses(self, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
-        """The paper's pre-training losses on windows of T full steps.
-
-        ``batch``: states (B, T, obs_dim), actions (B, T) indices or (B, T, n_actions) one-hot,
-        rewards (B, T), next_states (B, T, obs_dim), dones (B, T). Returns MSE on s' and r,
-        cross-entropy on a, BCE on d, and their sum under "total".
-        """
-        actions = batch["actions"]
-        h = self(batch["states"], actions, batch["rewards"], batch["next_states"], batch["dones"])
-        out = self.readouts(h)
-        targets = actions.argmax(-1) if actions.is_floating_point() else actions.long()
-        losses = {
-            "next_state": F.mse_loss(out["next_state"], batch["next_states"]),
-            "reward": F.mse_loss(out["reward"], batch["rewards"].float()),
-            "action": F.cross_entropy(out["action_logits"].flatten(0, 1), targets.flatten()),
-            "done": F.binary_cross_entropy_with_logits(out["done_logit"], batch["dones"].float()),
-        }
-        losses["total"] = sum(losses.values())
-        return losses

@@ -1,0 +1,147 @@
+"""The options of the BeTrans latent source, each with its default and where it comes from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+from typing import Any
+
+from betrans.checks import check_int
+from betrans.latents.gpt import TOKENS_PER_STEP as P
+
+
+@dataclass
+class BeTransConfig:
+    """Options of the BeTrans latent source (``--latent-opt name=value``)."""
+
+    kind: str = "continuous"
+    """'continuous' (diagonal Gaussian, KL to N(0, I)) or 'discrete' (Gumbel-softmax);
+    paper: both investigated."""
+    latent_dim: int | None = None
+    """Width of v. None: 16 for continuous (a choice: the paper gives no size; CALIBRATION
+    probe used 16), max(16, n_targets) for discrete, which must be >= n_targets (paper: the
+    discrete latent needs at least one category per target)."""
+    n_layer: int = 2
+    """Transformer blocks. Paper: GPT-2 small, 12; 2 by default for CPU cost (~139 ms per
+    layer per 32 x 125 training step on this machine). ``n_layer=12`` is the paper's depth."""
+    n_embd: int = 192
+    """Token width H (paper: 192)."""
+    n_head: int = 12
+    """Attention heads (paper: 12)."""
+    block_size: int = 125
+    """Positions of the transformer (paper: 125 tokens = 25 timesteps). The window scheme uses
+    at most 5 * 2 * chunk tokens of it."""
+    chunk: int = 12
+    """C: steps per cache block; latents see C..2C-1 steps of look-back. 12 is the largest C
+    with 2C full steps in 125 tokens, so the look-back reaches 23 of the paper's 25 steps."""
+    pretrain_steps: int = 10_000
+    """Random-action env steps (summed over ``pretrain_envs``) collected for pre-training
+    (paper: 10,000 time steps)."""
+    pretrain_envs: int = 4
+    """Parallel co-pass environments for the pre-training data (choice; as the trainer's)."""
+    pretrain_updates: int = 500
+    """Gradient steps of pre-training (not in the paper). 500 x 32 windows of 24 steps sees
+    each of the 10k steps about 38 times; ~2.5 min at n_layer=2 on one CPU thread."""
+    batch_size: int = 32
+    """Windows per transformer gradient step, pre-training and fine-tuning (paper: 32)."""
+    bt_lr: float = 4e-4
+    """Adam learning rate of the transformer (paper: 4e-4), also used for pre-training."""
+    dn_lr: float = 1e-3
+    """Adam learning rate of the dynamics network (paper: 1e-3)."""
+    dn_hidden: int = 256
+    """Width of the DN's two hidden layers (paper: 2 x 256)."""
+    horizon: int | None = None
+    """DN forecast horizon H (steps of s', r predicted from s_t, v_t, a_t..a_{t+H-1}).
+    None: 2 * travel_steps, a choice of the paper's non-Markovian variant: CALIBRATION found
+    the one-step loss (H=1, the paper's Markovian variant, one flag away) left the latent at
+    an untrained encoder's level, while H = 2N did better. 2N is one pass of the ball."""
+    kl_weight: float = 1e-3
+    """Weight of KL(q(v|h) || N(0, I)) in J_DN, continuous only (paper: KL used, weight not
+    given; 1e-3 as in CALIBRATION's probe)."""
+    gumbel_tau: float = 1.0
+    """Gumbel-softmax temperature of the discrete latent (straight-through; paper: Gumbel-
+    softmax, temperature not given; 1.0 is Jang et al.'s starting value)."""
+    update_every: int = 1000
+    """Env steps (summed over environments) between fine-tuning rounds (paper: every 1000
+    timesteps)."""
+    updates_per_round: int = 5
+    """DN gradient steps per round (paper: five batches per 1000 timesteps)."""
+    refresh_fraction: float = 0.1
+    """Share of the stored steps whose SAC latents are re-encoded after each round, round
+    robin (1.0: all, every round; 0: latents stay as computed at acting time)."""
+
+    def validate(self, n_targets: int, travel_steps: int) -> None:
+        """Raise ValueError naming the first option outside its valid range; resolve the
+        None defaults of ``horizon`` and ``latent_dim``."""
+
+        def bad(name: str, rng: str) -> None:
+            raise ValueError(f"BeTransConfig.{name} must be {rng}, got {getattr(self, name)!r}")
+
+        if self.kind not in ("continuous", "discrete"):
+            bad("kind", "'continuous' or 'discrete'")
+        ints = {
+            "n_layer": 1,
+            "n_embd": 1,
+            "n_head": 1,
+            "block_size": P,
+            "chunk": 1,
+            "pretrain_steps": 0,
+            "pretrain_envs": 1,
+            "pretrain_updates": 0,
+            "batch_size": 1,
+            "dn_hidden": 1,
+            "update_every": 1,
+            "updates_per_round": 0,
+        }
+        for name, lo in ints.items():
+            check_int(f"BeTransConfig.{name}", getattr(self, name), lo)
+        if self.n_embd % self.n_head:
+            bad("n_head", f"a divisor of n_embd={self.n_embd}")
+        if self.block_size % P:
+            bad("block_size", f"a multiple of {P}")
+        if 2 * self.chunk * P > self.block_size:
+            bad("chunk", f"<= block_size / 10 = {self.block_size // (2 * P)}")
+        for name in ("bt_lr", "dn_lr", "gumbel_tau"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
+                bad(name, "a number > 0")
+        if not isinstance(self.kl_weight, int | float) or not self.kl_weight >= 0:
+            bad("kl_weight", "a number >= 0")
+        if not isinstance(self.refresh_fraction, int | float) or not (
+            0 <= self.refresh_fraction <= 1
+        ):
+            bad("refresh_fraction", "a number in [0, 1]")
+        if self.horizon is None:
+            self.horizon = 2 * travel_steps
+        if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
+            bad("horizon", "an integer >= 1 (or None for 2 * travel_steps)")
+        if self.latent_dim is None:
+            self.latent_dim = 16 if self.kind == "continuous" else max(16, n_targets)
+        if not isinstance(self.latent_dim, int) or isinstance(self.latent_dim, bool):
+            bad("latent_dim", "an integer")
+        if self.kind == "discrete" and self.latent_dim < n_targets:
+            bad("latent_dim", f">= n_targets={n_targets} for a discrete latent")
+        if self.latent_dim < 1:
+            bad("latent_dim", "an integer >= 1")
+
+
+def coerce_options(cls: type, options: dict[str, Any]) -> dict[str, Any]:
+    """CLI options arrive as strings or parsed values; convert to the field's type."""
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(options) - set(known)
+    if unknown:
+        raise ValueError(f"unknown BeTrans options {sorted(unknown)}; known: {sorted(known)}")
+    out = {}
+    for k, v in options.items():
+        if isinstance(v, str) and k != "kind":
+            if v.lower() == "none":
+                v = None
+            else:
+                try:
+                    v = int(v)
+                except ValueError:
+                    try:
+                        v = float(v)
+                    except ValueError:
+                        pass
+        out[k] = v
+    return out

@@ -1,0 +1,97 @@
+"""The dynamics network (DN) of fine-tuning and the latent sample it is fed (Algorithm 1).
+
+The DN forecasts, from s_t, the latent v_t and the actions a_t..a_{t+H-1}, the next H states
+and rewards (H = 1: the paper's Markovian one-step DN). Its loss J_DN (``losses.dn_losses``)
+trains the transformer through the sampled v_t: reparameterised for the continuous latent,
+straight-through Gumbel-softmax for the discrete one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from torch import Tensor
+
+from betrans.latents.betrans.windows import TrainingWindows
+
+
+class DynamicsNetwork(nn.Module):
+    """MLP 2 x hidden with two heads: (s_t, v_t, a_t..a_{t+H-1}) -> s_{t+1..t+H}, r_{t+1..t+H}."""
+
+    def __init__(self, obs_dim: int, n_actions: int, latent_dim: int, horizon: int, hidden: int):
+        super().__init__()
+        self.obs_dim, self.horizon = obs_dim, horizon
+        d_in = obs_dim + latent_dim + horizon * n_actions
+        self.trunk = nn.Sequential(
+            nn.Linear(d_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
+        )
+        self.state_head = nn.Linear(hidden, horizon * obs_dim)
+        self.reward_head = nn.Linear(hidden, horizon)
+
+    def forward(self, s: Tensor, v: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
+        """s (..., obs_dim), v (..., latent), actions (..., H, n_actions) one-hot (0 if masked);
+        returns s' (..., H, obs_dim) and r (..., H)."""
+        h = self.trunk(torch.cat([s, v, actions.flatten(-2)], dim=-1))
+        s_next = self.state_head(h).unflatten(-1, (self.horizon, self.obs_dim))
+        return s_next, self.reward_head(h)
+
+
+@dataclass
+class Forecasts:
+    """The block steps t of training windows and the H steps each forecasts."""
+
+    idx: Tensor
+    """(n, C) index of step t within its window (its s_t token is at 5 * idx)."""
+    valid: Tensor
+    """(n, C) step t exists (its latent is read)."""
+    mask: Tensor
+    """(n, C, H) forecast step t+k exists, in t's session, and t is valid."""
+    s: Tensor
+    """(n, C, obs_dim) the state s_t."""
+    actions: Tensor
+    """(n, C, H, n_actions) one-hot a_t..a_{t+H-1}, zero where masked."""
+    s_next: Tensor
+    """(n, C, H, obs_dim) the targets s_{t+1..t+H}."""
+    r_next: Tensor
+    """(n, C, H) the targets r_{t+1..t+H}."""
+
+
+def forecasts(tw: TrainingWindows, chunk: int, horizon: int, n_actions: int) -> Forecasts:
+    """The DN's inputs and targets for the C block steps of every training window."""
+    w = tw.w
+    n = len(tw.first)
+    idx = torch.from_numpy(tw.first)[:, None] + torch.arange(chunk)[None]  # (n, C)
+    rows = torch.arange(n)[:, None]
+    mask_all = torch.from_numpy(w.mask)  # (n, 2C+H-1)
+    valid = mask_all[rows, idx]
+    fidx = idx[..., None] + torch.arange(horizon)  # (n, C, H): steps t..t+H-1 (a, r, s')
+    fmask = mask_all[rows[..., None], fidx] & valid[..., None]
+    acts = F.one_hot(torch.from_numpy(w.action), n_actions).float()
+    return Forecasts(
+        idx=idx,
+        valid=valid,
+        mask=fmask,
+        s=torch.from_numpy(w.obs)[rows, idx],
+        actions=acts[rows[..., None], fidx] * fmask[..., None],
+        s_next=torch.from_numpy(w.next_obs)[rows[..., None], fidx],
+        r_next=torch.from_numpy(w.reward)[rows[..., None], fidx],
+    )
+
+
+def gaussian_sample(mean: Tensor, log_std: Tensor, gen: torch.Generator) -> Tensor:
+    """Reparameterised v = mean + sigma * eps, eps ~ N(0, I) from ``gen``."""
+    eps = torch.randn(mean.shape, generator=gen)
+    return mean + log_std.exp() * eps
+
+
+def gumbel_straight_through(logits: Tensor, tau: float, gen: torch.Generator) -> Tensor:
+    """Straight-through Gumbel-softmax: the one-hot of the argmax forward, the softmax's
+    gradient backward (Jang et al.), Gumbel noise from ``gen``."""
+    u = torch.rand(logits.shape, generator=gen).clamp(1e-10, 1 - 1e-7)
+    g = -torch.log(-torch.log(u))
+    soft = F.softmax((logits + g) / tau, dim=-1)
+    hard = F.one_hot(soft.argmax(-1), logits.shape[-1]).float()
+    return hard - soft.detach() + soft
