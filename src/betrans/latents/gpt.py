@@ -48,6 +48,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
+from betrans.checks import check_int
 from betrans.latents.gaussian import LOG_STD_MAX, LOG_STD_MIN
 
 TOKENS_PER_STEP = 5
@@ -86,9 +87,7 @@ class GPTConfig:
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "n_actions", "n_embd", "n_head", "n_layer", "latent_dim"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"GPTConfig.{name} must be an integer >= 1, got {value!r}")
+            check_int(f"GPTConfig.{name}", getattr(self, name), 1)
         if self.n_embd % self.n_head != 0:
             raise ValueError(
                 f"GPTConfig.n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head})"
