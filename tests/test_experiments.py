@@ -275,15 +275,15 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
         (["sweep", "--backend", "local", "--address", "auto"], "ray backend only"),
         (["report", str(tmp_path / "missing")], "no such folder"),
         # bad co-pass options end in one line and exit status 2, before anything runs
-        (["train", "--env", "stochastic=no"], "stochastic must be True or False, got 'no'"),
+        # on the command line a boolean is true/false (yes/no, on/off, 1/0); anything else errs
+        (["train", "--env", "stochastic=maybe"], "stochastic"),
         (["train", "--env", "obs_noise=Infinity"], "obs_noise must be a finite number >= 0"),
         (["train", "--env", "obs_noise=NaN"], "obs_noise must be a finite number >= 0"),
-        (["train", "--env", "passes=true"], "passes must be an integer in 1..1000, got True"),
-        (["train", "--env", 'population={"lam": 0.3}'], "unknown population field(s)"),
+        (["train", "--env", "passes=true"], "CoPassConfig.passes=True is invalid"),
+        (["train", "--env", 'population={"lam": 0.3}'], "unknown population option(s) ['lam']"),
         (["train", "--env", "travel_steps=3"], "travel_steps: set it directly (--travel-steps)"),
         (["train", "--env", "humans=eval"], "humans is set by the trainer"),
-        (["sweep", "--param", "stochastic=no", "--dry-run"], "stochastic must be True or False"),
-        (["train", "--env", "stochastic=False"], "got 'False' (a string: on the command line"),
+        (["sweep", "--param", "stochastic=maybe", "--dry-run"], "stochastic"),
     ]:
         assert main([*argv, "--out", str(tmp_path / "bad")]) == 2, argv
         err = capsys.readouterr().err
