@@ -293,7 +293,9 @@ def _build_report(runs_root: Any, out_dir: Any) -> Any:
 
 
 def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
-    from betrans.experiments.presets import EXPERIMENTS, PROFILES
+    from betrans.experiments.presets import EXPERIMENTS, PROFILES, experiment_names
+
+    experiment_names()  # the paper's and the installed packages' (entry points)
 
     lines = "\n".join(f"  {name:<20} {desc}" for name, (desc, _) in EXPERIMENTS.items())
     p = sub.add_parser(

@@ -63,11 +63,19 @@ class RandomRobot(ScriptedRobot):
 ROBOTS = {"oracle": OracleRobot, "reactive": ReactiveRobot, "random": RandomRobot}
 
 
-def hit_rate(config: CoPassConfig, robot: str, episodes: int, num_envs: int = 16, seed: int = 0):
-    """Share of passes a scripted robot intercepts over ``episodes`` episodes per env."""
+def hit_rate(
+    config: CoPassConfig,
+    robot: str,
+    episodes: int,
+    num_envs: int = 16,
+    seed: int = 0,
+    partner: object | None = None,
+) -> float:
+    """Share of passes a scripted robot intercepts over ``episodes`` episodes per env, against
+    the configured simulated human or ``partner`` (see ``betrans.humans.partner``)."""
     from betrans.envs.copass import CoPassVectorEnv
 
-    env = CoPassVectorEnv(num_envs, config=config)
+    env = CoPassVectorEnv(num_envs, config=config, partner=partner)
     bot = ROBOTS[robot](config, seed)
     obs, info = env.reset(seed=seed)
     hits = 0.0

@@ -17,16 +17,12 @@ from betrans import methods as registry
 from betrans.analysis import stats
 from betrans.analysis.measures import TOL, Interval, Measures, describe_variant, difficulty
 from betrans.analysis.runs import Group
+from betrans.experiments.presets import paper_methods
 
 
 def baselines() -> list[str]:
     """The paper's baselines (role "baseline" in betrans.methods: sac, lili, rnn-lili)."""
     return registry.with_role("baseline")
-
-
-def paper_methods() -> list[str]:
-    """The methods of the paper's comparison: the Oracle, the baselines and BeTrans."""
-    return registry.with_role(*registry.ROLES)
 
 
 HOLDS, FAILS, UNCLEAR, MISSING = "holds", "fails", "unclear", "missing"

@@ -17,10 +17,8 @@ import numpy as np
 
 from betrans import methods as registry
 from betrans.envs.config import PRESETS
+from betrans.experiments.presets import MAIN_EXPERIMENTS  # noqa: F401 (the four panels)
 from betrans.rundir import CONFIG, DONE, METRICS, RETURNS, read_config, read_done
-
-#: the four experiments of the paper's learning-curve figure
-MAIN_EXPERIMENTS = ("fixed", "noisy", "changing", "long-history")
 
 Variant = tuple[tuple[str, Any], ...]
 

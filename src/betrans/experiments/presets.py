@@ -32,8 +32,11 @@ Profiles (``PROFILES``):
 from __future__ import annotations
 
 import copy
+import functools
+import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
@@ -205,7 +208,8 @@ def _latent(p: Profile) -> list[Variant]:
     ]
 
 
-#: experiment name -> (one-line description, variants of a profile)
+#: experiment name -> (one-line description, variants of a profile); the paper's below,
+#: others through ``register_experiment`` or the ``betrans.experiments`` entry points
 EXPERIMENTS: dict[str, tuple[str, Callable[[Profile], list[Variant]]]] = {
     "fixed": ("human target fixed within episodes, changes between them", _main("fixed")),
     "noisy": ("as fixed, Gaussian noise on the observed ball position", _main("noisy")),
@@ -215,11 +219,52 @@ EXPERIMENTS: dict[str, tuple[str, Callable[[Profile], list[Variant]]]] = {
     "sweep-targets": ("number of targets K at fixed N, difficulty below and above 2", _targets),
     "latent": ("BeTrans with a continuous vs a discrete (Gumbel-softmax) latent", _latent),
 }
+_PAPER_EXPERIMENTS = tuple(EXPERIMENTS)
 
 MAIN_EXPERIMENTS = ("fixed", "noisy", "changing", "long-history")
+EXPERIMENT_GROUP = "betrans.experiments"
+
+
+def register_experiment(
+    name: str,
+    description: str,
+    variants: Callable[[Profile], list[Variant]],
+    replace: bool = False,
+) -> None:
+    """Make ``name`` an experiment of ``betrans reproduce --experiments`` and ``expand``:
+    ``variants(profile)`` returns its points (a ``Variant`` each: folder name, TrainConfig
+    overrides, methods). Runs land in ``<root>/<name>/<variant>/``; the report's tables show
+    every experiment that has runs."""
+    if not name or "/" in name or "," in name or name == "all":
+        raise ValueError(f"an experiment name must be non-empty without '/' or ',': {name!r}")
+    if not callable(variants):
+        raise ValueError(f"experiment {name!r}: variants must be a function of the profile")
+    if name in EXPERIMENTS and not replace:
+        raise ValueError(f"experiment {name!r} exists; pass replace=True to redefine it")
+    if name in _PAPER_EXPERIMENTS:
+        raise ValueError(f"{name!r} is one of the paper's experiments and cannot be replaced")
+    EXPERIMENTS[name] = (description, variants)
+
+
+@functools.cache
+def _load_entry_points() -> None:
+    """Experiments of installed packages: entry points whose object is a callable that
+    registers them (or a (name, description, variants) tuple, or a list of such)."""
+    for ep in entry_points(group=EXPERIMENT_GROUP):
+        try:
+            obj = ep.load()
+            items = obj if isinstance(obj, list) else [obj]
+            for item in items:
+                if isinstance(item, tuple):
+                    register_experiment(*item, replace=True)
+                else:
+                    item()
+        except Exception as err:  # one broken plug-in must not hide the others
+            warnings.warn(f"experiment entry point {ep.name!r} failed: {err}", stacklevel=2)
 
 
 def experiment_names() -> list[str]:
+    _load_entry_points()
     return list(EXPERIMENTS)
 
 
@@ -231,7 +276,7 @@ def parse_experiments(text: str | Iterable[str] | None) -> list[str]:
     names = [n for n in names if n]
     if names == ["all"] or not names:
         return experiment_names()
-    unknown = [n for n in names if n not in EXPERIMENTS]
+    unknown = [n for n in names if n not in experiment_names()]
     if unknown:
         raise ValueError(f"unknown experiment(s) {unknown}; known: {experiment_names()}")
     return list(dict.fromkeys(names))
