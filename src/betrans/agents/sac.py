@@ -51,7 +51,7 @@ class SACConfig:
     alpha_init: float = 1.0
     # target entropy = scale * ln(n_actions). CleanRL sac_atari uses 0.89; on co-pass (3
     # actions) that keeps the policy near uniform and the Oracle stalled at ~0.75 hit rate
-    # after 30k steps, while 0.5 reaches 1.0 by ~25k (docs/sac.md; 0.89 is one flag away)
+    # after 30k steps, while 0.5 reaches 1.0 by ~25k (docs/training.md; 0.89 is one flag away)
     target_entropy_scale: float = 0.5
     # rewards are multiplied by this inside update; with reward 1 the entropy bonus swamped the
     # action-value gaps in a measured prototype

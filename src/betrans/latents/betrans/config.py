@@ -17,9 +17,9 @@ class BeTransConfig:
     """'continuous' (diagonal Gaussian, KL to N(0, I)) or 'discrete' (Gumbel-softmax);
     paper: both investigated."""
     latent_dim: int | None = None
-    """Width of v. None: 16 for continuous (a choice: the paper gives no size; CALIBRATION
-    probe used 16), max(16, n_targets) for discrete, which must be >= n_targets (paper: the
-    discrete latent needs at least one category per target)."""
+    """Width of v. None: 16 for continuous (a choice: the paper gives no size; the probe of
+    docs/calibration.md used 16), max(16, n_targets) for discrete, which must be
+    >= n_targets (paper: the discrete latent needs at least one category per target)."""
     n_layer: int = 2
     """Transformer blocks. Paper: GPT-2 small, 12; 2 by default for CPU cost (~139 ms per
     layer per 32 x 125 training step on this machine). ``n_layer=12`` is the paper's depth."""
@@ -51,12 +51,13 @@ class BeTransConfig:
     """Width of the DN's two hidden layers (paper: 2 x 256)."""
     horizon: int | None = None
     """DN forecast horizon H (steps of s', r predicted from s_t, v_t, a_t..a_{t+H-1}).
-    None: 2 * travel_steps, a choice of the paper's non-Markovian variant: CALIBRATION found
-    the one-step loss (H=1, the paper's Markovian variant, one flag away) left the latent at
-    an untrained encoder's level, while H = 2N did better. 2N is one pass of the ball."""
+    None: 2 * travel_steps, a choice of the paper's non-Markovian variant: the probe of
+    docs/calibration.md found the one-step loss (H=1, the paper's Markovian variant, one
+    flag away) left the latent at an untrained encoder's level, while H = 2N did better.
+    2N is one pass of the ball."""
     kl_weight: float = 1e-3
     """Weight of KL(q(v|h) || N(0, I)) in J_DN, continuous only (paper: KL used, weight not
-    given; 1e-3 as in CALIBRATION's probe)."""
+    given; 1e-3 as in the calibration prototype's probe (docs/calibration.md))."""
     gumbel_tau: float = 1.0
     """Gumbel-softmax temperature of the discrete latent (straight-through; paper: Gumbel-
     softmax, temperature not given; 1.0 is Jang et al.'s starting value)."""
