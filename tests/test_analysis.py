@@ -53,8 +53,9 @@ def make_run(
     rows += [f"{s:.0f},1.0,10,{c * passes},0.0,{c},0.0" for s, c in zip(steps, curve, strict=True)]
     (d / "metrics.csv").write_text("\n".join(rows) + "\n")
     np.savez(d / "returns.npz", env_step=np.asarray(steps, dtype=int), returns=returns)
-    if done:
-        (d / "DONE").write_text("{}")
+    if done:  # the final metrics row, as training writes it
+        final = {"env_step": int(steps[-1]), "eval_return": float(returns[-1].mean())}
+        (d / "DONE").write_text(json.dumps(final))
     return d
 
 
@@ -284,3 +285,85 @@ def test_sweep_claims_follow_the_data(tmp_path):
     # N=10, K=15 is K/N = 1.5 < 2: BeTrans reaches the optimum, the other methods are missing
     assert claims[6].verdict == "inconclusive (runs missing)"
     assert any("oracle, sac, lili, rnn-lili" in line for line in claims[6].measured)
+
+
+# ------------------------------------------------------------------------------ bad runs
+def _rewrite_returns(d, change):
+    with np.load(d / "returns.npz") as z:
+        env_step, returns = z["env_step"], z["returns"].copy()
+    change(returns)
+    np.savez(d / "returns.npz", env_step=env_step, returns=returns)
+
+
+def _edit_done(d, **kw):
+    (d / "DONE").write_text(json.dumps({**json.loads((d / "DONE").read_text()), **kw}))
+
+
+def _edit_metrics(d, change):
+    lines = (d / "metrics.csv").read_text().splitlines()
+    (d / "metrics.csv").write_text("\n".join(change(lines)) + "\n")
+
+
+CORRUPTIONS = {  # what is done to a finished run folder: (how, words of the reason)
+    "hit-rate-1.4": (lambda d: _rewrite_returns(d, lambda r: r.fill(1.4 * 5)), "not in [0"),
+    "negative-return": (lambda d: _rewrite_returns(d, lambda r: r.__setitem__((0, 0), -1)), "-1"),
+    "nan-return": (lambda d: _rewrite_returns(d, lambda r: r.__setitem__((3, 1), np.nan)), "nan"),
+    "done-other-return": (lambda d: _edit_done(d, eval_return=2.5), "eval_return 2.5"),
+    "done-other-step": (lambda d: _edit_done(d, env_step=9000), "env_step 9000"),
+    "done-empty": (lambda d: (d / "DONE").write_text("{}"), "no valid 'env_step'"),
+    "done-string-return": (lambda d: _edit_done(d, eval_return="4.0"), "eval_return"),
+    "metrics-torn-row": (lambda d: _edit_metrics(d, lambda x: [*x[:-1], "10000,1.0"]), "row 10"),
+    "metrics-short": (lambda d: _edit_metrics(d, lambda x: x[:-1]), "has 9 rows"),
+    "metrics-garbled-number": (
+        lambda d: _edit_metrics(d, lambda x: [*x[:-1], x[-1].replace(",4.0,", ",4.x,")]),
+        "row 10 is garbled",
+    ),
+    "metrics-other-return": (
+        lambda d: _edit_metrics(d, lambda x: [*x[:-1], x[-1].replace(",4.0,", ",3.0,")]),
+        "disagrees",
+    ),
+    "metrics-binary": (lambda d: (d / "metrics.csv").write_bytes(b"\xff\xfe\x00garbage"), "csv"),
+    "metrics-no-column": (lambda d: _edit_metrics(d, lambda x: ["a,b"] + x[1:]), "env_step"),
+}
+
+
+def test_load_runs_leaves_out_inconsistent_runs_with_the_reason(tmp_path):
+    root = tmp_path / "runs"
+    good = make_run(root, "fixed", "oracle", 0, np.full(10, 0.8))
+    bad = {}
+    for seed, (name, (corrupt, _)) in enumerate(CORRUPTIONS.items(), start=1):
+        bad[name] = make_run(root, "fixed", "oracle", seed, np.full(10, 0.8))
+        corrupt(bad[name])
+    runs = load_runs(root)
+    assert [r.path for r in runs.runs] == [good]
+    assert sorted(runs.incomplete) == sorted(bad.values())
+    for name, (_, words) in CORRUPTIONS.items():
+        why = runs.problems[bad[name]]
+        assert words in why, (name, why)
+        assert str(bad[name]) in why, (name, why)  # the file is named
+    report = build_report(root, tmp_path / "report", reps=50).read_text()
+    assert f"{len(CORRUPTIONS)} incomplete" in report
+    assert f"`{bad['hit-rate-1.4'].relative_to(root)}`: ValueError:" in report
+
+
+def test_copies_of_a_run_are_one_seed(tmp_path):
+    import shutil
+
+    root = tmp_path / "runs"
+    a = make_run(root, "fixed", "oracle", 0, np.full(10, 1.0))
+    make_run(root, "fixed", "oracle", 1, np.full(10, 0.5))
+    copy = a.parent / "fixed-oracle-s0 (copy)"  # a run folder copied to another name
+    shutil.copytree(a, copy)
+    other_root = root / "old-grid" / a.relative_to(root)  # the same run under a second root
+    shutil.copytree(a, other_root)
+    lone = make_run(root / "b", "fixed", "oracle", 0, np.full(10, 1.0), travel_steps=3)
+    runs = load_runs(root)
+    g = runs.group("fixed", "oracle")
+    assert g.seeds == [0, 1] and g.finals == pytest.approx([1.0, 0.5])  # not [0, 0, 0, 1]
+    assert [r.path for r in g.runs] == [a, a.parent / "fixed-oracle-s1"]
+    assert sorted(runs.incomplete) == sorted([copy, other_root])
+    for d in (copy, other_root):
+        assert runs.problems[d] == f"duplicate of {a.relative_to(root)} (the same train config)"
+    assert lone in [r.path for r in runs.runs]  # another config (N=3): its own run
+    report = build_report(root, tmp_path / "report", reps=50).read_text()
+    assert "duplicate of" in report

@@ -235,7 +235,7 @@ def test_analysis_lists_garbled_runs_as_incomplete_with_the_reason(tmp_path):
         (d / "config.json").write_text(json.dumps({"train": {**train, "experiment": "x"}}))
         (d / "metrics.csv").write_text("env_step,eval_return\n0,1.0\n")
         np.savez(d / "returns.npz", env_step=[0], returns=np.ones((1, 4)))
-        (d / DONE).write_text("{}")
+        (d / DONE).write_text('{"env_step": 0, "eval_return": 1.0}')
         return d
 
     good = run_folder("good")

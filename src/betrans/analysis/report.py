@@ -53,7 +53,8 @@ def _header(runs: RunSet) -> list[str]:
         f"Runs root: `{runs.root}`",
         "",
         f"- run folders found: {n_runs + len(runs.incomplete)} "
-        f"({n_runs} complete, {len(runs.incomplete)} incomplete and not analysed)",
+        f"({n_runs} complete, {len(runs.incomplete)} incomplete, invalid or duplicate and not "
+        "analysed)",
         f"- groups (experiment x variant x method): {len(runs.groups)}",
     ]
     if seeds:
@@ -62,7 +63,8 @@ def _header(runs: RunSet) -> list[str]:
     experiments = sorted({g.experiment for g in runs.groups})
     lines.append(f"- experiments present: {', '.join(experiments) if experiments else 'none'}")
     if runs.incomplete:
-        lines += ["", "Incomplete run folders:", ""]
+        lines += ["", "Run folders not analysed (unfinished, unreadable, failing a check, copies):"]
+        lines.append("")
         shown = runs.incomplete[:50]
         for p in shown:
             why = runs.problems.get(p, "no DONE marker (or files missing)")

@@ -1,13 +1,17 @@
 """Find run folders below a root, load the complete ones and group seeds together.
 
 A run folder is any folder holding ``config.json`` (see ``betrans.rundir``). It is complete
-when ``DONE``, ``metrics.csv`` and ``returns.npz`` are all there and readable; others are
-listed as incomplete (with the reason when a file is garbled) and never analysed. Scores are
-normalised hit rates: return / passes.
+when ``DONE``, ``metrics.csv`` and ``returns.npz`` are all there, readable and agree with
+each other (``check_results``); others are listed as incomplete (with the reason when a file
+is garbled or a check fails) and never analysed, and so is a second copy of a run (the same
+``train`` config). Scores are normalised hit rates: return / passes.
 """
 
 from __future__ import annotations
 
+import csv
+import json
+import math
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +44,8 @@ class Run:
     steps: int  # training budget in env steps
     env_step: np.ndarray  # (E,)
     returns: np.ndarray  # (E, episodes) held-out returns
+    #: its config.json "train" dict (two runs with the same one are copies of one run)
+    train: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def hit_rate(self) -> np.ndarray:
@@ -102,8 +108,8 @@ class RunSet:
 
     root: Path
     groups: list[Group]
-    incomplete: list[Path]  # run folders without DONE (or unreadable)
-    problems: dict[Path, str]  # unreadable run folders and why
+    incomplete: list[Path]  # run folders not analysed: no DONE, unreadable, invalid, copies
+    problems: dict[Path, str]  # why, for those that are not merely unfinished
 
     @property
     def runs(self) -> list[Run]:
@@ -167,10 +173,86 @@ def _variant(train: dict[str, Any]) -> Variant:
     return tuple(sorted(items.items()))
 
 
+#: how far DONE's and metrics.csv's eval_return may be from the mean of returns.npz
+RETURN_TOL = 1e-6
+
+
+def _read_metrics(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(env_step, eval_return) of every row of ``metrics.csv``; ValueError if it is garbled."""
+    file = path / METRICS
+    try:
+        with open(file, newline="") as f:
+            reader = csv.DictReader(f)
+            rows = list(reader)
+            header = reader.fieldnames or []
+    except (OSError, UnicodeDecodeError, csv.Error) as err:
+        raise ValueError(f"{file} is unreadable (not a csv file?): {err}") from None
+    missing = [k for k in ("env_step", "eval_return") if k not in header]
+    if missing:
+        raise ValueError(f"{file} has no column {', '.join(missing)} (header: {header})")
+    steps, rets = [], []
+    for i, row in enumerate(rows, start=1):
+        if None in row or None in row.values():  # more or fewer fields than the header
+            raise ValueError(f"{file} row {i} does not match its header (truncated?)")
+        try:
+            steps.append(float(row["env_step"]))
+            rets.append(float(row["eval_return"]))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ValueError(f"{file} row {i} is garbled: {type(err).__name__}: {err}") from None
+    return np.asarray(steps), np.asarray(rets)
+
+
+def check_results(
+    path: Path, done: dict[str, Any], env_step: np.ndarray, returns: np.ndarray, passes: int
+) -> None:
+    """Raise ValueError unless a finished run's results are sound: every held-out return is
+    finite and in [0, passes]; DONE (the final metrics row) has the last evaluation's step and
+    mean return; metrics.csv has one row per evaluation of returns.npz, with the same steps
+    and mean returns."""
+    if not np.all(np.isfinite(env_step)):
+        raise ValueError(f"{path / RETURNS}: env_step is not finite")
+    bad = ~np.isfinite(returns) | (returns < 0) | (returns > passes)
+    if bad.any():
+        e, k = np.argwhere(bad)[0]
+        raise ValueError(
+            f"{path / RETURNS}: return {returns[e, k]!r} (evaluation {e}, episode {k}) is not "
+            f"in [0, passes={passes}]"
+        )
+    means = returns.mean(axis=1)
+    final = {}
+    for key in ("env_step", "eval_return"):
+        v = done.get(key)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"{path / DONE} has no valid {key!r} (got {v!r})")
+        final[key] = float(v)
+    if final["env_step"] != env_step[-1]:
+        raise ValueError(
+            f"{path / DONE}: env_step {final['env_step']:g} is not the last evaluation's "
+            f"({env_step[-1]:g}) in {RETURNS}"
+        )
+    if abs(final["eval_return"] - means[-1]) > RETURN_TOL:
+        raise ValueError(
+            f"{path / DONE}: eval_return {final['eval_return']!r} is not the last evaluation's "
+            f"mean return ({means[-1]!r}) in {RETURNS}"
+        )
+    m_step, m_return = _read_metrics(path)
+    if len(m_step) != len(env_step):
+        raise ValueError(
+            f"{path / METRICS} has {len(m_step)} rows, {RETURNS} {len(env_step)} evaluations"
+        )
+    wrong = np.flatnonzero((m_step != env_step) | ~(np.abs(m_return - means) <= RETURN_TOL))
+    if len(wrong):
+        i = wrong[0]
+        raise ValueError(
+            f"{path / METRICS} row {i + 1} (env_step {m_step[i]:g}, eval_return {m_return[i]!r})"
+            f" disagrees with {RETURNS} (env_step {env_step[i]:g}, mean return {means[i]!r})"
+        )
+
+
 def load_run(path: Path) -> Run:
-    """Load one complete run folder (raises on a missing or malformed file)."""
+    """Load one complete run folder (raises on a missing, malformed or inconsistent file)."""
     train = read_config(path)["train"]
-    read_done(path)
+    done = read_done(path)
     method = train["method"]
     entry = registry.find(method)  # None: a method not registered here; no label then
     label = entry.label_of(train.get("latent")) if entry is not None else None
@@ -182,6 +264,12 @@ def load_run(path: Path) -> Run:
         raise ValueError(f"{path / RETURNS} is unreadable: {type(err).__name__}: {err}") from None
     if returns.ndim != 2 or len(env_step) != len(returns) or len(env_step) == 0:
         raise ValueError(f"returns.npz: env_step {env_step.shape} vs returns {returns.shape}")
+    passes = _passes(train)
+    if passes < 1:
+        raise ValueError(f"{path / CONFIG}: passes must be >= 1, got {passes}")
+    if returns.shape[1] == 0:
+        raise ValueError(f"{path / RETURNS} holds no episodes")
+    check_results(path, done, env_step, returns, passes)
     return Run(
         path=path,
         experiment=train.get("experiment") or train.get("preset", "fixed"),
@@ -189,11 +277,23 @@ def load_run(path: Path) -> Run:
         variant_label=label,
         seed=int(train.get("seed", 0)),
         variant=_variant(train),
-        passes=_passes(train),
+        passes=passes,
         steps=int(train.get("steps", env_step[-1])),
         env_step=env_step,
         returns=returns,
+        train=train,
     )
+
+
+def _config_key(train: dict[str, Any]) -> str:
+    return json.dumps(train, sort_keys=True, default=str)
+
+
+def _rel(path: Path, root: Path) -> str:
+    try:
+        return str(path.relative_to(root))
+    except ValueError:
+        return str(path)
 
 
 def load_runs(root: Path | str) -> RunSet:
@@ -202,6 +302,7 @@ def load_runs(root: Path | str) -> RunSet:
     groups: dict[tuple, Group] = {}
     incomplete: list[Path] = []
     problems: dict[Path, str] = {}
+    seen: dict[str, Path] = {}  # a config's first run folder (sorted order)
     for config in sorted(root.rglob(CONFIG)):
         path = config.parent
         needed = [DONE, METRICS, RETURNS]
@@ -213,6 +314,11 @@ def load_runs(root: Path | str) -> RunSet:
         except (OSError, KeyError, TypeError, ValueError) as e:
             incomplete.append(path)
             problems[path] = f"{type(e).__name__}: {e}"
+            continue
+        first = seen.setdefault(_config_key(run.train), path)
+        if first != path:  # a copied folder, or the same run under two roots: one seed
+            incomplete.append(path)
+            problems[path] = f"duplicate of {_rel(first, root)} (the same train config)"
             continue
         key = (run.experiment, run.variant, run.method, run.variant_label)
         if key not in groups:
