@@ -13,11 +13,14 @@ from pathlib import Path
 
 import pytest
 
+from betrans import methods
 from betrans.agents.sac import SACConfig
 from betrans.cli import main
 from betrans.experiments import expand, run_grid
 from betrans.experiments.grid import ERROR, SUMMARY
 from betrans.experiments.presets import FULL, QUICK, check_difficulty, paper_methods
+from betrans.latents.base import LatentSource
+from betrans.methods import Method
 from betrans.training import DONE, TrainConfig
 
 
@@ -105,17 +108,37 @@ def test_presets_options_and_errors(tmp_path):
 
 
 # ---------------------------------------------------------------------------- the runner
-def test_local_grid_skip_resume_and_crash(tmp_path):
+class CrashingLatent(LatentSource):
+    """A toy method whose update raises: a run that crashes in the middle of training."""
+
+    name = "crash"
+    update_every = 4
+
+    def update(self, buffer, rng):
+        raise RuntimeError("boom: the latent source's update crashed")
+
+
+CRASH = Method("crash", f"{__name__}:CrashingLatent", summary="crashes (test)", colour="red")
+
+
+@pytest.fixture
+def crash_method():
+    methods.register(CRASH)  # at runtime only; pickled configs carry it to the workers
+    yield CRASH
+    methods.unregister("crash")
+
+
+def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
     runs = tiny_grid(tmp_path)
-    # a LILI option of the right type but an invalid value raises inside train (when the
-    # latent source is built; unknown names and wrong types are refused by TrainConfig)
-    runs.append((tiny("lili", 0, latent={"reads": "nothing"}), tmp_path / "tiny" / "bad"))
+    # a run that raises inside the worker, after training began (checkpoints written)
+    runs.append((tiny("crash", 0), tmp_path / "tiny" / "bad"))
     res = run_grid(runs, backend="local", workers=2, progress=False)
     assert res.summary_path == tmp_path / SUMMARY
     assert len(res.done) == 4 and len(res.failed) == 1 and not res.ok
     bad = res.failed[0]
-    assert "reads" in bad.error
+    assert "boom" in bad.error and "RuntimeError" in bad.error
     assert "Traceback" in (bad.run_dir / ERROR).read_text()
+    assert (bad.run_dir / "checkpoint.pt").exists() and not (bad.run_dir / DONE).exists()
     good = [r.run_dir for r in res.done]
     assert all((d / DONE).exists() for d in good)
     s = summary(tmp_path)

@@ -530,6 +530,14 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"betrans: error: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # an --out that is a file, not writable, ...: one line, no traceback
+        path = err.filename if err.filename is not None else ""
+        why = err.strerror or str(err)
+        print(
+            f"betrans: error: cannot write {path}: {why}" if path else f"betrans: error: {why}",
+            file=sys.stderr,
+        )
+        return 2
     except KeyboardInterrupt:
         print("\nbetrans: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130

@@ -492,6 +492,9 @@ def train(cfg: TrainConfig, out: Path | str, progress: bool = True) -> Path:
     config = {"betrans_version": betrans.__version__, "train": cfg.to_dict()}
     if check_run(run_dir, config["train"]):
         return run_dir  # finished, with this config
+    # the latent source checks its own ranges when built: build it (cheap: no pre-training)
+    # before anything is written, so a bad option leaves no folder behind
+    build_robot(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     with locked(run_dir):
         if check_run(run_dir, config["train"]):  # another process finished it meanwhile

@@ -44,6 +44,7 @@ from betrans.experiments.presets import RunSpec
 from betrans.rundir import (
     ERROR,
     RunFolderError,
+    RunLockedError,
     atomic_write_text,
     check_run,
     is_complete,
@@ -134,10 +135,16 @@ def run_one(config: Any, out: str) -> tuple[str, float, str | None]:
     try:
         train(config, out, progress=False)
     except Exception as err:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / ERROR).write_text(traceback.format_exc())
         msg = f"{type(err).__name__}: {err}".strip().splitlines()
-        return "failed", time.perf_counter() - t0, msg[-1] if msg else type(err).__name__
+        short = msg[-1] if msg else type(err).__name__
+        if isinstance(err, RunLockedError):  # another process owns the folder: leave it be
+            return "failed", time.perf_counter() - t0, short
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            (run_dir / ERROR).write_text(traceback.format_exc())
+        except OSError as write_err:  # an unwritable --out: report it, still never raise
+            short += f" (and cannot write {run_dir / ERROR}: {write_err.strerror or write_err})"
+        return "failed", time.perf_counter() - t0, short
     err_file = run_dir / ERROR
     if err_file.exists():
         err_file.unlink()
@@ -283,7 +290,9 @@ class _Tracker:
         finished = status in ("done", "failed") and r.status in ("running", "pending")
         r.status, r.wall_s, r.error = status, wall if wall is not None else r.wall_s, error
         if status == "failed":
-            self.bar.write(f"grid: FAILED {r.key}: {error} (traceback: {r.run_dir / ERROR})")
+            tb = r.run_dir / ERROR
+            where = f" (traceback: {tb})" if tb.exists() else ""  # none in a locked folder
+            self.bar.write(f"grid: FAILED {r.key}: {error}{where}")
         if finished:
             self.bar.update(1)
         self.postfix()

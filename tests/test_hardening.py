@@ -1,0 +1,71 @@
+"""Bad input on the command line gives one clear error line and writes nothing: a latent
+source's own range checks run before the run folder is made; an --out that is a file or not
+writable is named; a grid run refused by another process's lock leaves that folder alone."""
+
+import os
+
+import pytest
+
+from betrans.cli import main
+from betrans.experiments.grid import ERROR, run_one
+from betrans.rundir import locked
+from betrans.training import DONE, TrainConfig
+
+TINY = ["--steps", "40", "--learning-starts", "20", "--eval-every", "40", "--eval-envs", "1"]
+TINY += ["--eval-episodes", "1", "--travel-steps", "2", "--n-targets", "9", "--env", "passes=2"]
+TINY += ["--sac", "hidden=16", "--sac", "batch_size=8", "--no-progress"]
+
+
+def _main(argv):
+    try:  # argparse's own errors exit; the others return
+        return main(argv)
+    except SystemExit as stop:
+        return stop.code
+
+
+def test_latent_source_range_error_writes_nothing_and_the_fix_trains(tmp_path, capsys):
+    out = tmp_path / "runs"
+    argv = ["train", "--method", "lili", *TINY, "--out", str(out)]
+    rc = _main([*argv, "--latent-opt", "reads=nothing"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("betrans: error:") and err.count("\n") == 1, err
+    assert "reads" in err and "nothing" in err
+    assert not (out / "fixed-lili-s0").exists()  # no folder that would refuse the fix
+    assert _main(argv) == 0, capsys.readouterr().err  # the corrected command trains
+    assert (out / "fixed-lili-s0" / DONE).exists()
+
+
+@pytest.mark.parametrize("command", ["train", "sweep", "reproduce", "report"])
+@pytest.mark.parametrize("where", ["file", "under-file", "proc"])
+def test_unwritable_out_is_one_error_line(command, where, tmp_path, capsys):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("not a folder\n")
+    out = {"file": a_file, "under-file": a_file / "sub", "proc": "/proc/betrans-x"}[where]
+    grid = ["--quick", "--seeds", "1", "--workers", "1", "--no-progress"]
+    argv = {
+        "train": ["train", *TINY],
+        "sweep": ["sweep", *grid, "--steps", "40", "--method", "oracle"],
+        "reproduce": ["reproduce", *grid, "--experiments", "fixed", "--methods", "oracle"],
+        "report": ["report", str(tmp_path)],
+    }[command]
+    rc = _main([*argv, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    last = err.splitlines()[-1]  # the grids print their size first
+    assert last.startswith("betrans: error: cannot write ") and err.count("error") == 1, err
+    assert str(out) in last
+    assert "Traceback" not in err
+    assert a_file.read_text() == "not a folder\n"
+
+
+def test_grid_run_in_a_locked_folder_writes_no_error_file(tmp_path):
+    cfg = TrainConfig(steps=40, learning_starts=20, eval_every=40, eval_envs=1, eval_episodes=1)
+    run_dir = tmp_path / cfg.run_name()
+    run_dir.mkdir()
+    with locked(run_dir):  # as if another process were training it
+        status, _, error = run_one(cfg, str(tmp_path))
+    assert status == "failed"
+    assert "another process" in error and f"pid {os.getpid()}" in error
+    assert not (run_dir / ERROR).exists()
+    assert sorted(p.name for p in run_dir.iterdir()) == [".lock"]  # nothing else written
