@@ -7,6 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
@@ -201,11 +202,11 @@ def test_state_dict_round_trip():
     buf, _, _ = play(src, 2, 40, seed=2)
     src.update(buf, np.random.default_rng(0))
     blob = io.BytesIO()
-    torch.save(src.state_dict(), blob)
+    torch.save(plain.encode(src.state_dict()), blob)  # as in a checkpoint
     blob.seek(0)
     other = tiny(kind="discrete", seed=5)
     other.new_context(buf)
-    other.load_state_dict(torch.load(blob, weights_only=False))
+    other.load_state_dict(plain.decode(torch.load(blob, weights_only=True)))
     g, e = all_steps(buf)
     for a, b in zip(src.sac_latents(buf, g, e), other.sac_latents(buf, g, e), strict=True):
         torch.testing.assert_close(a, b)

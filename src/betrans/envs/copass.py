@@ -51,6 +51,7 @@ from gymnasium.vector.utils import batch_space
 
 from betrans.envs.config import CoPassConfig
 from betrans.envs.core import N_ACTIONS, OBS_DIM, CoPassCore, StepResult
+from betrans.plain import generator_from_state, generator_state
 
 RENDER_MODES = ("rgb_array", "ansi")
 
@@ -233,6 +234,25 @@ class CoPassVectorEnv(gym.vector.VectorEnv):
             self._info = core.info()
             info.update(self._info)
         return obs, res.reward, self._false.copy(), truncated, info
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """Everything that changes as the envs play, as arrays and plain values (for
+        ``torch.save`` through ``betrans.plain``); rebuild the env from its config and
+        ``load_state_dict`` to continue exactly. Raises ``TypeError`` for a partner that
+        cannot be saved (no ``state_dict``)."""
+        return {
+            "core": self.core.state_dict(),
+            "info": self._info,
+            "np_random": generator_state(self._np_random),
+            "np_random_seed": self._np_random_seed,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.core.load_state_dict(state["core"])
+        self._info = dict(state["info"])
+        self._np_random = generator_from_state(state["np_random"])
+        self._np_random_seed = state["np_random_seed"]
 
     def _check_actions(self, a: np.ndarray) -> np.ndarray:
         try:

@@ -25,7 +25,8 @@ the target can always intercept.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import asdict
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium.error import ResetNeeded as GymResetNeeded
@@ -33,11 +34,27 @@ from gymnasium.error import ResetNeeded as GymResetNeeded
 from betrans.checks import check_int
 from betrans.envs.config import NOISE_VARIANCE, CoPassConfig
 from betrans.humans.biased import BiasedHuman
-from betrans.humans.partner import PassHistory, VectorPartner, as_vector_partner
+from betrans.humans.partner import PassHistory, VectorPartner, as_vector_partner, partner_name
+from betrans.plain import generator_from_state, generator_state
 
 OBS_DIM = 5  # ball column, ball row, ball vx, ball vy, robot row
 N_ACTIONS = 3  # 0: down one row, 1: stay, 2: up one row
 STREAMS = {"train": 0, "eval": 1}
+#: CoPassCore attributes that change as it plays (its checkpoint state besides the streams)
+_DYNAMIC = (
+    "_S1", "t", "pass_index", "target", "latent", "episode", "episodes_total",
+    "robot_row", "human_row", "hits", "misses", "last_hit",
+    "rec_target", "rec_row", "rec_hit", "rec_episode", "n_rec",
+)  # fmt: skip
+
+
+def as_plain(obj: Any) -> Any:
+    """Tuples as lists (a config compared after a checkpoint round trip)."""
+    if isinstance(obj, dict):
+        return {k: as_plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [as_plain(v) for v in obj]
+    return obj
 
 
 class ResetNeeded(GymResetNeeded, RuntimeError):
@@ -92,9 +109,50 @@ class CoPassCore:
         self.episodes_total = 0
 
     def __setstate__(self, state: dict) -> None:
-        """Unpickling (checkpoints): S must again be a view of [S | 1]."""
+        """Unpickling: S must again be a view of [S | 1]."""
         self.__dict__.update(state)
         self.S = self._S1[:, :OBS_DIM]
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """The game's changing state as arrays and plain values (``betrans.plain``): the
+        state, clock and session record, the two random streams and the partner's state.
+        Everything else follows from the config, which ``load_state_dict`` checks."""
+        save = getattr(self.partner, "state_dict", None)
+        if save is None:
+            raise TypeError(
+                f"the co-pass partner {partner_name(self.partner)} has no state_dict(), so "
+                "this environment cannot be checkpointed; give it state_dict() and "
+                "load_state_dict(state, rng) (see betrans.humans.partner)"
+            )
+        state = {k: getattr(self, k) for k in _DYNAMIC if hasattr(self, k)}
+        return {
+            "config": asdict(self.cfg),
+            "num_envs": self.num_envs,
+            **state,
+            "human_rng": generator_state(self.human_rng),
+            "noise_rng": generator_state(self.noise_rng),
+            "partner": save(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a ``state_dict()`` of a core of the same config and number of envs."""
+        mine = {"config": asdict(self.cfg), "num_envs": self.num_envs}
+        theirs = {k: state[k] for k in mine}
+        if as_plain(theirs) != as_plain(mine):
+            raise ValueError(
+                f"co-pass state is for {theirs['num_envs']} env(s) of {theirs['config']}, "
+                f"not {self.num_envs} of {mine['config']}"
+            )
+        for k in _DYNAMIC:
+            if k in state:
+                v = state[k]
+                setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
+        self.S = self._S1[:, :OBS_DIM]
+        self.human_rng = generator_from_state(state["human_rng"])
+        self.noise_rng = generator_from_state(state["noise_rng"])
+        # the partner draws from the human stream it was reset with: the core's
+        self.partner.load_state_dict(state["partner"], self.human_rng)
 
     # ------------------------------------------------------------------ seeding and reset
     def seed(self, seed: int | None) -> None:

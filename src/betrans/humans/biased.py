@@ -21,6 +21,8 @@ to those rows instead.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from betrans.checks import check_bool, check_int
@@ -105,3 +107,17 @@ class BiasedHuman:
 
     def describe(self) -> dict[str, np.ndarray]:
         return {"weights": self.weights, "human_id": self.human_id}
+
+    # the humans drawn at the last reset (checkpoints; their population follows the config)
+    _STATE = ("weights", "preference", "delta", "human_id")
+
+    def state_dict(self) -> dict[str, Any]:
+        """The current humans as arrays (``betrans.plain``); the random stream they draw from
+        is their environment's, restored by it."""
+        return {**{k: getattr(self, k) for k in self._STATE}, "has_rng": self._rng is not None}
+
+    def load_state_dict(self, state: dict[str, Any], rng: np.random.Generator | None) -> None:
+        """Restore ``state_dict()``; ``rng``: the stream of the last ``reset`` (the core's)."""
+        for k in self._STATE:
+            setattr(self, k, np.array(state[k]))
+        self._rng = rng if state["has_rng"] else None

@@ -12,6 +12,11 @@ Two forms plug in:
   ``choose(history) -> int`` is all it takes; the env runs one copy per environment.
 * ``VectorPartner`` -- one object serving a whole batch of environments with array
   operations (the built-in ``BiasedHuman`` is one). Use it when speed matters.
+
+A training checkpoint saves the environment's state, so a partner that is checkpointed needs
+``state_dict()`` (arrays and plain values only) and ``load_state_dict(state, rng)`` (``rng``:
+the environment's human stream, the one its last ``reset`` was given). ``BiasedHuman`` has
+them; saving an environment whose partner lacks them raises a ``TypeError`` naming it.
 """
 
 from __future__ import annotations
@@ -135,6 +140,15 @@ class PerEnvPartners:
             [getattr(p, "weights", (np.nan, np.nan, np.nan)) for p in self.partners], dtype=float
         ).reshape(len(self.partners), 3)
         return {"weights": weights, "human_id": self._ids}
+
+
+def partner_name(partner: Any) -> str:
+    """The class name of a partner (of the user's partners behind ``PerEnvPartners``)."""
+    if isinstance(partner, PerEnvPartners):
+        inner = partner.partners[0] if partner.partners else partner._make
+        label = getattr(inner, "__name__", type(inner).__name__)
+        return f"PerEnvPartners({label})"
+    return type(partner).__name__
 
 
 def as_vector_partner(partner: Any) -> VectorPartner:

@@ -62,6 +62,16 @@ class LatentSource:
         """Per-rollout acting state (e.g. a KV cache); one for training, one per evaluation."""
         return None
 
+    def context_state(self, ctx: Any) -> Any:
+        """``ctx`` as arrays, tensors and plain values (``betrans.plain``), for checkpoints;
+        the default keeps it as it is (None, or a dict of arrays, as LILI's)."""
+        return ctx
+
+    def load_context(self, ctx: Any, state: Any) -> Any:
+        """The context that ``context_state`` saved, for a rollout whose fresh context is
+        ``ctx`` (made by ``new_context`` for the same buffer)."""
+        return state
+
     def act(self, obs: np.ndarray, info: dict, buffer: SequenceBuffer, ctx: Any) -> np.ndarray:
         """Latents (B, dim) for the live environments, whose last steps are in ``buffer``."""
         return np.zeros((obs.shape[0], self.dim), dtype=np.float32)
@@ -87,6 +97,8 @@ class LatentSource:
         return {}
 
     def state_dict(self) -> dict[str, Any]:
+        """The source's trained state: tensors, numpy arrays and plain values only (a
+        checkpoint stores it through ``betrans.plain`` and loads it with weights_only)."""
         return {}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

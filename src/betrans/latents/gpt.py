@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn as nn
@@ -162,6 +163,18 @@ class KVCache:
     def reset(self) -> None:
         """Start a new window, reusing the buffers."""
         self.length = 0
+
+    def state_dict(self) -> dict[str, Any]:
+        """Tensors and an int (checkpoints load it with ``weights_only=True``)."""
+        return {"keys": list(self.keys), "values": list(self.values), "length": self.length}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> KVCache:
+        return cls(
+            keys=[t.clone() for t in state["keys"]],
+            values=[t.clone() for t in state["values"]],
+            length=int(state["length"]),
+        )
 
 
 class CausalSelfAttention(nn.Module):

@@ -50,6 +50,27 @@ class BeTransContext:
     version: int = -1  # transformer version the cache was computed with
     record: bool = False  # write latents into the source's store (the training rollout)
 
+    def state_dict(self) -> dict[str, Any]:
+        """Tensors and plain values (checkpoints load it with ``weights_only=True``)."""
+        return {
+            "cache": None if self.cache is None else self.cache.state_dict(),
+            "window_start": self.window_start,
+            "last": self.last,
+            "version": self.version,
+            "record": self.record,
+        }
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> BeTransContext:
+        cache = state["cache"]
+        return cls(
+            cache=None if cache is None else KVCache.from_state(cache),
+            window_start=int(state["window_start"]),
+            last=int(state["last"]),
+            version=int(state["version"]),
+            record=bool(state["record"]),
+        )
+
 
 class BeTransLatent(LatentSource):
     """The BeTrans latent source (see ``betrans.latents.betrans``)."""
@@ -103,6 +124,15 @@ class BeTransLatent(LatentSource):
         if self._record_buffer is None:
             self._record_buffer = buffer
         return BeTransContext(record=buffer is self._record_buffer)
+
+    def context_state(self, ctx: BeTransContext) -> dict[str, Any]:
+        return ctx.state_dict()
+
+    def load_context(self, ctx: BeTransContext, state: dict[str, Any]) -> BeTransContext:
+        loaded = BeTransContext.from_state(state)
+        if loaded.record != ctx.record:
+            raise ValueError("the saved BeTrans context records latents and this one does not")
+        return loaded
 
     # ------------------------------------------------------------------ reading latents
     def _latent_value(self, h: Tensor) -> Tensor:
