@@ -35,7 +35,7 @@ def _kv(text: str) -> tuple[str, Any]:
 #: dict-valued config fields and their KEY=VALUE flag (the rest: --NAME KEY=VALUE)
 _DICT_FLAGS = {"latent": "--latent-opt"}
 #: options of the train command that are not TrainConfig fields
-_TRAIN_EXTRAS = ("out", "no_progress", "latent_label", "sac_kv")
+_TRAIN_EXTRAS = ("out", "no_progress", "restart", "latent_label", "sac_kv")
 
 
 def _converter(opt: Option) -> Any:
@@ -153,6 +153,13 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--out", default="runs", help="folder that receives the run folder")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--restart",
+        action="store_true",
+        help="if the run's checkpoint.pt cannot be loaded (corrupt, truncated, unsafe), move "
+        "it aside to checkpoint.pt.corrupt-<time>, delete the run's metrics.csv, returns.npz "
+        "and tb/, and train the run from the start (a loadable checkpoint is still resumed)",
+    )
     p.set_defaults(func=_train)
 
 
@@ -175,7 +182,7 @@ def _train(args: argparse.Namespace) -> int:
     from betrans.training import train
 
     cfg = _train_config(args)
-    run_dir = train(cfg, args.out, progress=not args.no_progress)
+    run_dir = train(cfg, args.out, progress=not args.no_progress, restart=args.restart)
     final = json.loads((run_dir / "DONE").read_text())
     print(
         f"{run_dir}: held-out return {final['eval_return']:.3f} "

@@ -6,7 +6,9 @@ One run (``betrans.training.train``) writes one folder ``<out>/<preset>-<method>
     metrics.csv     one row per evaluation on held-out humans
     returns.npz     per-episode held-out returns of every evaluation (for statistics)
     tb/             TensorBoard events
-    checkpoint.pt   the whole training state, written atomically at every evaluation
+    checkpoint.pt   the whole training state, written atomically at every evaluation; only
+                    tensors and plain values (loaded with ``weights_only=True``: loading
+                    it runs no code from the file)
     DONE            written last: the run is complete and is never recomputed
     error.txt       the traceback of a grid run that failed (``betrans.experiments.grid``)
     .lock           held (``flock``) by the one process training the run; holds its pid
@@ -46,6 +48,10 @@ class RunFolderError(ValueError):
 
 class RunLockedError(RunFolderError):
     """Another process is training in this run folder."""
+
+
+class CheckpointError(RunFolderError):
+    """A checkpoint.pt that cannot be loaded (truncated, garbage, unsafe, another run's)."""
 
 
 def run_dir_for(cfg: Any, out: Path | str) -> Path:
@@ -90,6 +96,27 @@ def remove_stale_temps(run_dir: Path) -> list[Path]:
     for p in stale:
         p.unlink(missing_ok=True)
     return stale
+
+
+def set_aside_checkpoint(run_dir: Path) -> Path:
+    """Start an unfinished run over (call with the lock held): move its checkpoint.pt aside
+    to ``checkpoint.pt.corrupt-<UTC time>`` and delete the results written with it
+    (metrics.csv, returns.npz, tb/), so that nothing of the old run mixes in. Returns the
+    checkpoint's new path."""
+    import shutil
+    import time
+
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    aside = run_dir / f"{CHECKPOINT}.corrupt-{stamp}"
+    n = 1
+    while aside.exists():
+        n += 1
+        aside = run_dir / f"{CHECKPOINT}.corrupt-{stamp}-{n}"
+    os.replace(run_dir / CHECKPOINT, aside)
+    for name in (METRICS, RETURNS):
+        (run_dir / name).unlink(missing_ok=True)
+    shutil.rmtree(run_dir / TB, ignore_errors=True)
+    return aside
 
 
 # ---------------------------------------------------------------------------- reading

@@ -13,6 +13,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import sys
 import time
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from betrans import methods
+from betrans import methods, plain
 from betrans.agents.sac import DiscreteSAC, SACConfig
 from betrans.buffers import SequenceBuffer
 from betrans.checks import check_int
@@ -37,6 +38,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     DONE,
     METRICS,
     RETURNS,
+    CheckpointError,
     atomic_write_bytes,
     atomic_write_text,
     check_run,
@@ -45,6 +47,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     read_config,
     remove_stale_temps,
     run_dir_for,
+    set_aside_checkpoint,
     write_metrics_csv,
 )
 
@@ -301,12 +304,13 @@ class Trainer:
         self.last_losses: dict[str, float] = {}
         self.pretrained = False
 
-    # -- checkpointing: everything the loop needs to continue exactly
+    # -- checkpointing: everything the loop needs to continue exactly, as tensors and plain
+    # values (``betrans.plain``) so that loading runs no code from the file
     def state(self) -> dict[str, Any]:
         keep = ["step", "updates", "update_credit", "source_credit", "next_eval", "wall"]
         keep += ["rows", "returns", "train_returns", "episode_return", "last_losses"]
         keep += ["pretrained"]
-        return {
+        state = {
             "loop": {k: getattr(self, k) for k in keep},
             "rng": self.rng.bit_generator.state,
             "gen": self.gen.get_state(),
@@ -314,12 +318,14 @@ class Trainer:
             "agent": self.agent.full_state(),
             "source": self.source.state_dict(),
             "buffer": self.buffer.state_dict(),
-            "env": self.rollout.env,
+            "env": self.rollout.env.state_dict(),  # the env is rebuilt from the config
             "rollout": {"obs": self.rollout.obs, "info": self.rollout.info},
-            "ctx": self.rollout.ctx,
+            "ctx": self.source.context_state(self.rollout.ctx),
         }
+        return plain.encode(state, "checkpoint")
 
     def load(self, state: dict[str, Any]) -> None:
+        """Restore ``state()`` (decoded: ``read_checkpoint`` gives it so)."""
         for k, v in state["loop"].items():
             setattr(self, k, v)
         self.rng.bit_generator.state = state["rng"]
@@ -328,10 +334,19 @@ class Trainer:
         self.agent.load_full_state(state["agent"])
         self.source.load_state_dict(state["source"])
         self.buffer.load_state_dict(state["buffer"])
-        self.rollout.env = state["env"]
+        self.rollout.env.load_state_dict(state["env"])
         self.rollout.obs = state["rollout"]["obs"]
         self.rollout.info = state["rollout"]["info"]
-        self.rollout.ctx = state["ctx"]
+        self.rollout.ctx = self.source.load_context(self.rollout.ctx, state["ctx"])
+
+    def load_checkpoint(self, path: Path) -> None:
+        """Continue from the checkpoint at ``path``; ``CheckpointError`` (naming the file) if
+        it is unreadable or does not fit this run."""
+        state = read_checkpoint(path)
+        try:
+            self.load(state)
+        except (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError) as err:
+            raise CheckpointError(_unusable(path, "does not fit this run", err)) from None
 
     def save_checkpoint(self) -> None:
         buf = io.BytesIO()
@@ -458,9 +473,13 @@ class RunPolicy:
         env_cfg = self.cfg.env_config()
         self.source, self.agent = build_robot(self.cfg)  # as the run began
         if trained:
-            state = torch.load(Path(run_dir) / CHECKPOINT, weights_only=False)
-            self.agent.load_full_state(state["agent"])
-            self.source.load_state_dict(state["source"])
+            path = Path(run_dir) / CHECKPOINT
+            state = read_checkpoint(path)
+            try:
+                self.agent.load_full_state(state["agent"])
+                self.source.load_state_dict(state["source"])
+            except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
+                raise CheckpointError(_unusable(path, "does not fit this run", err)) from None
         capacity = 50 * env_cfg.episode_steps
         self.buffer = SequenceBuffer(capacity, num_envs, OBS_DIM)
         everyone = np.ones(num_envs, dtype=bool)
@@ -480,12 +499,42 @@ class RunPolicy:
             self.buffer.origins(np.ones_like(done), np.zeros_like(done))
 
 
-def train(cfg: TrainConfig, out: Path | str, progress: bool = True) -> Path:
+def _unusable(path: Path, what: str, err: BaseException) -> str:
+    """One line: the file, what is wrong, the cause's first line, what to do."""
+    cause = (str(err).strip().splitlines() or [""])[0][:200]
+    cause = f"{type(err).__name__}: {cause}" if cause else type(err).__name__
+    return (
+        f"{path} {what} ({cause}); rerun with --restart to move it aside and train the run "
+        "from the start"
+    )
+
+
+def read_checkpoint(path: Path | str) -> dict[str, Any]:
+    """A run's checkpoint, decoded (``betrans.plain``). Loaded with ``weights_only=True``: a
+    crafted file runs no code. ``CheckpointError`` naming the file if it is missing, empty,
+    truncated, garbage, holds anything but tensors and plain values, or is no checkpoint."""
+    path = Path(path)
+    try:
+        if path.stat().st_size == 0:
+            raise CheckpointError(_unusable(path, "is empty", EOFError("0 bytes")))
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except CheckpointError:
+        raise
+    except Exception as err:  # torch raises many kinds on a bad file; all mean "unusable"
+        raise CheckpointError(_unusable(path, "is corrupt or unsafe", err)) from None
+    if not isinstance(state, dict) or not {"loop", "agent", "source"} <= set(state):
+        raise CheckpointError(_unusable(path, "is no betrans checkpoint", TypeError("keys")))
+    return plain.decode(state)
+
+
+def train(cfg: TrainConfig, out: Path | str, progress: bool = True, restart: bool = False) -> Path:
     """Train one run into ``out/<preset>-<method>-s<seed>``; resume or skip as needed.
 
     Raises ``betrans.rundir.RunFolderError`` (a ``ValueError``) if the folder holds another
-    config or a garbled config.json or DONE, and ``RunLockedError`` if another process is
-    training in it."""
+    config or a garbled config.json or DONE, ``RunLockedError`` if another process is
+    training in it, and ``CheckpointError`` if its checkpoint.pt cannot be loaded; with
+    ``restart=True`` such a checkpoint is moved aside instead (``checkpoint.pt.corrupt-<time>``,
+    its metrics.csv, returns.npz and tb/ deleted) and the run starts over."""
     import betrans
 
     run_dir = run_dir_for(cfg, out)
@@ -501,8 +550,19 @@ def train(cfg: TrainConfig, out: Path | str, progress: bool = True) -> Path:
         trainer = Trainer(cfg, run_dir)
         ckpt = run_dir / CHECKPOINT
         if ckpt.exists():
-            trainer.load(torch.load(ckpt, weights_only=False))
-            trainer.write_results()  # a kill may have left them behind the checkpoint
+            try:
+                trainer.load_checkpoint(ckpt)
+            except CheckpointError:
+                if not restart:
+                    raise
+                aside = set_aside_checkpoint(run_dir)
+                print(
+                    f"betrans: moved the unusable {ckpt} to {aside.name}; training from the start",
+                    file=sys.stderr,
+                )
+                trainer = Trainer(cfg, run_dir)  # a failed load may have changed the old one
+            else:
+                trainer.write_results()  # a kill may have left them behind the checkpoint
         final = trainer.run(progress=progress)
         atomic_write_text(run_dir / DONE, json.dumps(final, indent=2))
     return run_dir

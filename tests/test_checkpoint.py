@@ -1,0 +1,299 @@
+"""Checkpoints hold only tensors and plain values: loading one runs no code from the file, a
+corrupt one is named (exit 2) and ``--restart`` starts the run over; resume stays exact."""
+
+import csv
+import io
+import json
+import os
+import uuid
+
+import numpy as np
+import pytest
+import torch
+
+import betrans
+from betrans import plain
+from betrans.agents.sac import SACConfig
+from betrans.cli import main
+from betrans.envs.config import CoPassConfig
+from betrans.envs.copass import CoPassVectorEnv
+from betrans.experiments import run_grid
+from betrans.rundir import CheckpointError
+from betrans.training import CHECKPOINT, DONE, RunPolicy, TrainConfig, Trainer, train
+
+torch.set_num_threads(1)
+
+
+def tiny(**kw) -> TrainConfig:
+    base = dict(
+        method="oracle",
+        preset="fixed",
+        steps=400,
+        travel_steps=2,
+        n_targets=9,
+        env={"passes": 3},
+        learning_starts=100,
+        eval_every=200,
+        eval_envs=2,
+        eval_episodes=2,
+        sac=SACConfig(hidden=16, batch_size=16),
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+# the same run as tiny(), from the command line
+ARGV = (
+    "train --method oracle --preset fixed --steps 400 --travel-steps 2 --n-targets 9 "
+    "--env passes=3 --learning-starts 100 --eval-every 200 --eval-envs 2 --eval-episodes 2 "
+    "--sac hidden=16 --sac batch_size=16 --no-progress"
+).split()
+
+
+def rows(run_dir, drop=("wall_s",)):
+    with open(run_dir / "metrics.csv") as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def crash_at_checkpoint(monkeypatch, n):
+    """Make the n-th checkpoint of the next train() the last thing it does."""
+    original = Trainer.save_checkpoint
+    calls = {"n": 0}
+
+    def save(self):
+        original(self)
+        calls["n"] += 1
+        if calls["n"] == n:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "save_checkpoint", save)
+    return original
+
+
+# ---------------------------------------------------------------------------- the codec
+def test_plain_round_trip_keeps_dtypes_shapes_and_values():
+    state = {
+        "b": np.array([True, False]),
+        "i": np.arange(6, dtype=np.int64).reshape(2, 3)[:, ::2],  # not contiguous
+        "f32": np.float32([1.5, np.nan]),
+        "f64": np.array(np.pi),  # 0-d
+        "u64": np.array([2**64 - 1], dtype=np.uint64),
+        "u32": np.array([7], dtype=np.uint32),
+        "scalars": [np.float64(0.1), np.int64(3), np.bool_(True)],
+        "tuple": (1, "a", None),
+        "tensor": torch.arange(3),
+        "nested": {"rng": np.random.default_rng(0).bit_generator.state},
+    }
+    blob = io.BytesIO()
+    torch.save(plain.encode(state), blob)
+    blob.seek(0)
+    back = plain.decode(torch.load(blob, weights_only=True))
+    for k in ("b", "i", "f32", "f64", "u64", "u32"):
+        assert back[k].dtype == state[k].dtype and back[k].shape == state[k].shape, k
+        np.testing.assert_array_equal(back[k], state[k])
+    assert back["scalars"] == [0.1, 3, True]
+    assert [type(v) for v in back["scalars"]] == [float, int, bool]
+    assert back["tuple"] == (1, "a", None)
+    assert torch.equal(back["tensor"], state["tensor"])
+    assert back["nested"] == state["nested"]
+
+
+def test_plain_refuses_objects_naming_where():
+    with pytest.raises(TypeError, match=r"state\['env'\].*Generator"):
+        plain.encode({"env": np.random.default_rng(0)})
+    with pytest.raises(TypeError, match="Python objects"):
+        plain.encode(np.array([object()]))
+
+
+# ---------------------------------------------------------------------------- env state
+def test_env_state_round_trip_continues_exactly():
+    cfg = CoPassConfig(
+        travel_steps=2, n_targets=9, passes=3, preset="changing", obs_noise=1.0, stochastic=True
+    )
+    a = CoPassVectorEnv(3, config=cfg)
+    a.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(30):  # into the second episode
+        a.step(rng.integers(0, 3, size=3))
+    blob = io.BytesIO()
+    torch.save(plain.encode(a.state_dict()), blob)
+    blob.seek(0)
+    b = CoPassVectorEnv(3, config=cfg)  # fresh, never reset
+    b.load_state_dict(plain.decode(torch.load(blob, weights_only=True)))
+    for _ in range(60):  # across episode ends (stochastic humans and noise draw throughout)
+        act = rng.integers(0, 3, size=3)
+        (oa, ra, _, ta, ia), (ob, rb, _, tb, ib) = a.step(act), b.step(act)
+        np.testing.assert_array_equal(oa, ob)
+        np.testing.assert_array_equal(ra, rb)
+        np.testing.assert_array_equal(ta, tb)
+        assert ia.keys() == ib.keys()
+        for k in ("target", "latent", "weights", "human_id", "hits", "episode", "t"):
+            np.testing.assert_array_equal(ia[k], ib[k])
+    with pytest.raises(ValueError, match="co-pass state is for 3 env"):
+        CoPassVectorEnv(2, config=cfg).load_state_dict(a.state_dict())
+
+
+class MyPartner:  # a user partner (reset, choose) with no state_dict
+    def reset(self, rng):
+        pass
+
+    def choose(self, history):
+        return 0
+
+
+def test_env_with_a_partner_without_state_dict_names_it_at_save_time():
+    env = CoPassVectorEnv(2, config=CoPassConfig(travel_steps=2, n_targets=9), partner=MyPartner)
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match=r"PerEnvPartners\(MyPartner\) has no state_dict"):
+        env.state_dict()
+
+
+# ---------------------------------------------------------------------------- resume
+RESUME = {
+    "oracle-stochastic-noisy": dict(
+        method="oracle", preset="changing", env={"passes": 3, "stochastic": True, "obs_noise": 1.0}
+    ),
+    "lili": dict(method="lili", env={"passes": 3, "session_episodes": 3}, latent={"hidden": 16}),
+    "rnn-lili": dict(method="rnn-lili", env={"passes": 3}, latent={"hidden": 16}),
+    "betrans": dict(
+        method="betrans",
+        preset="changing",
+        latent=dict(
+            n_layer=1,
+            n_embd=16,
+            n_head=2,
+            pretrain_steps=400,
+            pretrain_updates=5,
+            update_every=100,
+            updates_per_round=2,
+            refresh_fraction=0.1,
+        ),
+    ),
+}
+
+
+@pytest.mark.parametrize("kw", RESUME.values(), ids=RESUME.keys())
+def test_resume_equals_uninterrupted(kw, tmp_path, monkeypatch):
+    whole = rows(train(tiny(**kw), tmp_path / "whole", progress=False))
+    original = crash_at_checkpoint(monkeypatch, 2)  # the checkpoint at env step 200
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(**kw), tmp_path / "cut", progress=False)
+    run = tmp_path / "cut" / tiny(**kw).run_name()
+    assert len(rows(run)) == 2 and not (run / DONE).exists()
+    torch.load(run / CHECKPOINT, weights_only=True)  # tensors and plain values only
+    monkeypatch.setattr(Trainer, "save_checkpoint", original)
+    train(tiny(**kw), tmp_path / "cut", progress=False)
+    assert rows(run) == whole
+    assert len(whole) == 3
+
+
+# ---------------------------------------------------------------------------- unsafe files
+class Exploit:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def make_crafted(tmp_path):
+    """A run folder of tiny() (its config.json, no DONE) whose checkpoint.pt runs a shell
+    command when unpickled; returns (run folder, the file that command would create)."""
+    run = tmp_path / tiny().run_name()
+    run.mkdir(parents=True)
+    cfg = tiny()
+    (run / "config.json").write_text(
+        json.dumps({"betrans_version": betrans.__version__, "train": cfg.to_dict()}, default=str)
+    )
+    marker = tmp_path / f"pwned-{uuid.uuid4().hex}"
+    blob = io.BytesIO()
+    torch.save({"loop": Exploit(marker), "agent": {}, "source": {}}, blob)
+    (run / CHECKPOINT).write_bytes(blob.getvalue())
+    return run, marker
+
+
+def test_the_crafted_checkpoint_is_a_real_exploit(tmp_path):
+    run, marker = make_crafted(tmp_path)
+    torch.load(run / CHECKPOINT, weights_only=False)  # what betrans did before
+    assert marker.exists()
+
+
+def test_resuming_a_crafted_checkpoint_runs_no_code(tmp_path, capsys):
+    run, marker = make_crafted(tmp_path)
+    with pytest.raises(CheckpointError, match=str(run / CHECKPOINT)):
+        train(tiny(), tmp_path, progress=False)
+    assert main([*ARGV, "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert str(run / CHECKPOINT) in err and "--restart" in err
+    assert len(err.strip().splitlines()) == 1
+    with pytest.raises(CheckpointError, match=str(run / CHECKPOINT)):
+        RunPolicy(run)
+    assert not marker.exists()
+
+
+# ---------------------------------------------------------------------------- corrupt files
+CORRUPT = {
+    "empty": lambda good: b"",
+    "truncated": lambda good: good[: len(good) // 2],
+    "garbage": lambda good: os.urandom(4096),
+    "not a checkpoint": lambda good: _saved([1, 2, 3]),
+}
+
+
+def _saved(obj):
+    blob = io.BytesIO()
+    torch.save(obj, blob)
+    return blob.getvalue()
+
+
+@pytest.mark.parametrize("make", CORRUPT.values(), ids=CORRUPT.keys())
+def test_corrupt_checkpoint_is_named_and_restart_trains_to_the_end(make, tmp_path, capsys):
+    whole = rows(train(tiny(), tmp_path / "whole", progress=False))
+    out = tmp_path / "cut"
+    with pytest.MonkeyPatch.context() as mp:
+        crash_at_checkpoint(mp, 2)
+        with pytest.raises(KeyboardInterrupt):
+            train(tiny(), out, progress=False)
+    run = out / tiny().run_name()
+    bad = make((run / CHECKPOINT).read_bytes())
+    (run / CHECKPOINT).write_bytes(bad)
+    capsys.readouterr()
+    assert main([*ARGV, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(run / CHECKPOINT) in err and "--restart" in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (run / DONE).exists()
+    assert main([*ARGV, "--out", str(out), "--restart"]) == 0
+    assert (run / DONE).exists()
+    aside = list(run.glob(f"{CHECKPOINT}.corrupt-*"))
+    assert len(aside) == 1 and aside[0].read_bytes() == bad  # kept for inspection
+    assert rows(run) == whole  # started over: nothing of the old run mixed in
+    assert len(list((run / "tb").iterdir())) == 1  # the old events were removed
+
+
+def test_restart_keeps_a_good_checkpoint(tmp_path, monkeypatch):
+    original = crash_at_checkpoint(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(), tmp_path, progress=False)
+    monkeypatch.setattr(Trainer, "save_checkpoint", original)
+    loads = []
+    load = Trainer.load
+    monkeypatch.setattr(Trainer, "load", lambda self, s: (loads.append(1), load(self, s)))
+    train(tiny(), tmp_path, progress=False, restart=True)
+    run = tmp_path / tiny().run_name()
+    assert loads == [1] and not list(run.glob(f"{CHECKPOINT}.corrupt-*"))
+
+
+def test_grid_fails_a_run_with_a_corrupt_checkpoint_in_one_line(tmp_path):
+    out = tmp_path / "tiny" / "default"
+    cfg = tiny(experiment="tiny")
+    with pytest.MonkeyPatch.context() as mp:
+        crash_at_checkpoint(mp, 2)
+        with pytest.raises(KeyboardInterrupt):
+            train(cfg, out, progress=False)
+    ckpt = out / cfg.run_name() / CHECKPOINT
+    ckpt.write_bytes(b"garbage")
+    res = run_grid([(cfg, out)], backend="local", workers=1, progress=False)
+    (r,) = res.runs
+    assert r.status == "failed"
+    assert str(ckpt) in r.error and "--restart" in r.error and "\n" not in r.error
