@@ -224,8 +224,8 @@ def test_resuming_a_crafted_checkpoint_runs_no_code(tmp_path, capsys):
         train(tiny(), tmp_path, progress=False)
     assert main([*ARGV, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert str(run / CHECKPOINT) in err and "--restart" in err
-    assert len(err.strip().splitlines()) == 1
+    assert str(run / CHECKPOINT) in err and "--restart" in err and "it would import" in err
+    assert len(err.strip().splitlines()) == 1 and "weights_only" not in err  # not torch's advice
     with pytest.raises(CheckpointError, match=str(run / CHECKPOINT)):
         RunPolicy(run)
     assert not marker.exists()
@@ -235,7 +235,7 @@ def test_resuming_a_crafted_checkpoint_runs_no_code(tmp_path, capsys):
 CORRUPT = {
     "empty": lambda good: b"",
     "truncated": lambda good: good[: len(good) // 2],
-    "garbage": lambda good: os.urandom(4096),
+    "garbage": lambda good: np.random.default_rng(0).bytes(4096),
     "not a checkpoint": lambda good: _saved([1, 2, 3]),
 }
 
@@ -261,7 +261,7 @@ def test_corrupt_checkpoint_is_named_and_restart_trains_to_the_end(make, tmp_pat
     assert main([*ARGV, "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert str(run / CHECKPOINT) in err and "--restart" in err
-    assert len(err.strip().splitlines()) == 1
+    assert len(err.strip().splitlines()) == 1 and "weights_only" not in err
     assert not (run / DONE).exists()
     assert main([*ARGV, "--out", str(out), "--restart"]) == 0
     assert (run / DONE).exists()
@@ -297,3 +297,11 @@ def test_grid_fails_a_run_with_a_corrupt_checkpoint_in_one_line(tmp_path):
     (r,) = res.runs
     assert r.status == "failed"
     assert str(ckpt) in r.error and "--restart" in r.error and "\n" not in r.error
+
+
+def test_run_policy_names_a_missing_checkpoint(tmp_path):
+    run, _ = make_crafted(tmp_path)
+    (run / CHECKPOINT).unlink()
+    with pytest.raises(CheckpointError, match=f"{run / CHECKPOINT} is missing"):
+        RunPolicy(run)
+    RunPolicy(run, trained=False)  # the untrained robot needs no checkpoint

@@ -13,6 +13,8 @@ from __future__ import annotations
 import io
 import json
 import math
+import pickle
+import re
 import sys
 import time
 from dataclasses import asdict, dataclass, field, fields
@@ -504,9 +506,30 @@ def _unusable(path: Path, what: str, err: BaseException) -> str:
     cause = (str(err).strip().splitlines() or [""])[0][:200]
     cause = f"{type(err).__name__}: {cause}" if cause else type(err).__name__
     return (
-        f"{path} {what} ({cause}); rerun with --restart to move it aside and train the run "
-        "from the start"
+        f"{path} {what} ({cause}); rerun `betrans train` with --restart to move it aside "
+        "and train the run from the start"
     )
+
+
+def _cause(err: Exception) -> Exception:
+    """torch's error on a bad file, shortened to what went wrong: its weights-only errors
+    begin with advice (load with weights_only=False) that must not be repeated here."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(err))
+    found = re.search(r"unsupported (?:global: )?GLOBAL (\S+)", text, re.IGNORECASE)
+    if found:
+        return pickle.UnpicklingError(
+            f"it would import {found.group(1)}: not only tensors and plain values (a crafted "
+            "file, or a checkpoint of an older betrans, which pickled the env)"
+        )
+    found = re.search(r"WeightsUnpickler error:\s*(.+)", text)
+    if found:
+        return pickle.UnpicklingError(found.group(1).strip())
+    if text.startswith("Weights only load failed"):
+        return pickle.UnpicklingError("not only tensors and plain values")
+    try:
+        return type(err)(text.split(". ")[0]) if text else err
+    except Exception:  # an exception type that takes other arguments
+        return RuntimeError(text.split(". ")[0])
 
 
 def read_checkpoint(path: Path | str) -> dict[str, Any]:
@@ -514,6 +537,8 @@ def read_checkpoint(path: Path | str) -> dict[str, Any]:
     crafted file runs no code. ``CheckpointError`` naming the file if it is missing, empty,
     truncated, garbage, holds anything but tensors and plain values, or is no checkpoint."""
     path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path} is missing (the run has not reached its first evaluation)")
     try:
         if path.stat().st_size == 0:
             raise CheckpointError(_unusable(path, "is empty", EOFError("0 bytes")))
@@ -521,10 +546,14 @@ def read_checkpoint(path: Path | str) -> dict[str, Any]:
     except CheckpointError:
         raise
     except Exception as err:  # torch raises many kinds on a bad file; all mean "unusable"
-        raise CheckpointError(_unusable(path, "is corrupt or unsafe", err)) from None
+        raise CheckpointError(_unusable(path, "is corrupt or unsafe", _cause(err))) from None
     if not isinstance(state, dict) or not {"loop", "agent", "source"} <= set(state):
-        raise CheckpointError(_unusable(path, "is no betrans checkpoint", TypeError("keys")))
-    return plain.decode(state)
+        what = f"a {type(state).__name__} without loop, agent and source"
+        raise CheckpointError(_unusable(path, "is no betrans checkpoint", TypeError(what)))
+    try:
+        return plain.decode(state)
+    except Exception as err:  # a malformed array entry
+        raise CheckpointError(_unusable(path, "is no betrans checkpoint", err)) from None
 
 
 def train(cfg: TrainConfig, out: Path | str, progress: bool = True, restart: bool = False) -> Path:
