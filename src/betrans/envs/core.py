@@ -48,12 +48,12 @@ _DYNAMIC = (
 )  # fmt: skip
 
 
-def as_plain(obj: Any) -> Any:
+def _as_lists(obj: Any) -> Any:
     """Tuples as lists (a config compared after a checkpoint round trip)."""
     if isinstance(obj, dict):
-        return {k: as_plain(v) for k, v in obj.items()}
+        return {k: _as_lists(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [as_plain(v) for v in obj]
+        return [_as_lists(v) for v in obj]
     return obj
 
 
@@ -139,7 +139,7 @@ class CoPassCore:
         """Restore a ``state_dict()`` of a core of the same config and number of envs."""
         mine = {"config": asdict(self.cfg), "num_envs": self.num_envs}
         theirs = {k: state[k] for k in mine}
-        if as_plain(theirs) != as_plain(mine):
+        if _as_lists(theirs) != _as_lists(mine):
             raise ValueError(
                 f"co-pass state is for {theirs['num_envs']} env(s) of {theirs['config']}, "
                 f"not {self.num_envs} of {mine['config']}"
