@@ -305,3 +305,14 @@ def test_run_policy_names_a_missing_checkpoint(tmp_path):
     with pytest.raises(CheckpointError, match=f"{run / CHECKPOINT} is missing"):
         RunPolicy(run)
     RunPolicy(run, trained=False)  # the untrained robot needs no checkpoint
+
+
+def test_report_without_robot_figures_when_no_checkpoint_loads(tmp_path, capsys):
+    from betrans.analysis import build_report
+
+    run = train(tiny(method="oracle"), tmp_path / "runs" / "fixed" / "default", progress=False)
+    (run / CHECKPOINT).write_bytes(b"not a checkpoint")  # e.g. an older betrans's pickle
+    report = build_report(tmp_path / "runs", tmp_path / "report")
+    text = report.read_text()
+    assert "## Final scores" in text and "### traces" not in text
+    assert "report without the robot figures" in capsys.readouterr().err

@@ -7,12 +7,13 @@ no training) and as trained play five episodes with held-out humans, greedily.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from betrans.analysis.runs import Run, RunSet
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.render import plot_snapshots, plot_traces, record_rollout
-from betrans.rundir import CHECKPOINT
+from betrans.rundir import CHECKPOINT, RunFolderError
 
 EPISODES = 5  # the paper's traces figure: five episodes
 SEED = 2024  # held-out humans of the figures
@@ -32,15 +33,20 @@ def pick_run(runs: RunSet) -> Run | None:
 
 
 def robot_figures(runs: RunSet, out_dir: Path) -> dict[str, list[Path]]:
-    """Write snapshots.{png,svg} and traces.{png,svg}; empty when no run has a checkpoint."""
+    """Write snapshots.{png,svg} and traces.{png,svg}; empty when no run has a checkpoint
+    that loads (the report is then written without them, saying why on stderr)."""
     from betrans.training import RunPolicy  # torch: only when a robot is drawn
 
     run = pick_run(runs)
     if run is None:
         return {}
+    try:
+        policies = [RunPolicy(run.path, trained=trained) for trained in (False, True)]
+    except RunFolderError as err:  # e.g. a checkpoint of an older betrans (it pickled the env)
+        print(f"betrans: report without the robot figures: {err}", file=sys.stderr)
+        return {}
     rollouts = {}
-    for trained in (False, True):
-        policy = RunPolicy(run.path, trained=trained)
+    for trained, policy in zip((False, True), policies, strict=True):
         env = CoPassVectorEnv(1, config=policy.cfg.env_config(humans="eval"))
         label = f"{'Trained' if trained else 'Untrained'} {run.method} (seed {run.seed})"
         rollouts[label] = record_rollout(
