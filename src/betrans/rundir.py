@@ -11,6 +11,8 @@ One run (``betrans.training.train``) writes one folder ``<out>/<preset>-<method>
                     it runs no code from the file)
     DONE            written last: the run is complete and is never recomputed
     error.txt       the traceback of a grid run that failed (``betrans.experiments.grid``)
+    probe.json      what the latent knows: a linear probe of the next target (written by
+                    the report, ``betrans.analysis.probe``; recomputed when stale)
     .lock           held (``flock``) by the one process training the run; holds its pid
 
 Every file but ``tb/`` is written atomically (a temporary ``.<name>.tmp<pid>`` then a rename),
@@ -38,6 +40,7 @@ CHECKPOINT = "checkpoint.pt"
 DONE = "DONE"
 ERROR = "error.txt"
 LOCK = ".lock"
+PROBE = "probe.json"  # the latent probe (betrans.analysis.probe), made at report time
 
 _TEMP = re.compile(r"^\..+\.tmp\d+$")  # atomic_write_bytes's temporary files
 

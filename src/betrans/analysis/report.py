@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from betrans import methods as registry
-from betrans.analysis import figures, stats
+from betrans.analysis import figures, probe, stats
 from betrans.analysis.claims import Claim, evaluate_claims
 from betrans.analysis.measures import MIN_ORACLE, TOL, WINDOW, Interval, Measures, describe_variant
 from betrans.analysis.robot_figures import robot_figures
@@ -134,7 +134,13 @@ def _improvement_table(runs: RunSet, m: Measures) -> list[str]:
     return lines
 
 
-def write_report(runs: RunSet, m: Measures, out_dir: Path, figs: dict[str, list[Path]]) -> Path:
+def write_report(
+    runs: RunSet,
+    m: Measures,
+    out_dir: Path,
+    figs: dict[str, list[Path]],
+    probe_lines: list[str] | None = None,
+) -> Path:
     claims = evaluate_claims(m)
     lines = _header(runs)
     lines += ["", "## Definitions", "", DEFINITIONS]
@@ -148,6 +154,9 @@ def write_report(runs: RunSet, m: Measures, out_dir: Path, figs: dict[str, list[
     lines += _final_table(runs, m) if runs.groups else ["No complete runs."]
     lines += ["", "## Probability of improvement", ""]
     lines += _improvement_table(runs, m)
+    if probe_lines is not None:
+        lines += ["", "## What each latent knows (linear probe of the next target)", ""]
+        lines += probe_lines
     lines += ["", "## Figures", ""]
     for name, paths in figs.items():
         png, svg = (p.name for p in paths)
@@ -157,13 +166,42 @@ def write_report(runs: RunSet, m: Measures, out_dir: Path, figs: dict[str, list[
     return path
 
 
+def _probe_section(runs: RunSet, out_dir: Path, max_probes: int | None) -> tuple:
+    """The probe table's lines (with how to read it) and the probe figure's paths."""
+    results, notes = probe.probe_runs(runs, max_new=max_probes)
+    lines = [PROBE_TEXT, ""] + probe.probe_table(runs, results)
+    if notes:
+        lines += ["", "Runs not probed:", ""] + [f"- {n}" for n in notes]
+    return lines, probe.probe_figure(runs, results, out_dir)
+
+
+PROBE_TEXT = f"""\
+Accuracy of a linear probe (multinomial logistic regression on the latent alone) that
+decodes the human's next target (the target of the next arrival still ahead) from each
+latent method's latent, on held-out humans ({probe.HUMANS} humans x {probe.EPISODES}
+episodes, played by the trained greedy robot): fit on half of the sessions, scored on the
+other half, over the steps where the state does not show the target (the incoming ball is
+left out). **untrained**: the same probe on the same method's encoder as initialised from
+the run's seed, fed the identical history. **previous target**: the rule "the target of the
+previous pass". **chance**: majority-class rate of the scoring half. **ceiling**: share of
+scored steps whose target occurs in the fit half at all. **waiting**: the steps while the
+human holds the ball (the start of an episode and after a miss). Means over seeds; per
+phase per run in each run folder's probe.json (see docs/analysis.md)."""
+
+
 def build_report(
-    runs_root: Path | str, out_dir: Path | str, reps: int = stats.REPS, seed: int = 0
+    runs_root: Path | str,
+    out_dir: Path | str,
+    reps: int = stats.REPS,
+    seed: int = 0,
+    max_probes: int | None = None,
 ) -> Path:
     """Load the complete runs below ``runs_root``; write the figures (PNG + SVG) and
     ``report.md`` into ``out_dir``; return the report's path.
 
-    ``reps`` bootstrap resamples (seeded by ``seed``) back every interval.
+    ``reps`` bootstrap resamples (seeded by ``seed``) back every interval. Every complete
+    run of a latent method with a checkpoint is probed (``betrans.analysis.probe``; its
+    probe.json reused while fresh); ``max_probes`` caps the runs probed anew (0: none).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -172,4 +210,7 @@ def build_report(
     with np.errstate(divide="ignore", invalid="ignore"):
         figs = figures.all_figures(runs, m, out_dir)
     figs.update(robot_figures(runs, out_dir))
-    return write_report(runs, m, out_dir, figs)
+    probe_lines, probe_paths = _probe_section(runs, out_dir, max_probes)
+    if probe_paths:
+        figs["probe"] = probe_paths
+    return write_report(runs, m, out_dir, figs, probe_lines)

@@ -1,0 +1,458 @@
+"""What each latent knows: a linear probe of the human's next target on held-out humans.
+
+For a run of a latent method (latent ``dim > 0``), ``probe_run`` plays the run's trained
+greedy robot on held-out humans (``humans`` vector envs x ``episodes`` episodes, reset with
+``SEED``, distinct from the training evaluation's seed) and records, per step, the latent its
+source gives and the latent the same source *as initialised* (``build_robot`` with the run's
+config: same seed, no training) gives on the identical observation/action history. A
+multinomial logistic regression on the latent alone is fit on half of the sessions and
+scored on the other half, beside two baselines: the untrained encoder (same probe) and the
+rule "the previous pass's target". The result is written to ``probe.json`` in the run folder
+(and reused while its config and probe settings are unchanged).
+
+Label (``next target``) of the step whose observation is at time t of an episode: the
+target of the first arrival at the robot's column after t (the pass whose arrival is still
+ahead). It is the partner's target in effect at t (``info["target"]``), which changes only
+at choice moments: t = 1 of every episode, and in the ``pass`` mode (changing preset) at
+every arrival, where the new target is chosen in the same step. Steps at t = 0 are left
+out: there the human has not chosen yet (the target does not exist, even in the ground
+truth); the waiting steps t = 1..N ask the same question with the same information.
+
+Phases (from the clock and whether the last arrival was a hit; the robot sees them):
+
+- ``incoming``: the ball flies towards the robot (observed vx < 0). Its row and velocity
+  reveal the target: never scored.
+- ``hit``: the last step before the human hits (the ball is at the human; the next
+  observation shows the target's direction).
+- ``return``: after a hit, the ball flies back to the human (arrival step included). In the
+  ``episode`` mode (fixed, noisy, long-history) the target is unchanged and equals the
+  ball's row, so the state alone gives it here; only ``waiting`` tests the history there.
+- ``waiting``: the human holds the ball: the start of an episode (t = 1..N-1) and after a
+  miss (arrival step included).
+
+``all`` pools the three scored phases.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from betrans.rundir import PROBE, atomic_write_text, read_config
+
+SEED = 2_000_029  # held-out humans of the probe (not the eval seed 1_000_003)
+# parallel held-out humans, one session each at the default session length: the halves are
+# split by session, so more humans (rather than more episodes) cover more targets in each half
+HUMANS = 32
+EPISODES = 5  # episodes per human
+ITERS = 200  # LBFGS iterations of the probe
+L2 = 1e-3  # weight decay of the probe (on standardised features)
+VERSION = 1  # bump when the definition changes: older probe.json files are recomputed
+PHASES = ("return", "hit", "waiting")  # the scored phases ("incoming" is never scored)
+_CODES = {"incoming": 0, "return": 1, "hit": 2, "waiting": 3, "unset": 4}
+
+
+@dataclass
+class ProbeData:
+    """Scored steps only: latents, labels, phases, sessions and the previous-pass target."""
+
+    z_trained: np.ndarray  # (n, dim)
+    z_untrained: np.ndarray  # (n, dim)
+    label: np.ndarray  # (n,) next target
+    phase: np.ndarray  # (n,) phase names
+    session: np.ndarray  # (n,) session id
+    previous: np.ndarray  # (n,) target of the latest arrival of the session, -1 if none
+
+
+# ---------------------------------------------------------------------------- labels
+def phases(t: np.ndarray, last_hit: np.ndarray, n: int) -> np.ndarray:
+    """Phase codes (``_CODES``) of observations at episode time ``t`` (N = ``n``), given
+    whether the latest arrival of the episode was a hit (False before the first)."""
+    t = np.asarray(t)
+    s = t - (n + 1)
+    q = np.mod(s - 1, 2 * n)
+    out = np.where(last_hit, _CODES["return"], _CODES["waiting"])
+    out = np.where((s > 0) & (q == 2 * n - 2), _CODES["hit"], out)
+    incoming = (s == 0) | ((s > 0) & ((q == 2 * n - 1) | (q < n - 1)))
+    out = np.where(incoming, _CODES["incoming"], out)
+    out = np.where(t < n, _CODES["waiting"], out)
+    out = np.where(t == n, _CODES["hit"], out)
+    return np.where(t == 0, _CODES["unset"], out)
+
+
+def is_arrival(t: np.ndarray, n: int) -> np.ndarray:
+    """Whether the step from time ``t`` to t + 1 ends at an arrival (t + 1 = 2N + 1 + 2Nj)."""
+    a = np.asarray(t) + 1 - (2 * n + 1)
+    return (a >= 0) & (a % (2 * n) == 0)
+
+
+def next_targets(target: np.ndarray, arrival: np.ndarray) -> np.ndarray:
+    """(steps, envs) in time order -> the target of the first arrival at or after each step
+    (-1 where none follows: a cut-off episode)."""
+    out = np.full(target.shape, -1, dtype=np.int64)
+    cur = np.full(target.shape[1], -1, dtype=np.int64)
+    for r in range(len(target) - 1, -1, -1):
+        cur = np.where(arrival[r], target[r], cur)
+        out[r] = cur
+    return out
+
+
+def previous_targets(target: np.ndarray, arrival: np.ndarray, session: np.ndarray) -> np.ndarray:
+    """(steps, envs) -> the target of the latest arrival strictly before each step in the
+    same session (-1 at a session's first pass)."""
+    out = np.full(target.shape, -1, dtype=np.int64)
+    cur = np.full(target.shape[1], -1, dtype=np.int64)
+    for r in range(len(target)):
+        if r > 0:
+            cur = np.where(session[r] != session[r - 1], -1, cur)
+        out[r] = cur
+        cur = np.where(arrival[r], target[r], cur)
+    return out
+
+
+# ---------------------------------------------------------------------------- collection
+def collect(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
+            seed: int = SEED) -> ProbeData:  # fmt: skip
+    """Play the run's trained greedy robot on held-out humans; the untrained source of the
+    same run sees the identical history (observations, the trained robot's actions)."""
+    import torch
+
+    from betrans.buffers import SequenceBuffer
+    from betrans.envs.copass import CoPassVectorEnv
+    from betrans.envs.core import OBS_DIM
+    from betrans.training import RunPolicy
+
+    trained = RunPolicy(run_dir, trained=True)
+    untrained = RunPolicy(run_dir, trained=False)
+    env_cfg = trained.cfg.env_config(humans="eval")
+    n, steps = env_cfg.travel_steps, env_cfg.episode_steps
+    env = CoPassVectorEnv(humans, config=env_cfg)
+    obs, info = env.reset(seed=seed)
+    everyone = np.ones(humans, dtype=bool)
+    encoders = []
+    for policy in (trained, untrained):
+        buffer = SequenceBuffer(episodes * steps + 1, humans, OBS_DIM)
+        buffer.origins(everyone, everyone)
+        encoders.append((policy.source, buffer, policy.source.new_context(buffer)))
+    rows = episodes * steps
+    zs = [np.zeros((rows, humans, trained.source.dim), dtype=np.float32) for _ in encoders]
+    t = np.zeros((rows, humans), dtype=np.int64)
+    target = np.zeros((rows, humans), dtype=np.int64)
+    reward = np.zeros((rows, humans), dtype=np.float32)
+    session = np.zeros((rows, humans), dtype=np.int64)
+    sess = np.arange(humans, dtype=np.int64)
+    n_sessions = humans
+    for r in range(rows):
+        for i, (source, buffer, ctx) in enumerate(encoders):
+            zs[i][r] = source.act(obs, info, buffer, ctx)
+        t[r], target[r], session[r] = info["t"], info["target"], sess
+        x = torch.from_numpy(np.concatenate([obs, zs[0][r]], axis=1, dtype=np.float32))
+        with torch.no_grad():
+            action = trained.agent.act(x, greedy=True).numpy()
+        next_obs, rew, _, truncated, next_info = env.step(action)
+        reward[r] = rew
+        done = bool(truncated[0])
+        final_obs = next_info["final_obs"] if done else next_obs
+        final_target = next_info["final_info"]["target"] if done else next_info["target"]
+        new_session = np.asarray(next_info["episode"]) == 0
+        for _, buffer, _ in encoders:  # exactly as training's Rollout records a step
+            buffer.add(obs, action, rew, final_obs, truncated, info["target"], final_target)
+            if done:
+                buffer.origins(np.ones_like(new_session), new_session)
+        if done and new_session.any():
+            k = int(new_session.sum())
+            sess = sess.copy()
+            sess[new_session] = n_sessions + np.arange(k)
+            n_sessions += k
+        obs, info = next_obs, next_info
+    arrival = is_arrival(t, n)
+    # whether the latest arrival of the episode was a hit (False before the first)
+    last_hit = np.zeros_like(t, dtype=bool)
+    cur = np.zeros(humans, dtype=bool)
+    for r in range(rows):
+        cur = np.where(t[r] == 0, False, cur)
+        last_hit[r] = cur
+        cur = np.where(arrival[r], reward[r] > 0, cur)
+    label = next_targets(target, arrival)
+    previous = previous_targets(target, arrival, session)
+    code = phases(t, last_hit, n)
+    keep = (code != _CODES["incoming"]) & (code != _CODES["unset"]) & (label >= 0)
+    names = np.array(list(_CODES))[code]
+    return ProbeData(
+        z_trained=zs[0][keep],
+        z_untrained=zs[1][keep],
+        label=label[keep],
+        phase=names[keep],
+        session=session[keep],
+        previous=previous[keep],
+    )
+
+
+# ---------------------------------------------------------------------------- the probe
+def split_sessions(session: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Boolean mask of the fit half: half of the distinct sessions (shuffled with ``seed``),
+    so that no session has steps in both halves."""
+    ids = np.unique(session)
+    rng = np.random.default_rng(seed)
+    fit_ids = rng.permutation(ids)[: max(1, len(ids) // 2)]
+    return np.isin(session, fit_ids)
+
+
+def fit_probe(x: np.ndarray, y: np.ndarray, n_classes: int, iters: int = ITERS,
+              l2: float = L2):  # fmt: skip
+    """Multinomial logistic regression (full-batch LBFGS, float64) on standardised ``x``;
+    returns ``predict(x) -> labels``."""
+    import torch
+
+    x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
+    mean = x.mean(axis=0)
+    std = x.std(axis=0)
+    std = np.where(std > 1e-8, std, 1.0)  # a constant feature stays 0: the bias decides
+    xt = torch.from_numpy((x - mean) / std)
+    yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
+    w = torch.zeros((x.shape[1], n_classes), dtype=torch.float64, requires_grad=True)
+    b = torch.zeros(n_classes, dtype=torch.float64, requires_grad=True)
+    opt = torch.optim.LBFGS([w, b], max_iter=iters, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        loss = torch.nn.functional.cross_entropy(xt @ w + b, yt) + l2 * (w**2).sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    w_, b_ = w.detach().numpy(), b.detach().numpy()
+
+    def predict(z: np.ndarray) -> np.ndarray:
+        z = (np.asarray(z, dtype=np.float64).reshape(len(z), -1) - mean) / std
+        return np.argmax(z @ w_ + b_, axis=1)
+
+    return predict
+
+
+def majority(y: np.ndarray) -> int:
+    return int(np.bincount(np.asarray(y, dtype=np.int64)).argmax()) if len(y) else 0
+
+
+def score(data: ProbeData, n_classes: int, split_seed: int = 0) -> dict[str, dict[str, Any]]:
+    """Accuracies on the scoring half, per phase and over ``all`` scored phases."""
+    fit = split_sessions(data.session, split_seed)
+    held = ~fit
+    y_fit, y = data.label[fit], data.label[held]
+    preds = {
+        name: fit_probe(z[fit], y_fit, n_classes)(z[held])
+        for name, z in (("trained", data.z_trained), ("untrained", data.z_untrained))
+    }
+    prev = data.previous[held]
+    preds["previous"] = np.where(prev >= 0, prev, majority(y_fit))
+    out: dict[str, dict[str, Any]] = {}
+    phase = data.phase[held]
+    for name in ("all", *PHASES):
+        m = np.ones(len(y), dtype=bool) if name == "all" else phase == name
+        row: dict[str, Any] = {"n": int(m.sum())}
+        for k, p in preds.items():
+            row[k] = float(np.mean(p[m] == y[m])) if m.any() else None
+        row["chance"] = float(np.bincount(y[m]).max() / m.sum()) if m.any() else None
+        # the best a probe can do: a target never seen in the fit half cannot be predicted
+        row["ceiling"] = float(np.isin(y[m], y_fit).mean()) if m.any() else None
+        out[name] = row
+    out["all"]["sessions_fit"] = len(np.unique(data.session[fit]))
+    out["all"]["sessions_score"] = len(np.unique(data.session[held]))
+    return out
+
+
+# ---------------------------------------------------------------------------- per run
+def _key(train: dict[str, Any], humans: int, episodes: int, seed: int) -> str:
+    text = json.dumps(
+        {"train": train, "humans": humans, "episodes": episodes, "seed": seed, "v": VERSION},
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def latent_dim(run_dir: Path | str) -> int:
+    """The latent size of the run's method (0: nothing to probe)."""
+    from betrans.training import TrainConfig, build_robot
+
+    cfg = TrainConfig.from_dict(read_config(Path(run_dir))["train"])
+    return build_robot(cfg)[0].dim
+
+
+def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
+               seed: int = SEED) -> dict[str, Any] | None:  # fmt: skip
+    """The run's probe.json if it is there, readable and up to date, else None."""
+    run_dir = Path(run_dir)
+    try:
+        result = json.loads((run_dir / PROBE).read_text())
+        train = read_config(run_dir)["train"]
+    except (OSError, ValueError, KeyError):
+        return None
+    if not isinstance(result, dict) or result.get("key") != _key(train, humans, episodes, seed):
+        return None
+    return result
+
+
+def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
+              seed: int = SEED, force: bool = False) -> dict[str, Any]:  # fmt: skip
+    """Probe a complete run (see the module docstring); write and return its probe.json.
+    A fresh probe.json (same config, same probe settings) is returned as it is unless
+    ``force``. ``ValueError`` for a method without a latent."""
+    run_dir = Path(run_dir)
+    if not force and (cached := read_probe(run_dir, humans, episodes, seed)) is not None:
+        return cached
+    train = read_config(run_dir)["train"]
+    t0 = time.perf_counter()
+    data = collect(run_dir, humans, episodes, seed)
+    if data.z_trained.shape[1] == 0:
+        raise ValueError(f"{run_dir}: method {train['method']!r} has no latent to probe")
+    result = {
+        "key": _key(train, humans, episodes, seed),
+        "method": train["method"],
+        "experiment": train.get("experiment", ""),
+        "seed": train["seed"],
+        "steps": train["steps"],
+        "dim": int(data.z_trained.shape[1]),
+        "humans": humans,
+        "episodes": episodes,
+        "probe_seed": seed,
+        "scores": score(data, int(train["n_targets"])),
+    }
+    result["seconds"] = round(time.perf_counter() - t0, 3)
+    atomic_write_text(run_dir / PROBE, json.dumps(result, indent=2))
+    return result
+
+
+COLUMNS = ("trained", "untrained", "previous", "chance", "ceiling")
+
+
+def format_table(results: dict[str, dict[str, Any]]) -> str:
+    """A markdown table of probe results, one row per name (e.g. a run folder)."""
+
+    def f(v: Any) -> str:
+        return "-" if v is None else f"{v:.3f}"
+
+    lines = [
+        "| run | method | phase | steps scored | trained | untrained | previous target | chance "
+        "| ceiling |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        for phase in ("all", *PHASES):
+            s = r["scores"][phase]
+            cells = " | ".join(f(s[c]) for c in COLUMNS)
+            lines.append(f"| {name} | {r['method']} | {phase} | {s['n']} | {cells} |")
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------- the report
+def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict], list[str]]:
+    """Probe results of the complete runs of latent methods that have a checkpoint (a
+    ``RunSet``): fresh probe.json files are reused; at most ``max_new`` runs are probed anew
+    (None: all). Returns the results by run folder and notes on the runs left out."""
+    from betrans.rundir import CHECKPOINT
+
+    results: dict[Path, dict] = {}
+    notes: list[str] = []
+    new = 0
+    for run in runs.runs:
+        if not (run.path / CHECKPOINT).exists():
+            continue
+        cached = read_probe(run.path)
+        if cached is not None:
+            results[run.path] = cached
+            continue
+        try:
+            if latent_dim(run.path) == 0:
+                continue
+        except Exception as err:  # e.g. a method no longer registered
+            notes.append(f"`{run.path.name}`: not probed ({type(err).__name__}: {err})")
+            continue
+        if max_new is not None and new >= max_new:
+            notes.append(f"`{run.path.name}`: not probed (cap of {max_new} new probes reached)")
+            continue
+        try:
+            results[run.path] = probe_run(run.path, force=True)
+            new += 1
+        except Exception as err:  # an unreadable checkpoint: the rest of the report stands
+            notes.append(f"`{run.path.name}`: probe failed ({type(err).__name__}: {err})")
+    return results, notes
+
+
+def _rows(runs: Any, results: dict[Path, dict]) -> list[tuple[Any, dict[str, float], int]]:
+    """(group, mean over its probed seeds of each column in ``all`` and ``waiting``, seeds)."""
+    out = []
+    for g in runs.groups:
+        probed = [results[r.path]["scores"] for r in g.runs if r.path in results]
+        if not probed:
+            continue
+        mean: dict[str, float] = {}
+        for phase in ("all", "waiting"):
+            for c in COLUMNS:
+                vals = [p[phase][c] for p in probed if p[phase][c] is not None]
+                mean[f"{phase}:{c}"] = float(np.mean(vals)) if vals else float("nan")
+        out.append((g, mean, len(probed)))
+    return out
+
+
+def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
+    """Markdown lines: one row per experiment x variant x method, means over seeds."""
+    from betrans.analysis.measures import describe_variant
+
+    rows = _rows(runs, results)
+    if not rows:
+        return ["No probed runs (no complete run of a latent method with a checkpoint)."]
+    lines = [
+        "| experiment | variant | method | seeds | trained | untrained | previous target "
+        "| chance | ceiling | trained (waiting) | previous target (waiting) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for g, m, n in rows:
+        cells = [f"{m[f'all:{c}']:.3f}" for c in COLUMNS]
+        cells += [f"{m['waiting:trained']:.3f}", f"{m['waiting:previous']:.3f}"]
+        lines.append(
+            f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} | {n} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    return lines
+
+
+def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Path]:
+    """probe.{png,svg}: grouped bars (trained, untrained, previous-target rule) per group,
+    chance as a black tick; [] when nothing was probed."""
+    from matplotlib.figure import Figure
+
+    rows = _rows(runs, results)
+    if not rows:
+        return []
+    fig = Figure(figsize=(max(5.0, 1.1 * len(rows) + 2), 3.6))
+    ax = fig.add_subplot()
+    x = np.arange(len(rows))
+    width = 0.26
+    bars = [("trained", "trained encoder"), ("untrained", "untrained encoder"),
+            ("previous", "previous pass's target")]  # fmt: skip
+    for i, (c, label) in enumerate(bars):
+        ax.bar(x + (i - 1) * width, [m[f"all:{c}"] for _, m, _ in rows], width, label=label)
+    chance = [m["all:chance"] for _, m, _ in rows]
+    ax.hlines(chance, x - 1.5 * width, x + 1.5 * width, colors="k", label="chance (majority)")
+    names = []
+    for g, _, n in rows:
+        p = dict(g.variant)
+        names.append(f"{g.experiment}\n{g.label}\nN={p.get('travel_steps')}, "
+                     f"K={p.get('n_targets')}\n({n} seed{'s' * (n > 1)})")  # fmt: skip
+    ax.set_xticks(x, names, fontsize=7)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("next-target accuracy (held-out)")
+    ax.set_title("What each latent knows: linear probe of the next target", fontsize=10)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    paths = [out_dir / "probe.png", out_dir / "probe.svg"]
+    fig.savefig(paths[0], dpi=130, bbox_inches="tight")
+    fig.savefig(paths[1], bbox_inches="tight")
+    return paths
