@@ -1,0 +1,165 @@
+"""The latent probe: labels, phases, the split, the probe, the baselines, probe.json."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from betrans.analysis import probe
+from betrans.analysis.probe import ProbeData
+from betrans.envs.copass import CoPassVectorEnv
+from betrans.envs.core import N_ACTIONS
+from betrans.rundir import PROBE
+
+
+def _data(labels, previous, sessions, z=None, phase="waiting"):
+    labels = np.asarray(labels)
+    z = np.zeros((len(labels), 3), dtype=np.float32) if z is None else np.asarray(z)
+    return ProbeData(
+        z_trained=z,
+        z_untrained=z,
+        label=labels,
+        phase=np.full(len(labels), phase),
+        session=np.asarray(sessions),
+        previous=np.asarray(previous),
+    )
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("preset", ["fixed", "changing"])
+def test_phases_follow_the_observed_ball(n, preset):
+    """incoming <=> the observed ball flies towards the robot; hit: the step before it
+    does; return: it flies back; waiting: it is held (velocity 0)."""
+    env = CoPassVectorEnv(3, travel_steps=n, n_targets=7, preset=preset, passes=4)
+    obs, info = env.reset(seed=5)
+    rng = np.random.default_rng(0)
+    last_hit = np.zeros(3, dtype=bool)
+    for _ in range(3 * env.config.episode_steps):
+        t = info["t"]
+        code = probe.phases(t, last_hit, n)
+        names = np.array(list(probe._CODES))[code]
+        vx = obs[:, 2]
+        assert np.array_equal(names == "incoming", vx < 0)
+        assert np.all((names == "unset") == (t == 0))
+        assert np.all(vx[names == "return"] > 0) and np.all(vx[names == "waiting"] == 0)
+        obs2, reward, _, truncated, info2 = env.step(rng.integers(0, N_ACTIONS, size=3))
+        if not truncated[0]:
+            # the step before the human's hit: the next observation shows the ball incoming
+            assert np.array_equal(names == "hit", (obs2[:, 2] < 0) & (vx >= 0))
+        arrival = probe.is_arrival(t, n)
+        assert np.all(reward[~arrival] == 0)  # a hit is scored at an arrival only
+        assert arrival.all() if truncated[0] else True  # every episode ends at an arrival
+        last_hit = np.where(arrival, reward > 0, last_hit)
+        last_hit = np.where(info2["t"] == 0, False, last_hit)
+        obs, info = obs2, info2
+
+
+def test_next_and_previous_targets_by_hand():
+    # one env, two sessions; arrivals at rows 2, 5 (session 0) and 8 (session 1)
+    target = np.array([-1, 4, 4, 6, 6, 6, 2, 2, 2])[:, None]
+    arrival = np.array([0, 0, 1, 0, 0, 1, 0, 0, 1], dtype=bool)[:, None]
+    session = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1])[:, None]
+    assert probe.next_targets(target, arrival)[:, 0].tolist() == [4, 4, 4, 6, 6, 6, 2, 2, 2]
+    prev = probe.previous_targets(target, arrival, session)[:, 0].tolist()
+    assert prev == [-1, -1, -1, 4, 4, 4, -1, -1, -1]
+
+
+def test_previous_target_rule_exact_accuracy():
+    """Each session: labels 3 3 5 5 5 (previous -1 3 3 5 5). The fit half's majority is 5,
+    so the rule is right at steps 2, 4, 5 and wrong at 1 (majority 5) and 3: 3/5."""
+    per = ([3, 3, 5, 5, 5], [-1, 3, 3, 5, 5])
+    labels = per[0] * 6
+    previous = per[1] * 6
+    sessions = np.repeat(np.arange(6), 5)
+    s = probe.score(_data(labels, previous, sessions), n_classes=7)
+    assert s["all"]["previous"] == pytest.approx(0.6)
+    assert s["all"]["chance"] == pytest.approx(0.6)
+    assert s["all"]["n"] == 15 and s["all"]["sessions_fit"] == s["all"]["sessions_score"] == 3
+
+
+def test_constant_latent_scores_at_chance():
+    rng = np.random.default_rng(1)
+    base = np.array([0] * 5 + [1] * 3 + [2] * 2)
+    labels = np.concatenate([rng.permutation(base) for _ in range(8)])
+    sessions = np.repeat(np.arange(8), len(base))
+    z = np.ones((len(labels), 4), dtype=np.float32)
+    s = probe.score(_data(labels, np.full(len(labels), -1), sessions, z=z), n_classes=3)
+    assert s["all"]["chance"] == pytest.approx(0.5)
+    assert abs(s["all"]["trained"] - s["all"]["chance"]) < 0.02
+
+
+def test_probe_decodes_a_one_hot_latent():
+    rng = np.random.default_rng(2)
+    labels = rng.integers(0, 6, size=400)
+    z = np.eye(6, dtype=np.float32)[labels] + 0.05 * rng.standard_normal((400, 6))
+    sessions = np.repeat(np.arange(20), 20)
+    s = probe.score(_data(labels, np.full(400, -1), sessions, z=z), n_classes=6)
+    assert s["all"]["trained"] == 1.0 and s["all"]["ceiling"] == 1.0
+
+
+def test_split_is_by_session():
+    sessions = np.repeat(np.arange(9), 7)[np.random.default_rng(3).permutation(63)]
+    fit = probe.split_sessions(sessions, seed=0)
+    assert not set(sessions[fit]) & set(sessions[~fit])
+    assert len(set(sessions[fit])) == 4 and len(set(sessions[~fit])) == 5
+
+
+@pytest.fixture(scope="module")
+def oracle_run(tmp_path_factory):
+    from betrans.training import TrainConfig, train
+
+    cfg = TrainConfig(
+        method="oracle",
+        preset="changing",
+        travel_steps=2,
+        n_targets=9,
+        env={"passes": 3},
+        steps=600,
+        learning_starts=200,
+        eval_every=300,
+        eval_envs=2,
+        eval_episodes=1,
+    )
+    return train(cfg, tmp_path_factory.mktemp("runs"), progress=False)
+
+
+def test_oracle_latent_probes_perfectly_and_probe_json_is_reused(oracle_run, monkeypatch):
+    result = probe.probe_run(oracle_run, humans=32, episodes=2)
+    s = result["scores"]
+    assert s["all"]["trained"] >= 0.95 and s["all"]["untrained"] >= 0.95  # the one-hot target
+    assert s["all"]["sessions_fit"] == s["all"]["sessions_score"] == 16
+    assert set(s) == {"all", *probe.PHASES}
+    assert 0 < s["all"]["chance"] < 1 and result["dim"] == 9
+    on_disk = json.loads((oracle_run / PROBE).read_text())
+    assert on_disk == result
+
+    def fail(*a, **k):
+        raise AssertionError("recomputed a fresh probe.json")
+
+    monkeypatch.setattr(probe, "collect", fail)
+    assert probe.probe_run(oracle_run, humans=32, episodes=2) == result  # reused
+    with pytest.raises(AssertionError):  # other settings: stale
+        probe.probe_run(oracle_run, humans=32, episodes=3)
+    stale = {**result, "key": "another config"}
+    (oracle_run / PROBE).write_text(json.dumps(stale))
+    assert probe.read_probe(oracle_run, humans=32, episodes=2) is None
+
+
+def test_report_shows_the_probe(oracle_run, tmp_path):
+    import shutil
+
+    from betrans.analysis import build_report
+
+    root = tmp_path / "runs"
+    shutil.copytree(oracle_run, root / oracle_run.name)
+    (root / oracle_run.name / PROBE).unlink(missing_ok=True)
+    text = build_report(root, tmp_path / "out", reps=50).read_text()
+    assert "## What each latent knows" in text and "| changing |" in text
+    assert "![probe](probe.png)" in text and (tmp_path / "out" / "probe.svg").exists()
+    assert (root / oracle_run.name / PROBE).exists()
+    # a cap of 0 new probes leaves an unprobed run out, with a note
+    (root / oracle_run.name / PROBE).unlink()
+    text = build_report(root, tmp_path / "out2", reps=50, max_probes=0).read_text()
+    assert "cap of 0 new probes" in text and "No probed runs" in text
