@@ -14,7 +14,7 @@ from betrans.envs.core import N_ACTIONS
 from betrans.rundir import PROBE
 
 
-def _data(labels, previous, sessions, z=None, phase="waiting"):
+def _data(labels, previous, sessions, z=None, phase="start"):
     labels = np.asarray(labels)
     z = np.zeros((len(labels), 3), dtype=np.float32) if z is None else np.asarray(z)
     return ProbeData(
@@ -31,7 +31,7 @@ def _data(labels, previous, sessions, z=None, phase="waiting"):
 @pytest.mark.parametrize("preset", ["fixed", "changing"])
 def test_phases_follow_the_observed_ball(n, preset):
     """incoming <=> the observed ball flies towards the robot; hit: the step before it
-    does; return: it flies back; waiting: it is held (velocity 0)."""
+    does; return: it flies back; start and miss: it is held (velocity 0)."""
     env = CoPassVectorEnv(3, travel_steps=n, n_targets=7, preset=preset, passes=4)
     obs, info = env.reset(seed=5)
     rng = np.random.default_rng(0)
@@ -43,11 +43,13 @@ def test_phases_follow_the_observed_ball(n, preset):
         vx = obs[:, 2]
         assert np.array_equal(names == "incoming", vx < 0)
         assert np.all((names == "unset") == (t == 0))
-        assert np.all(vx[names == "return"] > 0) and np.all(vx[names == "waiting"] == 0)
+        assert np.all(vx[names == "return"] > 0) and np.all(vx[names == "miss"] == 0)
+        assert np.all((names == "start") == ((t >= 1) & (t <= n))) and np.all(vx[t <= n] == 0)
         obs2, reward, _, truncated, info2 = env.step(rng.integers(0, N_ACTIONS, size=3))
         if not truncated[0]:
             # the step before the human's hit: the next observation shows the ball incoming
-            assert np.array_equal(names == "hit", (obs2[:, 2] < 0) & (vx >= 0))
+            before_hit = (obs2[:, 2] < 0) & (vx >= 0)
+            assert np.array_equal((names == "hit") | (t == n), before_hit)
         arrival = probe.is_arrival(t, n)
         assert np.all(reward[~arrival] == 0)  # a hit is scored at an arrival only
         assert arrival.all() if truncated[0] else True  # every episode ends at an arrival

@@ -288,7 +288,7 @@ def _run_specs(specs: list, args: argparse.Namespace) -> int:
     return 0 if result.ok else 1
 
 
-def _build_report(runs_root: Any, out_dir: Any) -> Any:
+def _build_report(runs_root: Any, out_dir: Any, **kw: Any) -> Any:
     try:
         from betrans.analysis import build_report
     except ImportError as err:
@@ -296,7 +296,7 @@ def _build_report(runs_root: Any, out_dir: Any) -> Any:
             f"cannot build the report: betrans.analysis.build_report is not available ({err}); "
             f"the runs are kept in {runs_root}: build it later with `betrans report {runs_root}`"
         ) from err
-    return build_report(runs_root, out_dir)
+    return build_report(runs_root, out_dir, **kw)
 
 
 def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
@@ -502,7 +502,47 @@ def _add_report_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("runs", help="root folder of the runs, e.g. runs/")
     p.add_argument("--out", default=None, help="folder of the report (default: RUNS/report)")
+    p.add_argument(
+        "--max-probes",
+        type=int,
+        default=None,
+        help="probe at most this many runs anew (fresh probe.json files are reused; "
+        "default: all complete runs of latent methods)",
+    )
     p.set_defaults(func=_report)
+
+
+def _add_probe_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "probe",
+        help="what each run's latent knows: a linear probe of the human's next target",
+        description=(
+            "Play each run's trained robot on held-out humans and decode the human's next "
+            "target from its latent (linear probe, fit on half of the sessions, scored on "
+            "the other half), beside its untrained encoder, the previous-target rule and "
+            "chance; writes RUN_DIR/probe.json (reused while fresh) and prints the table."
+        ),
+    )
+    p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folder(s)")
+    p.add_argument("--humans", type=int, default=None, help="held-out humans (default 32)")
+    p.add_argument("--episodes", type=int, default=None, help="episodes per human (default 5)")
+    p.add_argument("--force", action="store_true", help="recompute a fresh probe.json too")
+    p.set_defaults(func=_probe)
+
+
+def _probe(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from betrans.analysis import probe
+
+    results = {}
+    for d in map(Path, args.run_dirs):
+        kw = {"humans": args.humans or probe.HUMANS, "episodes": args.episodes or probe.EPISODES}
+        kw["force"] = args.force
+        results[d.name] = r = probe.probe_run(d, **kw)
+        print(f"{d}: {r['seconds']:.2f} s", file=sys.stderr)
+    print(probe.format_table(results))
+    return 0
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -511,7 +551,8 @@ def _report(args: argparse.Namespace) -> int:
     root = Path(args.runs)
     if not root.is_dir():
         raise ValueError(f"no such folder: {root}")
-    report = _build_report(root, Path(args.out) if args.out else root / "report")
+    out = Path(args.out) if args.out else root / "report"
+    report = _build_report(root, out, max_probes=args.max_probes)
     print(f"report: {report}")
     return 0
 
@@ -528,6 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reproduce_parser(sub)
     _add_sweep_parser(sub)
     _add_report_parser(sub)
+    _add_probe_parser(sub)
     return parser
 
 

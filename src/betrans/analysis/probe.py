@@ -16,21 +16,25 @@ ahead). It is the partner's target in effect at t (``info["target"]``), which ch
 at choice moments: t = 1 of every episode, and in the ``pass`` mode (changing preset) at
 every arrival, where the new target is chosen in the same step. Steps at t = 0 are left
 out: there the human has not chosen yet (the target does not exist, even in the ground
-truth); the waiting steps t = 1..N ask the same question with the same information.
+truth); the ``start`` steps t = 1..N ask the same question with the same information.
 
-Phases (from the clock and whether the last arrival was a hit; the robot sees them):
+Phases (disjoint; from the clock and whether the episode's last arrival was a hit, both of
+which the robot can tell from what it saw):
 
 - ``incoming``: the ball flies towards the robot (observed vx < 0). Its row and velocity
   reveal the target: never scored.
-- ``hit``: the last step before the human hits (the ball is at the human; the next
-  observation shows the target's direction).
-- ``return``: after a hit, the ball flies back to the human (arrival step included). In the
-  ``episode`` mode (fixed, noisy, long-history) the target is unchanged and equals the
-  ball's row, so the state alone gives it here; only ``waiting`` tests the history there.
-- ``waiting``: the human holds the ball: the start of an episode (t = 1..N-1) and after a
-  miss (arrival step included).
+- ``start``: t = 1..N, the human holds the episode's first ball: the state shows nothing of
+  the target (the ball at the centre row), in every preset; only the history can tell.
+- ``return``: after a hit, the ball flies back to the human (the arrival step included).
+- ``miss``: after a miss, the human holds a new ball (the arrival step included).
+- ``hit``: the last step before the human hits (after the first pass; the first one is in
+  ``start``): the ball is at the human, the next observation shows the target's direction.
 
-``all`` pools the three scored phases.
+In the ``episode`` mode (fixed, noisy, long-history presets) the target of an episode does
+not change after its first pass, and the ball's row shows it after a hit (``return`` and
+``hit`` after a hit: the state alone decodes it there); only ``start`` (and partly ``miss``)
+tests the history. In the ``pass`` mode (changing) the target is new after every arrival
+and the state never shows it before the serve. ``all`` pools the four scored phases.
 """
 
 from __future__ import annotations
@@ -54,8 +58,8 @@ EPISODES = 5  # episodes per human
 ITERS = 200  # LBFGS iterations of the probe
 L2 = 1e-3  # weight decay of the probe (on standardised features)
 VERSION = 1  # bump when the definition changes: older probe.json files are recomputed
-PHASES = ("return", "hit", "waiting")  # the scored phases ("incoming" is never scored)
-_CODES = {"incoming": 0, "return": 1, "hit": 2, "waiting": 3, "unset": 4}
+PHASES = ("start", "return", "hit", "miss")  # the scored phases ("incoming" never is)
+_CODES = {"incoming": 0, "start": 1, "return": 2, "hit": 3, "miss": 4, "unset": 5}
 
 
 @dataclass
@@ -77,12 +81,11 @@ def phases(t: np.ndarray, last_hit: np.ndarray, n: int) -> np.ndarray:
     t = np.asarray(t)
     s = t - (n + 1)
     q = np.mod(s - 1, 2 * n)
-    out = np.where(last_hit, _CODES["return"], _CODES["waiting"])
+    out = np.where(last_hit, _CODES["return"], _CODES["miss"])
     out = np.where((s > 0) & (q == 2 * n - 2), _CODES["hit"], out)
     incoming = (s == 0) | ((s > 0) & ((q == 2 * n - 1) | (q < n - 1)))
     out = np.where(incoming, _CODES["incoming"], out)
-    out = np.where(t < n, _CODES["waiting"], out)
-    out = np.where(t == n, _CODES["hit"], out)
+    out = np.where(t <= n, _CODES["start"], out)
     return np.where(t == 0, _CODES["unset"], out)
 
 
@@ -308,10 +311,13 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
     if not force and (cached := read_probe(run_dir, humans, episodes, seed)) is not None:
         return cached
     train = read_config(run_dir)["train"]
+    if latent_dim(run_dir) == 0:
+        raise ValueError(f"{run_dir}: method {train['method']!r} has no latent to probe")
+    for name, v in (("humans", humans), ("episodes", episodes)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < (2 if name == "humans" else 1):
+            raise ValueError(f"probe {name} must be an int >= {2 if name == 'humans' else 1}")
     t0 = time.perf_counter()
     data = collect(run_dir, humans, episodes, seed)
-    if data.z_trained.shape[1] == 0:
-        raise ValueError(f"{run_dir}: method {train['method']!r} has no latent to probe")
     result = {
         "key": _key(train, humans, episodes, seed),
         "method": train["method"],
@@ -386,14 +392,14 @@ def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict],
 
 
 def _rows(runs: Any, results: dict[Path, dict]) -> list[tuple[Any, dict[str, float], int]]:
-    """(group, mean over its probed seeds of each column in ``all`` and ``waiting``, seeds)."""
+    """(group, mean over its probed seeds of each column in ``all`` and ``start``, seeds)."""
     out = []
     for g in runs.groups:
         probed = [results[r.path]["scores"] for r in g.runs if r.path in results]
         if not probed:
             continue
         mean: dict[str, float] = {}
-        for phase in ("all", "waiting"):
+        for phase in ("all", "start"):
             for c in COLUMNS:
                 vals = [p[phase][c] for p in probed if p[phase][c] is not None]
                 mean[f"{phase}:{c}"] = float(np.mean(vals)) if vals else float("nan")
@@ -410,12 +416,12 @@ def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
         return ["No probed runs (no complete run of a latent method with a checkpoint)."]
     lines = [
         "| experiment | variant | method | seeds | trained | untrained | previous target "
-        "| chance | ceiling | trained (waiting) | previous target (waiting) |",
+        "| chance | ceiling | trained (start) | previous target (start) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for g, m, n in rows:
         cells = [f"{m[f'all:{c}']:.3f}" for c in COLUMNS]
-        cells += [f"{m['waiting:trained']:.3f}", f"{m['waiting:previous']:.3f}"]
+        cells += [f"{m['start:trained']:.3f}", f"{m['start:previous']:.3f}"]
         lines.append(
             f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} | {n} | "
             + " | ".join(cells)

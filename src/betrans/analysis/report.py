@@ -184,9 +184,9 @@ other half, over the steps where the state does not show the target (the incomin
 left out). **untrained**: the same probe on the same method's encoder as initialised from
 the run's seed, fed the identical history. **previous target**: the rule "the target of the
 previous pass". **chance**: majority-class rate of the scoring half. **ceiling**: share of
-scored steps whose target occurs in the fit half at all. **waiting**: the steps while the
-human holds the ball (the start of an episode and after a miss). Means over seeds; per
-phase per run in each run folder's probe.json (see docs/analysis.md)."""
+scored steps whose target occurs in the fit half at all. **start**: the steps before the
+episode's first serve, where only the history can tell the target in every preset. Means
+over seeds; every phase of every run in its run folder's probe.json (docs/analysis.md)."""
 
 
 def build_report(
