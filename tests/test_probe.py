@@ -165,3 +165,17 @@ def test_report_shows_the_probe(oracle_run, tmp_path):
     (root / oracle_run.name / PROBE).unlink()
     text = build_report(root, tmp_path / "out2", reps=50, max_probes=0).read_text()
     assert "cap of 0 new probes" in text and "No probed runs" in text
+
+
+def test_cli_prints_the_table_and_refuses_a_run_without_latent(oracle_run, tmp_path, capsys):
+    from betrans.cli import main
+    from betrans.training import TrainConfig, train
+
+    assert main(["probe", str(oracle_run), "--humans", "8", "--episodes", "1"]) == 0
+    out = capsys.readouterr().out
+    assert f"| {oracle_run.name} | oracle | all |" in out and "| start |" in out
+    cfg = TrainConfig(method="sac", travel_steps=2, n_targets=5, env={"passes": 2}, steps=40,
+                      learning_starts=20, eval_every=40, eval_envs=1, eval_episodes=1)  # fmt: skip
+    sac = train(cfg, tmp_path, progress=False)
+    assert main(["probe", str(sac)]) == 2
+    assert "has no latent to probe" in capsys.readouterr().err
