@@ -11,40 +11,14 @@ import time
 import numpy as np
 import pytest
 import torch
+from tiny_runs import ARGV, tiny
 
-from betrans.agents.sac import SACConfig
 from betrans.analysis.runs import load_runs
 from betrans.cli import main
 from betrans.experiments import run_grid
-from betrans.training import DONE, TrainConfig, Trainer, train
+from betrans.training import DONE, Trainer, train
 
 torch.set_num_threads(1)
-
-
-def tiny(**kw) -> TrainConfig:
-    base = dict(
-        method="oracle",
-        preset="fixed",
-        steps=400,
-        travel_steps=2,
-        n_targets=9,
-        env={"passes": 3},
-        learning_starts=100,
-        eval_every=200,
-        eval_envs=2,
-        eval_episodes=2,
-        sac=SACConfig(hidden=16, batch_size=16),
-    )
-    base.update(kw)
-    return TrainConfig(**base)
-
-
-# the same run as tiny(), from the command line
-ARGV = (
-    "train --method oracle --preset fixed --steps 400 --travel-steps 2 --n-targets 9 "
-    "--env passes=3 --learning-starts 100 --eval-every 200 --eval-envs 2 --eval-episodes 2 "
-    "--sac hidden=16 --sac batch_size=16 --no-progress"
-).split()
 
 
 def rows(run_dir):

@@ -1,0 +1,30 @@
+"""The tiny run shared by the run-folder, checkpoint and hardening tests (seconds to train)."""
+
+from betrans.agents.sac import SACConfig
+from betrans.training import TrainConfig
+
+
+def tiny(**kw) -> TrainConfig:
+    base = dict(
+        method="oracle",
+        preset="fixed",
+        steps=400,
+        travel_steps=2,
+        n_targets=9,
+        env={"passes": 3},
+        learning_starts=100,
+        eval_every=200,
+        eval_envs=2,
+        eval_episodes=2,
+        sac=SACConfig(hidden=16, batch_size=16),
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+# the same run as tiny(), from the command line
+ARGV = (
+    "train --method oracle --preset fixed --steps 400 --travel-steps 2 --n-targets 9 "
+    "--env passes=3 --learning-starts 100 --eval-every 200 --eval-envs 2 --eval-episodes 2 "
+    "--sac hidden=16 --sac batch_size=16 --no-progress"
+).split()
