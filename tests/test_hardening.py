@@ -69,3 +69,18 @@ def test_grid_run_in_a_locked_folder_writes_no_error_file(tmp_path):
     assert "another process" in error and f"pid {os.getpid()}" in error
     assert not (run_dir / ERROR).exists()
     assert sorted(p.name for p in run_dir.iterdir()) == [".lock"]  # nothing else written
+
+
+def test_seeds_and_learning_rates_out_of_range_are_one_line_errors(tmp_path, capsys):
+    from betrans.cli import main
+
+    for argv, msg in [
+        (["train", "--eval-seed", "-1"], "eval_seed must be an integer in 0.."),
+        (["train", "--seed", "99999999999999999999"], "seed must be an integer in 0.."),
+        (["train", "--sac.policy-lr", "inf"], "policy_lr=inf is invalid"),
+        (["train", "--method", "betrans", "--latent-opt", "bt_lr=Infinity"], "bt_lr must be"),
+    ]:
+        assert main([*argv, "--out", str(tmp_path / "x")]) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and err.count("\n") == 1, (argv, err)
+    assert not (tmp_path / "x").exists()

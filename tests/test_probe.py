@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -144,6 +145,12 @@ def test_oracle_latent_probes_perfectly_and_probe_json_is_reused(oracle_run, mon
     assert probe.probe_run(oracle_run, humans=32, episodes=2) == result  # reused
     with pytest.raises(AssertionError):  # other settings: stale
         probe.probe_run(oracle_run, humans=32, episodes=3)
+    ckpt = oracle_run / "checkpoint.pt"  # another checkpoint (a later one, a restart): stale
+    st = ckpt.stat()
+    os.utime(ckpt, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert probe.read_probe(oracle_run, humans=32, episodes=2) is None
+    os.utime(ckpt, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert probe.read_probe(oracle_run, humans=32, episodes=2) == result
     stale = {**result, "key": "another config"}
     (oracle_run / PROBE).write_text(json.dumps(stale))
     assert probe.read_probe(oracle_run, humans=32, episodes=2) is None

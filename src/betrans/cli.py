@@ -35,7 +35,6 @@ def _kv(text: str) -> tuple[str, Any]:
 #: dict-valued config fields and their KEY=VALUE flag (the rest: --NAME KEY=VALUE)
 _DICT_FLAGS = {"latent": "--latent-opt"}
 #: options of the train command that are not TrainConfig fields
-_TRAIN_EXTRAS = ("out", "no_progress", "restart", "latent_label", "sac_kv")
 
 
 def _converter(opt: Option) -> Any:
@@ -537,7 +536,10 @@ def _probe(args: argparse.Namespace) -> int:
 
     results = {}
     for d in map(Path, args.run_dirs):
-        kw = {"humans": args.humans or probe.HUMANS, "episodes": args.episodes or probe.EPISODES}
+        kw = {
+            "humans": probe.HUMANS if args.humans is None else args.humans,
+            "episodes": probe.EPISODES if args.episodes is None else args.episodes,
+        }
         kw["force"] = args.force
         results[d.name] = r = probe.probe_run(d, **kw)
         print(f"{d}: {r['seconds']:.2f} s", file=sys.stderr)

@@ -116,7 +116,7 @@ def set_aside_checkpoint(run_dir: Path) -> Path:
         n += 1
         aside = run_dir / f"{CHECKPOINT}.corrupt-{stamp}-{n}"
     os.replace(run_dir / CHECKPOINT, aside)
-    for name in (METRICS, RETURNS):
+    for name in (METRICS, RETURNS, PROBE):
         (run_dir / name).unlink(missing_ok=True)
     shutil.rmtree(run_dir / TB, ignore_errors=True)
     return aside

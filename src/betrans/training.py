@@ -53,6 +53,8 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     write_metrics_csv,
 )
 
+#: the largest seed: numpy and torch take 64-bit seeds, and sources derive seed + small offsets
+MAX_SEED = 2**62
 SCHEDULES = {"step": (4, 1), "paper": (1000, 5)}  # (env steps per round, updates per round)
 #: CoPassConfig fields that TrainConfig sets itself (not through ``env``)
 ENV_SET_DIRECTLY = ("travel_steps", "n_targets", "preset", "humans")
@@ -126,8 +128,9 @@ class TrainConfig:
             ("eval_episodes", 1),
             ("threads", 1),
             ("seed", 0),
+            ("eval_seed", 0),
         ]:
-            check_int(name, getattr(self, name), lo)
+            check_int(name, getattr(self, name), lo, MAX_SEED if "seed" in name else None)
         self.sac.validate()
         env_cfg = self.env_config()  # validates travel_steps, n_targets and the env overrides
         # checked, kept as given (config.json unchanged); make_source converts the strings

@@ -76,10 +76,10 @@ class SACConfig:
             raise bad("gamma", "must be in [0, 1)")
         if not 0.0 < self.tau <= 1.0:
             raise bad("tau", "must be in (0, 1]")
-        if not self.policy_lr > 0.0:
-            raise bad("policy_lr", "must be > 0")
-        if not self.q_lr > 0.0:
-            raise bad("q_lr", "must be > 0")
+        if not (self.policy_lr > 0.0 and math.isfinite(self.policy_lr)):
+            raise bad("policy_lr", "must be finite and > 0")
+        if not (self.q_lr > 0.0 and math.isfinite(self.q_lr)):
+            raise bad("q_lr", "must be finite and > 0")
         check_int("SACConfig.batch_size", self.batch_size, 1)
         if not (self.alpha_init > 0.0 and math.isfinite(self.alpha_init)):
             raise bad("alpha_init", "must be finite and > 0")

@@ -48,7 +48,7 @@ from typing import Any
 
 import numpy as np
 
-from betrans.rundir import PROBE, atomic_write_text, read_config
+from betrans.rundir import CHECKPOINT, PROBE, atomic_write_text, read_config
 
 SEED = 2_000_029  # held-out humans of the probe (not the eval seed 1_000_003)
 # parallel held-out humans, one session each at the default session length: the halves are
@@ -271,9 +271,24 @@ def score(data: ProbeData, n_classes: int, split_seed: int = 0) -> dict[str, dic
 
 
 # ---------------------------------------------------------------------------- per run
-def _key(train: dict[str, Any], humans: int, episodes: int, seed: int) -> str:
+def _key(run_dir: Path, train: dict[str, Any], humans: int, episodes: int, seed: int) -> str:
+    """What a probe.json was computed from: the config, the probe's settings and the very
+    checkpoint probed (its size and modification time: a later or restarted checkpoint is
+    probed anew)."""
+    try:
+        st = (run_dir / CHECKPOINT).stat()
+        ckpt = [st.st_size, st.st_mtime_ns]
+    except OSError:
+        ckpt = None
     text = json.dumps(
-        {"train": train, "humans": humans, "episodes": episodes, "seed": seed, "v": VERSION},
+        {
+            "train": train,
+            "humans": humans,
+            "episodes": episodes,
+            "seed": seed,
+            "checkpoint": ckpt,
+            "v": VERSION,
+        },
         sort_keys=True,
         default=str,
     )
@@ -297,7 +312,9 @@ def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISOD
         train = read_config(run_dir)["train"]
     except (OSError, ValueError, KeyError):
         return None
-    if not isinstance(result, dict) or result.get("key") != _key(train, humans, episodes, seed):
+    if not isinstance(result, dict) or result.get("key") != _key(
+        run_dir, train, humans, episodes, seed
+    ):
         return None
     return result
 
@@ -319,7 +336,7 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
     t0 = time.perf_counter()
     data = collect(run_dir, humans, episodes, seed)
     result = {
-        "key": _key(train, humans, episodes, seed),
+        "key": _key(run_dir, train, humans, episodes, seed),
         "method": train["method"],
         "experiment": train.get("experiment", ""),
         "seed": train["seed"],

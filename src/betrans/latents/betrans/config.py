@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import Any
 
-from betrans.checks import check_int
+from betrans.checks import check_int, is_real
 from betrans.latents.gpt import TOKENS_PER_STEP as P
 
 
@@ -103,10 +103,10 @@ class BeTransConfig:
             bad("chunk", f"<= block_size / 10 = {self.block_size // (2 * P)}")
         for name in ("bt_lr", "dn_lr", "gumbel_tau"):
             v = getattr(self, name)
-            if not isinstance(v, int | float) or isinstance(v, bool) or not v > 0:
-                bad(name, "a number > 0")
-        if not isinstance(self.kl_weight, int | float) or not self.kl_weight >= 0:
-            bad("kl_weight", "a number >= 0")
+            if not is_real(v) or not v > 0:
+                bad(name, "a finite number > 0")
+        if not is_real(self.kl_weight) or not self.kl_weight >= 0:
+            bad("kl_weight", "a finite number >= 0")
         if not isinstance(self.refresh_fraction, int | float) or not (
             0 <= self.refresh_fraction <= 1
         ):
