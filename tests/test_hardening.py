@@ -2,6 +2,7 @@
 source's own range checks run before the run folder is made; an --out that is a file or not
 writable is named; a grid run refused by another process's lock leaves that folder alone."""
 
+import json
 import os
 
 import pytest
@@ -84,3 +85,17 @@ def test_seeds_and_learning_rates_out_of_range_are_one_line_errors(tmp_path, cap
         err = capsys.readouterr().err
         assert msg in err and err.count("\n") == 1, (argv, err)
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("garbage", [b"[]", b"\xff\xfe", b'{"runs": [3, {"no": "key"}]}'])
+def test_a_garbled_grid_summary_does_not_stop_the_grid(tmp_path, garbage):
+    from tiny_runs import tiny
+
+    from betrans.experiments import run_grid
+
+    summary = tmp_path / "grid-summary.json"
+    summary.write_bytes(garbage)
+    result = run_grid([(tiny(steps=200), tmp_path / "exp" / "v")], progress=False, summary=summary)
+    assert result.ok
+    doc = json.loads(summary.read_text())
+    assert [e["status"] for e in doc["runs"]] == ["done"]

@@ -27,6 +27,7 @@ guard its top level with ``if __name__ == "__main__":``.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import signal
@@ -306,13 +307,27 @@ class _Tracker:
         self.bar.set_postfix(c, refresh=True)
 
     def write(self) -> None:
-        entries: dict[str, Any] = {}
-        if self.summary.exists():
-            try:
-                for e in json.loads(self.summary.read_text()).get("runs", []):
-                    entries[e["key"]] = e
-            except (json.JSONDecodeError, KeyError, TypeError):
-                entries = {}
+        """Rewrite the summary: this grid's entries over those already in the file (other
+        grids of the same root), read and written under a lock so neither is lost."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        with open(self.root / f".{SUMMARY}.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            self._write_locked()
+
+    def _read_entries(self) -> dict[str, Any]:
+        """The summary's entries by key; a garbled or foreign file counts as empty (it is
+        only a status view: the run folders are the truth)."""
+        try:
+            doc = json.loads(self.summary.read_text())
+        except (OSError, ValueError):  # missing, unreadable, not UTF-8, not JSON
+            return {}
+        runs = doc.get("runs") if isinstance(doc, dict) else None
+        if not isinstance(runs, list):
+            return {}
+        return {e["key"]: e for e in runs if isinstance(e, dict) and isinstance(e.get("key"), str)}
+
+    def _write_locked(self) -> None:
+        entries = self._read_entries()
         for e in entries.values():  # another grid's runs: did that grid die?
             if e.get("status") in ("running", "pending") and _owner_dead(e.get("owner")):
                 e["status"] = "interrupted"
@@ -329,7 +344,6 @@ class _Tracker:
             "counts": counts,
             "runs": list(entries.values()),
         }
-        self.root.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self.summary, json.dumps(doc, indent=2))
 
     def interrupt(self) -> None:
