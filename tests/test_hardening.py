@@ -99,3 +99,10 @@ def test_a_garbled_grid_summary_does_not_stop_the_grid(tmp_path, garbage):
     assert result.ok
     doc = json.loads(summary.read_text())
     assert [e["status"] for e in doc["runs"]] == ["done"]
+
+
+def test_a_sweep_axis_that_does_not_apply_to_a_method_runs_it_once(capsys):
+    argv = ["sweep", "--param", "latent.kind=continuous,discrete", "--method", "betrans,sac"]
+    assert main([*argv, "--seeds", "1", "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[-1] == "3 runs" and sum("-sac-" in line for line in out) == 1

@@ -428,6 +428,7 @@ def _sweep_specs(args: argparse.Namespace) -> list:
         base["steps"] = args.steps
     root = Path(args.out) / args.name
     specs = []
+    seen: set[str] = set()  # a method the axis does not apply to (latent.kind for sac) runs once
     for combo in itertools.product(*[[(k, v) for v in vals] for k, vals in axes]):
         over: dict[str, Any] = {**base, "env": {}, "sac": {}, "latent": {}}
         for key, value in combo:
@@ -442,7 +443,10 @@ def _sweep_specs(args: argparse.Namespace) -> list:
         for method in meths:
             for seed in range(args.seeds):
                 cfg = make_config(profile, method, seed, over, args.name)
-                specs.append(RunSpec(cfg, root / variant, args.name, variant))
+                same = json.dumps(cfg.to_dict(), sort_keys=True, default=str)
+                if same not in seen:
+                    seen.add(same)
+                    specs.append(RunSpec(cfg, root / variant, args.name, variant))
     return specs
 
 
