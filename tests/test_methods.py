@@ -174,7 +174,8 @@ def test_sweep_param_tables(capsys, tmp_path):
     base = ["sweep", "--dry-run", "--out", str(tmp_path), "--seeds", "1"]
     assert main([*base, "--method", "sac", "--param", "latent.kind=continuous"]) == 2
     assert "unknown latent option" in capsys.readouterr().err
-    # a label option swept over methods that do not all have it applies where it exists
+    # a label option swept over methods that do not all have it applies where it exists;
+    # the method it does not apply to runs once (its two configs are the same)
     argv = [*base, "--method", "betrans,sac", "--param", "latent.kind=continuous,discrete"]
     assert main(argv) == 0
-    assert capsys.readouterr().out.strip().endswith("4 runs")
+    assert capsys.readouterr().out.strip().endswith("3 runs")

@@ -265,6 +265,14 @@ def with_role(*roles: str) -> list[str]:
     return [m.name for m in all_methods() if m.role in roles]
 
 
+def playing(role: str) -> str:
+    """The method that plays ``role`` ("oracle", "proposed") in the paper's comparison."""
+    names = with_role(role)
+    if not names:
+        raise ValueError(f"no registered method plays the role {role!r}")
+    return names[0]
+
+
 def sort_key(name: str) -> tuple:
     """Order of a method name in tables and legends (unregistered ones last, by name)."""
     m = find(name)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from betrans import methods as registry
 from betrans.analysis import stats
 from betrans.analysis.runs import Group, RunSet, Variant
 
@@ -76,11 +77,12 @@ class Measures:
 
     def target(self, experiment: str, variant: Variant) -> tuple[float, str]:
         """Oracle's final hit rate for this experiment and variant, and where it came from."""
-        g = self.runs.group(experiment, "oracle", variant)
+        oracle = registry.playing("oracle")
+        g = self.runs.group(experiment, oracle, variant)
         if g is not None:
             return float(g.finals.mean()), f"Oracle ({experiment})"
         for other in self.runs.groups:
-            if other.method == "oracle" and other.variant == variant:
+            if other.method == oracle and other.variant == variant:
                 return float(other.finals.mean()), f"Oracle ({other.experiment})"
         return 1.0, "maximum (no Oracle runs)"
 

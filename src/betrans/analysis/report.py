@@ -106,8 +106,9 @@ def _final_table(runs: RunSet, m: Measures) -> list[str]:
 
 def _improvement_table(runs: RunSet, m: Measures) -> list[str]:
     # every other method: the Oracle and the baselines, then any other method with runs
+    proposed = registry.playing("proposed")
     compared = {*registry.with_role("oracle", "baseline"), *runs.methods}
-    others = [k for k in registry.ordered(compared) if k != "betrans"]
+    others = [k for k in registry.ordered(compared) if k != proposed]
     lines = [
         "P(BeTrans > other method) on final scores, 95% stratified bootstrap interval; the last "
         "row pools the experiments where both have runs (tasks as strata).",
@@ -122,7 +123,7 @@ def _improvement_table(runs: RunSet, m: Measures) -> list[str]:
             pairs = [
                 (b.finals, o.finals)
                 for x in exps
-                if (b := runs.group(x, "betrans")) and (o := runs.group(x, k))
+                if (b := runs.group(x, proposed)) and (o := runs.group(x, k))
             ]
             if not pairs:
                 cells.append("no runs")
