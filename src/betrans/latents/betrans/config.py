@@ -2,8 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
 
 from betrans.checks import check_int, is_real
 from betrans.latents.gpt import TOKENS_PER_STEP as P
@@ -123,26 +122,3 @@ class BeTransConfig:
             bad("latent_dim", f">= n_targets={n_targets} for a discrete latent")
         if self.latent_dim < 1:
             bad("latent_dim", "an integer >= 1")
-
-
-def coerce_options(cls: type, options: dict[str, Any]) -> dict[str, Any]:
-    """CLI options arrive as strings or parsed values; convert to the field's type."""
-    known = {f.name: f for f in fields(cls)}
-    unknown = set(options) - set(known)
-    if unknown:
-        raise ValueError(f"unknown BeTrans options {sorted(unknown)}; known: {sorted(known)}")
-    out = {}
-    for k, v in options.items():
-        if isinstance(v, str) and k != "kind":
-            if v.lower() == "none":
-                v = None
-            else:
-                try:
-                    v = int(v)
-                except ValueError:
-                    try:
-                        v = float(v)
-                    except ValueError:
-                        pass
-        out[k] = v
-    return out

@@ -19,7 +19,7 @@ from torch import Tensor
 from betrans.buffers import SequenceBuffer
 from betrans.latents.base import LatentSource, PretrainData
 from betrans.latents.betrans import losses
-from betrans.latents.betrans.config import BeTransConfig, coerce_options
+from betrans.latents.betrans.config import BeTransConfig
 from betrans.latents.betrans.dynamics import (
     DynamicsNetwork,
     forecasts,
@@ -36,6 +36,7 @@ from betrans.latents.betrans.windows import (
     window_start,
 )
 from betrans.latents.gpt import TOKENS_PER_STEP, BehaviourTransformer, GPTConfig, KVCache
+from betrans.options import coerce_all, option_table
 
 P = TOKENS_PER_STEP
 
@@ -79,7 +80,9 @@ class BeTransLatent(LatentSource):
 
     def __init__(self, obs_dim: int, n_actions: int, env_cfg: Any, seed: int = 0, **options: Any):
         self.obs_dim, self.n_actions, self.env_cfg, self.seed = obs_dim, n_actions, env_cfg, seed
-        self.cfg = BeTransConfig(**coerce_options(BeTransConfig, options))
+        self.cfg = BeTransConfig(
+            **coerce_all(option_table(BeTransConfig), options, "BeTrans option(s)")
+        )
         self.cfg.validate(env_cfg.n_targets, env_cfg.travel_steps)
         c = self.cfg
         self.update_every = c.update_every
