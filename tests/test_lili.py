@@ -173,8 +173,10 @@ def test_options_validated():
         LILILatent(OBS_DIM, N_ACTIONS, cfg, reads="some")
     with pytest.raises(ValueError, match="latent_dim"):
         LILILatent(OBS_DIM, N_ACTIONS, cfg, latent_dim=0)
-    with pytest.raises(TypeError):
+    with pytest.raises(ValueError, match="unknown LILI option"):
         LILILatent(OBS_DIM, N_ACTIONS, cfg, bogus=1)
+    with pytest.raises(ValueError, match="beta"):
+        LILILatent(OBS_DIM, N_ACTIONS, cfg, beta=float("inf"))
     src = make_source("rnn-lili", OBS_DIM, N_ACTIONS, cfg, {"latent_dim": 4}, seed=0)
     assert src.encoder_kind == "gru" and src.dim == 4
 

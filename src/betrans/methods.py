@@ -160,6 +160,7 @@ SAC = Method(
 LILI = Method(
     "lili",
     "betrans.latents.lili:LILILatent",
+    options="betrans.latents.lili:LILIConfig",
     display="LILI",
     summary="MLP VAE over the previous episode",
     order=20,
@@ -169,6 +170,7 @@ LILI = Method(
 RNN_LILI = Method(
     "rnn-lili",
     "betrans.latents.lili:RNNLILILatent",
+    options="betrans.latents.lili:LILIConfig",
     display="RNN-LILI",
     summary="LILI with a recurrent encoder",
     order=30,

@@ -53,6 +53,7 @@ interaction is that very episode), or 0 when the next episode starts a new sessi
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -60,9 +61,10 @@ import torch
 import torch.nn as nn
 
 from betrans.buffers import SequenceBuffer
-from betrans.checks import check_int
+from betrans.checks import check_int, is_real
 from betrans.latents.base import LatentSource
 from betrans.latents.gaussian import LOG_STD_MAX, LOG_STD_MIN, gaussian_kl
+from betrans.options import coerce_all, option_table
 
 READS = ("arrivals", "all")
 ENCODERS = ("mlp", "gru")
@@ -115,6 +117,43 @@ class LILINet(nn.Module):
         return self.decoder(torch.cat([sa, z], dim=-1))
 
 
+@dataclass
+class LILIConfig:
+    """Options of LILI and RNN-LILI (``--latent-opt name=value``; see the module doc)."""
+
+    latent_dim: int = 8
+    """Width of the latent z."""
+    hidden: int = 128
+    """Width of the MLP encoder's and the decoder's two hidden layers; the GRU's hidden size."""
+    beta: float = 0.01
+    """Weight of KL(q(z | tau_prev) || N(0, I)) in the loss."""
+    lr: float = 1e-3
+    """Adam learning rate (the paper's rate for BeTrans's decoder network)."""
+    batch_size: int = 32
+    """(previous, current) episode pairs per gradient step."""
+    update_every: int = 16
+    """Env steps (summed over the parallel envs) between training rounds."""
+    updates_per_round: int = 1
+    """Gradient steps per round."""
+    reads: str = "arrivals"
+    """Transitions of the previous episode the encoder reads: "arrivals" or "all"."""
+    encoder: str | None = None
+    """"mlp" (LILI) or "gru" (RNN-LILI); None: the method's own."""
+
+    def validate(self) -> None:
+        """ValueError naming the first option out of its range."""
+        if self.encoder is not None and self.encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {ENCODERS}, got {self.encoder!r}")
+        if self.reads not in READS:
+            raise ValueError(f"reads must be one of {READS}, got {self.reads!r}")
+        for key in ("latent_dim", "hidden", "batch_size", "update_every", "updates_per_round"):
+            check_int(f"LILI option {key}", getattr(self, key), 1)
+        if not is_real(self.beta) or not self.beta >= 0:
+            raise ValueError(f"LILI option beta must be a finite number >= 0, got {self.beta!r}")
+        if not is_real(self.lr) or not self.lr > 0:
+            raise ValueError(f"LILI option lr must be a finite number > 0, got {self.lr!r}")
+
+
 class LILILatent(LatentSource):
     """LILI (``encoder="mlp"``) and, with ``encoder="gru"``, RNN-LILI. See the module doc."""
 
@@ -127,33 +166,18 @@ class LILILatent(LatentSource):
         n_actions: int,
         env_cfg: Any,
         seed: int = 0,
-        *,
-        latent_dim: int = 8,
-        hidden: int = 128,
-        beta: float = 0.01,
-        lr: float = 1e-3,
-        batch_size: int = 32,
-        update_every: int = 16,
-        updates_per_round: int = 1,
-        reads: str = "arrivals",
-        encoder: str | None = None,
+        **options: Any,
     ):
         super().__init__(obs_dim, n_actions, env_cfg, seed=seed)
-        encoder = encoder or self.default_encoder
-        if encoder not in ENCODERS:
-            raise ValueError(f"encoder must be one of {ENCODERS}, got {encoder!r}")
-        if reads not in READS:
-            raise ValueError(f"reads must be one of {READS}, got {reads!r}")
-        for key, v, lo in [
-            ("latent_dim", latent_dim, 1),
-            ("hidden", hidden, 1),
-            ("batch_size", batch_size, 1),
-            ("update_every", update_every, 1),
-            ("updates_per_round", updates_per_round, 1),
-        ]:
-            check_int(f"{self.name} option {key}", v, lo)
-        if not float(beta) >= 0 or not float(lr) > 0:
-            raise ValueError(f"beta must be >= 0 and lr > 0, got beta={beta!r}, lr={lr!r}")
+        c = LILIConfig(**coerce_all(option_table(LILIConfig), options, "LILI option(s)"))
+        c.validate()
+        latent_dim, hidden, beta, lr = c.latent_dim, c.hidden, c.beta, c.lr
+        batch_size, update_every, updates_per_round = (
+            c.batch_size,
+            c.update_every,
+            c.updates_per_round,
+        )
+        reads, encoder = c.reads, c.encoder or self.default_encoder
         self.latent_dim, self.hidden, self.encoder_kind, self.reads = (
             latent_dim,
             hidden,
