@@ -211,8 +211,9 @@ def test_run_folder_metrics_and_determinism(tmp_path):
 # ---------------------------------------------------------------------------- learning
 # Fixed preset, N = 2, K = 9, 2 passes (T = 9): the first pass of an episode needs a
 # prediction of the human, so a model of the previous episode pays. Measured (seed 0,
-# 16 held-out humans x 10 episodes, max return 2): after 10k env steps SAC 0.12 +- 0.03,
-# LILI 0.74 +- 0.07, RNN-LILI 0.70 +- 0.08 (at 5k: 0.25, 0.51, 0.51).
+# 16 held-out humans x 10 episodes, max return 2): after 10k env steps SAC 0.12 +- 0.03;
+# reading the whole previous episode (reads="all", the default) LILI 0.475, RNN-LILI 0.50;
+# reading only its arrivals (reads="arrivals") LILI 0.74 +- 0.07, RNN-LILI 0.70 +- 0.08.
 LEARN = dict(
     preset="fixed",
     travel_steps=2,

@@ -23,15 +23,18 @@ shared, so the encoder is the only difference.
 Which transitions the encoder reads (``reads``; the encoder needs a fixed-size input, and an
 episode has a fixed length T = 2 N P + 1):
 
-* ``"arrivals"`` (default): P + 1 transitions of the previous episode -- its first step
+* ``"all"`` (default): all T transitions (714 numbers at N = 5, P = 5; the GRU then runs
+  T steps). The neutral input: the whole previous interaction, nothing chosen with knowledge
+  of the simulated human, as BeTrans reads its history.
+* ``"arrivals"``: P + 1 transitions of the previous episode -- its first step
   (index 0: its s' holds the robot's row at the episode's choice moment t = 1) and its P
   arrivals (indices 2N + 2Nj, j = 0..P-1: r is the hit, s' holds the target row the ball came
   to, the robot's row and the hit flag in the ball's x-velocity). These are exactly the
   quantities the simulated human's rule is a function of (preferred row, most-hit row of the
   previous episode, robot row at the choice moment plus an offset; ``betrans.humans.biased``),
   and they fix the MLP input at (P + 1) * 14 = 84 numbers at P = 5 instead of 714, which
-  learns from the few hundred episodes a short run has.
-* ``"all"``: all T transitions (714 numbers at N = 5, P = 5; the GRU then runs T steps).
+  learns from the few hundred episodes a short run has. It was the default until it was
+  noticed that it hands LILI knowledge of the human model that BeTrans does not get.
 
 One transition is 14 numbers: s (5), one-hot a (3), r (1), s' (5).
 
@@ -135,8 +138,9 @@ class LILIConfig:
     """Env steps (summed over the parallel envs) between training rounds."""
     updates_per_round: int = 1
     """Gradient steps per round."""
-    reads: str = "arrivals"
-    """Transitions of the previous episode the encoder reads: "arrivals" or "all"."""
+    reads: str = "all"
+    """Transitions of the previous episode the encoder reads: "all" (neutral: what BeTrans
+    sees too) or "arrivals" (hand-picked: what the simulated human's rule depends on)."""
     encoder: str | None = None
     """"mlp" (LILI) or "gru" (RNN-LILI); None: the method's own."""
 
