@@ -375,6 +375,7 @@ def _sweep_specs(args: argparse.Namespace) -> list:
     from betrans import methods
     from betrans.envs.config import CoPassConfig
     from betrans.experiments.presets import PROFILES, RunSpec, make_config
+    from betrans.rundir import config_key
     from betrans.training import ENV_SET_DIRECTLY, TrainConfig
 
     meths = _split(args.method) or ["betrans"]
@@ -443,7 +444,7 @@ def _sweep_specs(args: argparse.Namespace) -> list:
         for method in meths:
             for seed in range(args.seeds):
                 cfg = make_config(profile, method, seed, over, args.name)
-                same = json.dumps(cfg.to_dict(), sort_keys=True, default=str)
+                same = config_key(cfg.to_dict())
                 if same not in seen:
                     seen.add(same)
                     specs.append(RunSpec(cfg, root / variant, args.name, variant))

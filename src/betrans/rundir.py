@@ -155,6 +155,11 @@ def as_json(train: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(train, default=str))
 
 
+def config_key(train: dict[str, Any]) -> str:
+    """A canonical string of a config dict: two runs with the same key are the same run."""
+    return json.dumps(train, sort_keys=True, default=str)
+
+
 def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     out = []
     for k in sorted(set(old) | set(new)):

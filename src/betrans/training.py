@@ -55,6 +55,8 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
 
 #: the largest seed: numpy and torch take 64-bit seeds, and sources derive seed + small offsets
 MAX_SEED = 2**62
+#: what loading a checkpoint of another run or layout into this one raises
+_MISFIT = (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError)
 SCHEDULES = {"step": (4, 1), "paper": (1000, 5)}  # (env steps per round, updates per round)
 #: CoPassConfig fields that TrainConfig sets itself (not through ``env``)
 ENV_SET_DIRECTLY = ("travel_steps", "n_targets", "preset", "humans")
@@ -350,7 +352,7 @@ class Trainer:
         state = read_checkpoint(path)
         try:
             self.load(state)
-        except (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError) as err:
+        except _MISFIT as err:
             raise CheckpointError(_unusable(path, "does not fit this run", err)) from None
 
     def save_checkpoint(self) -> None:
@@ -483,7 +485,7 @@ class RunPolicy:
             try:
                 self.agent.load_full_state(state["agent"])
                 self.source.load_state_dict(state["source"])
-            except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as err:
+            except _MISFIT as err:
                 raise CheckpointError(_unusable(path, "does not fit this run", err)) from None
         capacity = 50 * env_cfg.episode_steps
         self.buffer = SequenceBuffer(capacity, num_envs, OBS_DIM)
@@ -573,16 +575,16 @@ def train(cfg: TrainConfig, out: Path | str, progress: bool = True, restart: boo
     config = {"betrans_version": betrans.__version__, "train": cfg.to_dict()}
     if check_run(run_dir, config["train"]):
         return run_dir  # finished, with this config
-    # the latent source checks its own ranges when built: build it (cheap: no pre-training)
-    # before anything is written, so a bad option leaves no folder behind
-    build_robot(cfg)
+    # the latent source checks its own ranges when built: build the trainer (it writes
+    # nothing; no pre-training yet) before anything is written, so a bad option leaves no
+    # folder behind
+    trainer = Trainer(cfg, run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     with locked(run_dir):
         if check_run(run_dir, config["train"]):  # another process finished it meanwhile
             return run_dir
         remove_stale_temps(run_dir)
         atomic_write_text(run_dir / CONFIG, json.dumps(config, indent=2, default=str))
-        trainer = Trainer(cfg, run_dir)
         ckpt = run_dir / CHECKPOINT
         if ckpt.exists():
             try:

@@ -8,7 +8,7 @@ config: same seed, no training) gives on the identical observation/action histor
 multinomial logistic regression on the latent alone is fit on half of the sessions and
 scored on the other half, beside two baselines: the untrained encoder (same probe) and the
 rule "the previous pass's target". The result is written to ``probe.json`` in the run folder
-(and reused while its config and probe settings are unchanged).
+(and reused while its config, the probe's settings and the checkpoint probed are unchanged).
 
 Label (``next target``) of the step whose observation is at time t of an episode: the
 target of the first arrival at the robot's column after t (the pass whose arrival is still

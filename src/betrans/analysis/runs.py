@@ -10,7 +10,6 @@ is garbled or a check fails) and never analysed, and so is a second copy of a ru
 from __future__ import annotations
 
 import csv
-import json
 import math
 import zipfile
 from dataclasses import dataclass, field
@@ -22,7 +21,7 @@ import numpy as np
 from betrans import methods as registry
 from betrans.envs.config import PRESETS
 from betrans.experiments.presets import MAIN_EXPERIMENTS  # noqa: F401 (the four panels)
-from betrans.rundir import CONFIG, DONE, METRICS, RETURNS, read_config, read_done
+from betrans.rundir import CONFIG, DONE, METRICS, RETURNS, config_key, read_config, read_done
 
 Variant = tuple[tuple[str, Any], ...]
 
@@ -283,10 +282,6 @@ def load_run(path: Path) -> Run:
     )
 
 
-def _config_key(train: dict[str, Any]) -> str:
-    return json.dumps(train, sort_keys=True, default=str)
-
-
 def _rel(path: Path, root: Path) -> str:
     try:
         return str(path.relative_to(root))
@@ -313,7 +308,7 @@ def load_runs(root: Path | str) -> RunSet:
             incomplete.append(path)
             problems[path] = f"{type(e).__name__}: {e}"
             continue
-        first = seen.setdefault(_config_key(run.train), path)
+        first = seen.setdefault(config_key(run.train), path)
         if first != path:  # a copied folder, or the same run under two roots: one seed
             incomplete.append(path)
             problems[path] = f"duplicate of {_rel(first, root)} (the same train config)"

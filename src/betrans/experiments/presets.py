@@ -276,9 +276,10 @@ def parse_experiments(text: str | Iterable[str] | None) -> list[str]:
     names = [n for n in names if n]
     if names == ["all"] or not names:
         return experiment_names()
-    unknown = [n for n in names if n not in experiment_names()]
+    known = experiment_names()
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise ValueError(f"unknown experiment(s) {unknown}; known: {experiment_names()}")
+        raise ValueError(f"unknown experiment(s) {unknown}; known: {known}")
     return list(dict.fromkeys(names))
 
 
