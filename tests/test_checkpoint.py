@@ -10,7 +10,7 @@ import uuid
 import numpy as np
 import pytest
 import torch
-from tiny_runs import ARGV, tiny
+from tiny_runs import ARGV, crash_at_checkpoint, tiny
 
 import betrans
 from betrans import plain
@@ -27,21 +27,6 @@ torch.set_num_threads(1)
 def rows(run_dir, drop=("wall_s",)):
     with open(run_dir / "metrics.csv") as f:
         return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
-
-
-def crash_at_checkpoint(monkeypatch, n):
-    """Make the n-th checkpoint of the next train() the last thing it does."""
-    original = Trainer.save_checkpoint
-    calls = {"n": 0}
-
-    def save(self):
-        original(self)
-        calls["n"] += 1
-        if calls["n"] == n:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(Trainer, "save_checkpoint", save)
-    return original
 
 
 # ---------------------------------------------------------------------------- the codec

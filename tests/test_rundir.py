@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 import torch
-from tiny_runs import ARGV, tiny
+from tiny_runs import ARGV, crash_at_checkpoint, tiny
 
 from betrans.analysis.runs import load_runs
 from betrans.cli import main
@@ -24,21 +24,6 @@ torch.set_num_threads(1)
 def rows(run_dir):
     with open(run_dir / "metrics.csv") as f:
         return list(csv.DictReader(f))
-
-
-def crash_at_checkpoint(monkeypatch, n):
-    """Make the n-th checkpoint of the next train() the last thing it does."""
-    original = Trainer.save_checkpoint
-    calls = {"n": 0}
-
-    def save(self):
-        original(self)
-        calls["n"] += 1
-        if calls["n"] == n:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(Trainer, "save_checkpoint", save)
-    return original
 
 
 def write_config(run_dir, cfg):

@@ -1,7 +1,8 @@
-"""The tiny run shared by the run-folder, checkpoint and hardening tests (seconds to train)."""
+"""The tiny run shared by the run-folder, checkpoint and hardening tests (seconds to train),
+and a way to stop it at a checkpoint as a kill would."""
 
 from betrans.agents.sac import SACConfig
-from betrans.training import TrainConfig
+from betrans.training import TrainConfig, Trainer
 
 
 def tiny(**kw) -> TrainConfig:
@@ -28,3 +29,18 @@ ARGV = (
     "--env passes=3 --learning-starts 100 --eval-every 200 --eval-envs 2 --eval-episodes 2 "
     "--sac hidden=16 --sac batch_size=16 --no-progress"
 ).split()
+
+
+def crash_at_checkpoint(monkeypatch, n):
+    """Make the n-th checkpoint of the next train() the last thing it does."""
+    original = Trainer.save_checkpoint
+    calls = {"n": 0}
+
+    def save(self):
+        original(self)
+        calls["n"] += 1
+        if calls["n"] == n:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(Trainer, "save_checkpoint", save)
+    return original
