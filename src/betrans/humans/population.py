@@ -8,7 +8,7 @@ for a batch of new humans with inverse-CDF sampling in numpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -73,10 +73,10 @@ class HumanPopulation:
     @classmethod
     def from_dict(cls, d: dict) -> HumanPopulation:
         """A population from its fields as a dict (JSON, ``--env population={...}``)."""
-        valid = ("lam_c", "lam_lf", "lam_hf", "weights")
+        valid = [f.name for f in fields(cls)]
         unknown = sorted(set(d) - set(valid))
         if unknown:
-            raise ValueError(f"unknown population field(s) {unknown}; valid: {list(valid)}")
+            raise ValueError(f"unknown population field(s) {unknown}; valid: {valid}")
         return cls(**d)
 
     @property

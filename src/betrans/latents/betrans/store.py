@@ -97,13 +97,14 @@ class LatentStore:
         self.refresh_ptr = int(steps[-1]) + 1
         return steps
 
+    _STATE = ("z", "z_next", "tag", "tag_next", "refresh_ptr")  # everything it holds
+
     def state_dict(self) -> dict[str, Any]:
-        keys = ("z", "z_next", "tag", "tag_next", "refresh_ptr")
-        return {k: getattr(self, k) for k in keys}
+        return {k: getattr(self, k) for k in self._STATE}
 
     @classmethod
     def from_state(cls, state: dict[str, Any]) -> LatentStore:
         store = cls.__new__(cls)
-        for k in ("z", "z_next", "tag", "tag_next", "refresh_ptr"):
+        for k in cls._STATE:
             setattr(store, k, state[k])
         return store
