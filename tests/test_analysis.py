@@ -46,7 +46,7 @@ def make_run(
         "latent": {"kind": latent} if latent else {},
         "experiment": experiment,
     }
-    (d / "config.json").write_text(json.dumps({"betrans_version": "0.1.0", "train": train}))
+    (d / "config.json").write_text(json.dumps({"betrans_version": "0.2.0", "train": train}))
     curve = np.asarray(curve, dtype=float)
     returns = np.repeat((curve * passes)[:, None], episodes, axis=1)
     rows = ["env_step,wall_s,updates,eval_return,eval_return_se,eval_hit_rate,train_return"]

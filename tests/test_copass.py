@@ -352,7 +352,7 @@ def test_partner_that_is_not_a_partner_raises():
 
 
 # ---------------------------------------------------------------------------- sessions
-@pytest.mark.parametrize(("preset", "session"), [("fixed", 10), ("long-history", 20)])
+@pytest.mark.parametrize(("preset", "session"), [("fixed", 10), ("long-history", 30)])
 def test_sessions_keep_a_human_then_draw_a_new_one(preset, session):
     env = CoPassEnv(preset=preset, travel_steps=1, n_targets=3)
     assert env.config.session_episodes == session

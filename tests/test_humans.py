@@ -52,6 +52,8 @@ def play(env: CoPassEnv, episodes: int, seed: int, p_random: float = 0.5):
                         "arrivals": list(arrivals),
                         "preference": int(getattr(env.core.partner, "preference", [-1])[0]),
                         "delta": int(getattr(env.core.partner, "delta", [0])[0]),
+                        "lf_delta": int(getattr(env.core.partner, "lf_delta", [0])[0]),
+                        "weights": np.array(info["weights"], dtype=float),
                     }
                 )
     return choices
@@ -59,6 +61,30 @@ def play(env: CoPassEnv, episodes: int, seed: int, p_random: float = 0.5):
 
 def reach(robot: int, n: int, k: int) -> tuple[int, int]:
     return max(robot - 2 * n, 0), min(robot + 2 * n, k - 1)
+
+
+def mirror(row: int, lo: int, hi: int) -> int:
+    """Reference reflection, one bounce at a time (BiasedHuman uses a closed form)."""
+    if lo == hi:
+        return lo
+    while not lo <= row <= hi:
+        row = 2 * lo - row if row < lo else 2 * hi - row
+    return row
+
+
+def lf_mode(arrivals, episode: int, window: int, k: int) -> int | None:
+    """The row the robot intercepted most over the window (ties: lowest), None without any."""
+    counts = np.zeros(k)
+    for ep, row, hit in arrivals:
+        if episode - window <= ep < episode and hit:
+            counts[row] += 1
+    return int(counts.argmax()) if counts.max() > 0 else None
+
+
+def hf_base(c: dict, drift: bool) -> int:
+    """The row z_hf shifts: the latest arrival's robot row (drifting human), or the robot's row
+    at the choice moment (first-wave human; at an episode's start its reset row)."""
+    return c["arrivals"][-1][1] if drift and c["arrivals"] else c["robot"]
 
 
 # ---------------------------------------------------------------------------- pure components
@@ -82,50 +108,118 @@ def test_time_invariant_human_passes_to_its_preference(preset, n, k):
         np.testing.assert_array_equal(c["latent"], np.eye(k)[pref])
 
 
+@pytest.mark.parametrize("drift", [True, False])
 @pytest.mark.parametrize(
     ("preset", "window"), [("fixed", 1), ("changing", 1), ("long-history", 10)]
 )
 @pytest.mark.parametrize(("n", "k"), [(2, 9), (1, 3), (1, 12), (3, 30)])
-def test_low_frequency_human_passes_where_the_robot_hit_most(preset, window, n, k):
+def test_low_frequency_human_passes_where_the_robot_hit_most(preset, window, n, k, drift):
     env = CoPassEnv(
         preset=preset,
         travel_steps=n,
         n_targets=k,
         population=HumanPopulation(weights=(0, 1, 0)),
+        drift=drift,
     )
     assert env.config.lf_episodes == window
     choices = play(env, episodes=25, seed=2, p_random=0.6)
     used_history = 0
     for c in choices:
-        e = c["episode"]
-        counts = np.zeros(k)
-        for ep, row, hit in c["arrivals"]:
-            if e - window <= ep < e and hit:
-                counts[row] += 1
+        mode = lf_mode(c["arrivals"], c["episode"], window, k)
         lo, hi = reach(c["robot"], n, k)
-        if counts.max() > 0:
+        if mode is not None:
             used_history += 1
-            mode = int(counts.argmax())  # ties: the lowest row
-            assert c["target"] == int(np.clip(mode, lo, hi))
-            np.testing.assert_array_equal(c["latent"], np.eye(k)[mode])
+            # drifting: shifted by the human's offset, reflected into reach; else clipped
+            row = mirror(mode + c["lf_delta"], lo, hi) if drift else mode
+            assert c["target"] == int(np.clip(row, lo, hi))
+            np.testing.assert_array_equal(c["latent"], np.eye(k)[row])
         else:  # nothing intercepted yet: an empty mixture passes straight to the robot
             assert c["target"] == c["robot"]
             np.testing.assert_array_equal(c["latent"], np.eye(k)[c["robot"]])
     assert used_history > 0
 
 
+@pytest.mark.parametrize("drift", [True, False])
 @pytest.mark.parametrize("preset", sorted(PRESETS))
 @pytest.mark.parametrize(("n", "k"), [(5, 15), (2, 9), (1, 3), (20, 40)])
-def test_high_frequency_human_follows_the_robot(preset, n, k):
+def test_high_frequency_human_follows_the_robot(preset, n, k, drift):
     env = CoPassEnv(
         preset=preset,
         travel_steps=n,
         n_targets=k,
         population=HumanPopulation(weights=(0, 0, 1)),
+        drift=drift,
     )
     choices = play(env, episodes=env.config.session_episodes + 1, seed=3)
+    starts = 0
     for c in choices:
-        assert c["target"] == int(np.clip(c["robot"] + c["delta"], 0, k - 1))
+        if drift:
+            lo, hi = reach(c["robot"], n, k)
+            assert c["target"] == mirror(hf_base(c, drift) + c["delta"], lo, hi)
+            starts += c["t"] == 1 and bool(c["arrivals"])
+        else:
+            assert c["target"] == int(np.clip(c["robot"] + c["delta"], 0, k - 1))
+    # the episode starts that read the previous episode's last arrival were exercised
+    assert not drift or starts > 0
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+@pytest.mark.parametrize(("n", "k"), [(5, 15), (2, 11), (3, 40)])
+def test_every_target_is_an_exact_function_of_the_session_history(preset, n, k):
+    """Recomputed from the arrivals alone (and the human's fixed parameters): the drifting
+    human stays predictable, which is LILI's premise and what makes the optimum reachable."""
+    env = CoPassEnv(preset=preset, travel_steps=n, n_targets=k)
+    window = env.config.lf_episodes
+    choices = play(env, episodes=2 * env.config.session_episodes, seed=5, p_random=0.3)
+    for c in choices:
+        lo, hi = reach(c["robot"], n, k)
+        z = np.zeros((3, k))
+        z[0, c["preference"]] = 1
+        mode = lf_mode(c["arrivals"], c["episode"], window, k)
+        if mode is not None:
+            z[1, mirror(mode + c["lf_delta"], lo, hi)] = 1
+        z[2, mirror(hf_base(c, True) + c["delta"], lo, hi)] = 1
+        p_z = c["weights"] @ z
+        assert c["target"] == int(np.clip(p_z.argmax(), lo, hi))
+        np.testing.assert_allclose(c["latent"], p_z / p_z.sum())
+
+
+@given(row=st.integers(-200, 200), lo=st.integers(0, 40), span=st.integers(0, 40))
+def test_reflection_stays_inside_and_mirrors_at_the_edges(row, lo, span):
+    from betrans.humans.biased import reflect
+
+    hi = lo + span
+    got = int(reflect(np.array([row]), np.array([lo]), np.array([hi]))[0])
+    assert lo <= got <= hi
+    assert got == mirror(row, lo, hi)
+    if lo <= row <= hi:
+        assert got == row
+
+
+def test_drifting_humans_keep_changing_against_the_oracle():
+    """Against a robot that intercepts every pass the first-wave human repeats itself after one
+    episode; the drifting one keeps moving unless its time-invariant weight dominates."""
+    from betrans.envs import CoPassConfig
+    from betrans.robots import drift_figures, targets_played
+
+    fixed = CoPassConfig(preset="fixed", humans="eval")
+    before, _ = targets_played(fixed.replace(drift=False), num_envs=64)
+    after, weights = targets_played(fixed, num_envs=64)
+    assert drift_figures(before)["changes_ever"] == 0.0
+    first = after[:, 0, :]
+    moves = (first[1:] != first[:-1]).any(axis=0)
+    constant = weights[:, 0] > weights[:, 1] + weights[:, 2]  # z_c always wins the argmax
+    assert not moves[constant].any()
+    movers = weights[:, 0] < weights[:, 1:].max(axis=1)
+    assert moves[movers].mean() >= 0.9
+    assert drift_figures(after)["distinct_per_session"] > 2.0
+    changing = CoPassConfig(preset="changing", humans="eval")
+    before, _ = targets_played(changing.replace(drift=False), num_envs=64)
+    after, _ = targets_played(changing, num_envs=64)
+    assert (
+        drift_figures(after)["distinct_per_episode"] > drift_figures(before)["distinct_per_episode"]
+    )
+    assert drift_figures(after)["distinct_per_session"] > 2.0
 
 
 @pytest.mark.parametrize("n", [1, 3, 20])
@@ -135,6 +229,13 @@ def test_human_offsets_and_preferences_cover_their_ranges(n):
     human.reset(np.random.default_rng(0), 2000)
     want = {*range(-2 * n, 0), *range(1, 2 * n + 1)}
     assert set(human.delta.tolist()) == want
+    assert set(human.lf_delta.tolist()) == want
+    assert not np.array_equal(human.delta, human.lf_delta)  # drawn independently
+    first_wave = BiasedHuman(k, n, drift=False)
+    first_wave.reset(np.random.default_rng(0), 2000)
+    np.testing.assert_array_equal(first_wave.delta, human.delta)  # same humans, same stream
+    np.testing.assert_array_equal(first_wave.human_id, human.human_id)
+    assert not first_wave.lf_delta.any()
     assert set(human.preference.tolist()) == set(range(k))
     assert len(set(human.human_id.tolist())) == 2000
 
@@ -200,23 +301,30 @@ def history(k: int, n: int, robot_row, past_row=None, past_hit=None, past_episod
     window=st.integers(1, 10),
     episode=st.integers(0, 12),
     seed=st.integers(0, 2**16),
+    drift=st.booleans(),
 )
-def test_low_frequency_component_on_any_history(k, n, window, episode, seed):
+def test_low_frequency_component_on_any_history(k, n, window, episode, seed, drift):
     rng = np.random.default_rng(seed)
     b, m = 6, 20
     past_episode = np.sort(rng.integers(0, episode + 1, size=m))
     past_row = rng.integers(0, k, size=(b, m))
     past_hit = rng.random((b, m)) < 0.5
     robot = rng.integers(0, k, size=b)
-    human = BiasedHuman(k, n, HumanPopulation(weights=(0, 1, 0)), lf_episodes=window)
+    pop = HumanPopulation(weights=(0, 1, 0))
+    human = BiasedHuman(k, n, pop, lf_episodes=window, drift=drift)
     human.reset(np.random.default_rng(seed), b)
     h = history(k, n, robot, past_row, past_hit, past_episode, episode)
     target, latent = human.choose_batch(h)
     for i in range(b):
         inside = (past_episode >= episode - window) & (past_episode < episode) & past_hit[i]
         counts = np.bincount(past_row[i, inside], minlength=k)
-        want = int(counts.argmax()) if counts.max() > 0 else int(robot[i])
-        assert target[i] == np.clip(want, h.reach_lo[i], h.reach_hi[i])
+        lo, hi = int(h.reach_lo[i]), int(h.reach_hi[i])
+        if counts.max() == 0:
+            want = int(robot[i])
+        else:
+            want = int(counts.argmax())
+            want = mirror(want + int(human.lf_delta[i]), lo, hi) if drift else want
+        assert target[i] == np.clip(want, lo, hi)
         np.testing.assert_array_equal(latent[i], np.eye(k)[want])
 
 

@@ -1,9 +1,14 @@
 """Learning tests on a small co-pass: the Oracle learns, plain SAC stays at the reactive level.
 
-Config: travel_steps=2, n_targets=9 (difficulty 4.5 > 2), 3 passes per episode, preset
-"changing" (the target moves at every hit or miss, so only prediction wins every pass).
-Scripted references on held-out humans (robots.hit_rate, 100 episodes): oracle 1.00,
-reactive 0.44, random 0.12.
+Config: travel_steps=2, n_targets=9 (difficulty 4.5 > 2), the fixed preset with one pass per
+episode: every pass is an episode's first, so only prediction wins it. Scripted references
+on held-out humans (robots.hit_rate, 100 episodes): oracle 1.00, reactive 0.38, random 0.11.
+Measured on the drifting human (10k env steps): Oracle 1.00; SAC 0.41, 0.51, 0.57 (seeds 0-2).
+
+It was the changing preset with 3 passes. There a memoryless robot that stays on the row of
+the last hit wins most passes (0.80 on the drifting human, 0.82 on the first-wave one), so
+"SAC cannot reach the Oracle" was not a property of the game: on the drifting human SAC
+reached 0.85 and 0.86 on seeds 1 and 2 (0.29 on seed 0).
 """
 
 import csv
@@ -20,11 +25,11 @@ torch.set_num_threads(1)
 def small(method: str, **kw) -> TrainConfig:
     return TrainConfig(
         method=method,
-        preset="changing",
+        preset="fixed",
         steps=10_000,
         travel_steps=2,
         n_targets=9,
-        env={"passes": 3},
+        env={"passes": 1},
         learning_starts=1000,
         eval_every=5000,
         **kw,

@@ -16,7 +16,7 @@ from tiny_runs import ARGV, crash_at_checkpoint, tiny
 from betrans.analysis.runs import load_runs
 from betrans.cli import main
 from betrans.experiments import run_grid
-from betrans.training import DONE, Trainer, train
+from betrans.training import DONE, TrainConfig, Trainer, train
 
 torch.set_num_threads(1)
 
@@ -28,7 +28,7 @@ def rows(run_dir):
 
 def write_config(run_dir, cfg):
     run_dir.mkdir(parents=True, exist_ok=True)
-    doc = {"betrans_version": "0.1.0", "train": cfg.to_dict()}
+    doc = {"betrans_version": "0.2.0", "train": cfg.to_dict()}
     (run_dir / "config.json").write_text(json.dumps(doc, default=str))
 
 
@@ -143,7 +143,7 @@ def test_stale_temporary_files_are_removed_on_resume(tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------------------- garbled files
 GARBLED_CONFIGS = {
-    "truncated": '{"betrans_version": "0.1.0", "train": {"meth',
+    "truncated": '{"betrans_version": "0.2.0", "train": {"meth',
     "not a dict": "[1, 2]",
     "no train": '{"train": 3}',
 }
@@ -221,3 +221,24 @@ def test_run_folder_reading_needs_no_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_configs_of_older_versions_keep_the_human_they_ran(tmp_path):
+    """Before 0.2.0 the simulated human did not drift: such a run folder is read back with
+    env.drift false, so reloading, probing or resuming it plays the human it was trained on."""
+    from betrans.rundir import read_config
+
+    cfg = TrainConfig(steps=40, learning_starts=20, eval_every=40)
+    for version, want in [("0.1.0", False), ("0.2.0", None)]:
+        run = tmp_path / version
+        run.mkdir()
+        doc = {"betrans_version": version, "train": cfg.to_dict()}
+        (run / "config.json").write_text(json.dumps(doc, default=str))
+        train = read_config(run)["train"]
+        assert train["env"].get("drift") is want
+        assert TrainConfig.from_dict(train).env_config().drift is (want is not False)
+    explicit = {**cfg.to_dict(), "env": {"drift": True}}
+    (tmp_path / "0.1.0" / "config.json").write_text(
+        json.dumps({"betrans_version": "0.1.0", "train": explicit}, default=str)
+    )
+    assert read_config(tmp_path / "0.1.0")["train"]["env"] == {"drift": True}

@@ -162,3 +162,21 @@ def test_cli_train_end_to_end(tmp_path, capsys):
     assert main(argv) == 0
     assert "held-out return" in capsys.readouterr().out
     assert (tmp_path / "fixed-sac-s0" / DONE).exists()
+
+
+@pytest.mark.parametrize("preset", ["fixed", "long-history"])
+def test_evaluation_plays_whole_held_out_sessions(preset):
+    """By default each held-out human plays its whole session, so in long-history most of
+    the scored episodes (10..29) have the human's full 10-episode window in force."""
+    from betrans.training import build_robot, evaluate
+
+    cfg = tiny(preset=preset, eval_episodes=None, env={})
+    env = cfg.env_config(humans="eval")
+    source, agent = build_robot(cfg)
+    returns = evaluate(cfg, agent, source)
+    assert returns.shape == (cfg.eval_envs * env.session_episodes,)
+    scored = np.arange(env.session_episodes)
+    assert np.mean(scored >= env.lf_episodes) >= (2 / 3 if preset == "long-history" else 0.9)
+    if preset == "long-history":
+        assert env.session_episodes == 30 and env.lf_episodes == 10
+    assert evaluate(cfg, agent, source, episodes=3).shape == (cfg.eval_envs * 3,)

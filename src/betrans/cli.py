@@ -219,12 +219,15 @@ def _add_demo_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--travel-steps", type=int, default=5)
     p.add_argument("--n-targets", type=int, default=15)
     p.add_argument("--episodes", type=int, default=50)
+    p.add_argument(
+        "--humans", type=int, default=64, help="held-out humans for the drift figures (default 64)"
+    )
     p.set_defaults(func=_demo)
 
 
 def _demo(args: argparse.Namespace) -> int:
     from betrans.envs.config import CoPassConfig
-    from betrans.robots import ROBOTS, hit_rate
+    from betrans.robots import ROBOTS, drift_figures, hit_rate, targets_played
 
     cfg = CoPassConfig(travel_steps=args.travel_steps, n_targets=args.n_targets, preset=args.preset)
     print(
@@ -233,6 +236,19 @@ def _demo(args: argparse.Namespace) -> int:
     )
     for name in ROBOTS:
         print(f"  {name:>8} robot: hit rate {hit_rate(cfg, name, args.episodes):.3f}")
+    print(
+        f"how {args.humans} held-out humans change against the oracle robot (one "
+        f"{cfg.session_episodes}-episode session each):"
+    )
+    print("  human        changes target  in >= half of   distinct targets  distinct targets")
+    print("               between eps     the transitions per episode       per session")
+    for drift, label in [(True, "drifting"), (False, "first-wave")]:
+        held_out = cfg.replace(humans="eval", drift=drift)
+        f = drift_figures(targets_played(held_out, "oracle", args.humans)[0])
+        print(
+            f"  {label:<12} {f['changes_ever']:>14.2f}  {f['changes_half']:>14.2f}  "
+            f"{f['distinct_per_episode']:>16.2f}  {f['distinct_per_session']:>16.2f}"
+        )
     return 0
 
 

@@ -83,3 +83,48 @@ def hit_rate(
         obs, r, _, _, info = env.step(bot.act(obs, info))
         hits += float(r.sum())
     return hits / (episodes * config.passes * num_envs)
+
+
+def targets_played(
+    config: CoPassConfig,
+    robot: str = "oracle",
+    num_envs: int = 64,
+    episodes: int | None = None,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The human's target at every step of one session per environment, against a scripted
+    robot: ``targets`` (episodes, episode_steps - 1, num_envs), the target in force after
+    steps 1 .. T-1 of each episode (the last step's info is the next episode's reset), and
+    the humans' ``weights`` (num_envs, 3). ``episodes`` defaults to ``session_episodes``."""
+    from betrans.envs.copass import CoPassVectorEnv
+
+    episodes = config.session_episodes if episodes is None else episodes
+    env = CoPassVectorEnv(num_envs, config=config)
+    bot = ROBOTS[robot](config, seed)
+    obs, info = env.reset(seed=seed)
+    weights = np.asarray(info["weights"]).copy()
+    steps = config.episode_steps
+    targets = np.zeros((episodes, steps - 1, num_envs), dtype=np.int64)
+    for e in range(episodes):
+        for t in range(steps):
+            obs, _, _, _, info = env.step(bot.act(obs, info))
+            if t < steps - 1:
+                targets[e, t] = info["target"]
+    return targets, weights
+
+
+def drift_figures(targets: np.ndarray) -> dict[str, float]:
+    """How much a session's humans change, from ``targets_played``: the share of humans whose
+    episode target (its first pass's) changes at least once, and in at least half of the
+    episode transitions; distinct targets per episode and per session (means over humans)."""
+    first = targets[:, 0, :]  # the target set at step 1 of each episode, (E, B)
+    changes = (first[1:] != first[:-1]).mean(axis=0) if len(first) > 1 else np.zeros(0)
+    per_episode = [[len(np.unique(ep[:, b])) for b in range(ep.shape[1])] for ep in targets]
+    flat = targets.reshape(-1, targets.shape[2])
+    per_session = [len(np.unique(flat[:, b])) for b in range(flat.shape[1])]
+    return {
+        "changes_ever": float((changes > 0).mean()) if changes.size else 0.0,
+        "changes_half": float((changes >= 0.5).mean()) if changes.size else 0.0,
+        "distinct_per_episode": float(np.mean(per_episode)),
+        "distinct_per_session": float(np.mean(per_session)),
+    }

@@ -142,6 +142,24 @@ def read_config(run_dir: Path) -> dict[str, Any]:
     doc = _read_json_dict(path)
     if not isinstance(doc.get("train"), dict):
         raise RunFolderError(f"{path} has no 'train' object (not a betrans run config)")
+    return upgrade_config(doc)
+
+
+def _version(text: Any) -> tuple[int, ...]:
+    try:
+        return tuple(int(part) for part in str(text).split(".")[:3])
+    except ValueError:
+        return (0,)
+
+
+def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
+    """A config written by an older betrans, with the settings it ran under made explicit:
+    before 0.2.0 the simulated human did not drift (``env.drift`` false)."""
+    train = doc["train"]
+    env = train.get("env")
+    if _version(doc.get("betrans_version")) < (0, 2, 0) and isinstance(env, dict):
+        if "drift" not in env:
+            doc = {**doc, "train": {**train, "env": {**env, "drift": False}}}
     return doc
 
 

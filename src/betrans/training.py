@@ -93,8 +93,10 @@ class TrainConfig:
     eval_every: int = 5_000
     # held-out humans evaluated in parallel (each for one session)
     eval_envs: int = 16
-    # episodes per held-out human per evaluation
-    eval_episodes: int = 10
+    # episodes per held-out human per evaluation (one session). None: the preset's
+    # session_episodes, the whole session (10; 30 in long-history, so that its human's full
+    # 10-episode window is in force for most of the evaluation)
+    eval_episodes: int | None = None
     # seed of the held-out human stream (the same humans at every evaluation)
     eval_seed: int = 1_000_003
     # torch threads (set deliberately: 1 is fastest for these small networks)
@@ -127,12 +129,13 @@ class TrainConfig:
             ("buffer_size", 1),
             ("eval_every", 1),
             ("eval_envs", 1),
-            ("eval_episodes", 1),
             ("threads", 1),
             ("seed", 0),
             ("eval_seed", 0),
         ]:
             check_int(name, getattr(self, name), lo, MAX_SEED if "seed" in name else None)
+        if self.eval_episodes is not None:
+            check_int("eval_episodes", self.eval_episodes, 1)
         self.sac.validate()
         env_cfg = self.env_config()  # validates travel_steps, n_targets and the env overrides
         # checked, kept as given (config.json unchanged); make_source converts the strings
@@ -203,8 +206,8 @@ def evaluate(
     cfg: TrainConfig, agent: DiscreteSAC, source: Any, episodes: int | None = None
 ) -> np.ndarray:
     """Greedy returns (eval_envs * episodes,) on held-out humans, one session each."""
-    episodes = episodes or cfg.eval_episodes
     env_cfg = cfg.env_config(humans="eval")
+    episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
     env = CoPassVectorEnv(cfg.eval_envs, config=env_cfg)
     buffer = SequenceBuffer(episodes * env_cfg.episode_steps + 1, cfg.eval_envs, OBS_DIM)
     rollout = Rollout(env, buffer, source, seed=cfg.eval_seed)

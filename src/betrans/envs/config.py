@@ -22,7 +22,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "obs_noise": 0.0,
         "lf_episodes": 10,
         "passes": 1,
-        "session_episodes": 20,
+        "session_episodes": 30,
     },
 }
 
@@ -49,6 +49,9 @@ class CoPassConfig:
     session_episodes: int | None = None  # consecutive episodes with the same human (default 10)
     population: HumanPopulation = field(default_factory=HumanPopulation)
     stochastic: bool = False  # sample the target from the mixture instead of its argmax
+    # shift z_lf and z_hf by per-human offsets so the human keeps changing (docs/copass.md);
+    # False: the first-wave human, which stops changing against a robot that intercepts
+    drift: bool = True
     humans: str = "train"  # random stream of the humans: "train" or held-out "eval"
     history_memory: int = 10  # episodes of arrivals a partner is shown
 
@@ -85,7 +88,7 @@ class CoPassConfig:
             object.__setattr__(self, "population", HumanPopulation.from_dict(self.population))
         if not isinstance(self.population, HumanPopulation):
             raise ValueError(f"population must be a HumanPopulation, got {self.population!r}")
-        for name in ("ball_observed", "stochastic"):
+        for name in ("ball_observed", "stochastic", "drift"):
             object.__setattr__(self, name, check_bool(name, getattr(self, name)))
 
     @property

@@ -72,7 +72,12 @@ def make_partner(cfg: CoPassConfig, partner: object | None) -> VectorPartner:
     """The configured simulated human, or the user's partner wrapped for a batch."""
     if partner is None:
         return BiasedHuman(
-            cfg.n_targets, cfg.travel_steps, cfg.population, cfg.lf_episodes, cfg.stochastic
+            cfg.n_targets,
+            cfg.travel_steps,
+            cfg.population,
+            cfg.lf_episodes,
+            cfg.stochastic,
+            cfg.drift,
         )
     return as_vector_partner(partner)
 

@@ -58,7 +58,7 @@ class Profile:
     #: TrainConfig fields (``env``, ``sac`` and ``latent`` excluded) for every run
     train: dict[str, Any] = field(default_factory=dict)
     #: co-pass overrides for every run; a preset's own settings (e.g. long-history's
-    #: passes=1, session_episodes=20) win over these
+    #: passes=1, session_episodes=30) win over these
     env: dict[str, Any] = field(default_factory=dict)
     #: SACConfig overrides for every run
     sac: dict[str, Any] = field(default_factory=dict)
@@ -100,7 +100,6 @@ QUICK = Profile(
         "learning_starts": 500,
         "eval_every": 2_000,
         "eval_envs": 16,
-        "eval_episodes": 5,
         "buffer_size": 20_000,
     },
     env={"passes": 3},

@@ -36,6 +36,11 @@ episode has a fixed length T = 2 N P + 1):
   learns from the few hundred episodes a short run has. It was the default until it was
   noticed that it hands LILI knowledge of the human model that BeTrans does not get.
 
+In the long-history experiment the human's rule reads its last ``lf_episodes`` = 10
+episodes, so the encoder reads that many previous episodes (``history``, default the game's
+``lf_episodes``; 1 elsewhere, LILI's "previous interaction"), concatenated oldest first; the
+steps of episodes before the session's start are zeros.
+
 One transition is 14 numbers: s (5), one-hot a (3), r (1), s' (5).
 
 Sizes and schedule (defaults; every one is a ``--latent-opt``): ``latent_dim`` 8, ``hidden``
@@ -143,6 +148,10 @@ class LILIConfig:
     sees too) or "arrivals" (hand-picked: what the simulated human's rule depends on)."""
     encoder: str | None = None
     """"mlp" (LILI) or "gru" (RNN-LILI); None: the method's own."""
+    history: int | None = None
+    """Previous episodes the encoder reads, oldest first. None: the history the simulated
+    human's rule reads (``lf_episodes``: 1 in experiments 1-3, LILI's "previous interaction";
+    10 in experiment 4). Episodes before the session's start are zeros."""
 
     def validate(self) -> None:
         """ValueError naming the first option out of its range."""
@@ -152,6 +161,8 @@ class LILIConfig:
             raise ValueError(f"reads must be one of {READS}, got {self.reads!r}")
         for key in ("latent_dim", "hidden", "batch_size", "update_every", "updates_per_round"):
             check_int(f"LILI option {key}", getattr(self, key), 1)
+        if self.history is not None:
+            check_int("LILI option history", self.history, 1, 1000)
         if not is_real(self.beta) or not self.beta >= 0:
             raise ValueError(f"LILI option beta must be a finite number >= 0, got {self.beta!r}")
         if not is_real(self.lr) or not self.lr > 0:
@@ -193,10 +204,14 @@ class LILILatent(LatentSource):
         n, p = env_cfg.travel_steps, env_cfg.passes
         self.T = env_cfg.episode_steps
         self.session_episodes = env_cfg.session_episodes
+        self.history = c.history or env_cfg.lf_episodes
         if reads == "arrivals":
-            self.read_index = np.array([0] + [2 * n + 2 * n * j for j in range(p)])
+            one = np.array([0] + [2 * n + 2 * n * j for j in range(p)])
         else:
-            self.read_index = np.arange(self.T)
+            one = np.arange(self.T)
+        # offsets from the current episode's origin of what the encoder reads, oldest first
+        back = np.arange(self.history, 0, -1)[:, None] * self.T  # (history, 1)
+        self.read_index = (one[None, :] - back).reshape(-1)
         self.step_dim = 2 * obs_dim + n_actions + 1
         with torch.random.fork_rng():  # initial weights from the seed; global RNG untouched
             torch.manual_seed(seed)
@@ -214,14 +229,18 @@ class LILILatent(LatentSource):
     def _prev(
         self, buffer: SequenceBuffer, origin: np.ndarray, session: np.ndarray, env: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Encoder inputs (n, L, 14) of the episodes before those starting at ``origin``.
+        """Encoder inputs (n, L, 14) of the ``history`` episodes before those starting at
+        ``origin``, oldest first.
 
         ``valid`` (n,) is False where there is no previous episode of the same session in
-        the buffer (first episode of a session, or already overwritten); its rows are 0.
+        the buffer (first episode of a session, or already overwritten); its rows are 0, and
+        so are the steps of older episodes that are not there.
         """
         start = origin - self.T
         valid = (start >= session) & (start >= buffer.oldest)
-        g = np.where(valid, start, buffer.oldest)[:, None] + self.read_index[None, :]
+        g = origin[:, None] + self.read_index[None, :]  # (n, L)
+        there = (g >= session[:, None]) & (g >= buffer.oldest)
+        g = np.where(there, g, buffer.oldest)
         s, e = buffer.slot(g), np.broadcast_to(env[:, None], g.shape)
         x = np.concatenate(
             [
@@ -232,7 +251,7 @@ class LILILatent(LatentSource):
             ],
             axis=-1,
         )
-        x[~valid] = 0.0
+        x[~there] = 0.0
         return x, valid
 
     def encoder_inputs(

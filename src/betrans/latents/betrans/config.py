@@ -7,6 +7,15 @@ from dataclasses import dataclass
 from betrans.checks import check_int, is_real
 from betrans.latents.gpt import TOKENS_PER_STEP as P
 
+#: the paper's look-back (block 125 = 25 timesteps); used where the game gives no history
+PAPER_CHUNK = 12
+
+
+def lookback(lf_episodes: int, episode_steps: int) -> int:
+    """Steps of history the simulated human's rule reads: its z_lf window of ``lf_episodes``
+    episodes (``PAPER_CHUNK`` when the game's episode length is not known)."""
+    return max(1, lf_episodes * episode_steps) if episode_steps > 0 else PAPER_CHUNK
+
 
 @dataclass
 class BeTransConfig:
@@ -26,12 +35,15 @@ class BeTransConfig:
     """Token width H (paper: 192)."""
     n_head: int = 12
     """Attention heads (paper: 12)."""
-    block_size: int = 125
-    """Positions of the transformer (paper: 125 tokens = 25 timesteps). The window scheme uses
-    at most 5 * 2 * chunk tokens of it."""
-    chunk: int = 12
-    """C: steps per cache block; latents see C..2C-1 steps of look-back. 12 is the largest C
-    with 2C full steps in 125 tokens, so the look-back reaches 23 of the paper's 25 steps."""
+    block_size: int | None = None
+    """Positions of the transformer. None: 5 * 2 * chunk, what the window scheme uses. The
+    paper's 125 tokens (25 timesteps) is ``block_size=125 chunk=12``, one flag away."""
+    chunk: int | None = None
+    """C: steps per cache block; latents see C..2C-1 steps of look-back. None: the history
+    the simulated human's rule reads, ``lf_episodes * episode_steps`` (the previous episode in
+    experiments 1-3, the previous ten in experiment 4), so every latent sees all of it (the
+    paper chose its block size for the look-back). 12 is the largest C with 2C full steps in
+    the paper's 125 tokens (look-back 12..23 steps)."""
     pretrain_steps: int = 10_000
     """Random-action env steps (summed over ``pretrain_envs``) collected for pre-training
     (paper: 10,000 time steps)."""
@@ -69,9 +81,16 @@ class BeTransConfig:
     """Share of the stored steps whose SAC latents are re-encoded after each round, round
     robin (1.0: all, every round; 0: latents stay as computed at acting time)."""
 
-    def validate(self, n_targets: int, travel_steps: int) -> None:
+    def validate(
+        self, n_targets: int, travel_steps: int, lf_episodes: int = 1, episode_steps: int = 0
+    ) -> None:
         """Raise ValueError naming the first option outside its valid range; resolve the
-        None defaults of ``horizon`` and ``latent_dim``."""
+        None defaults of ``horizon``, ``latent_dim``, ``chunk`` and ``block_size``
+        (``chunk``'s from ``lookback(lf_episodes, episode_steps)``)."""
+        if self.chunk is None:
+            self.chunk = lookback(lf_episodes, episode_steps)
+        if self.block_size is None and isinstance(self.chunk, int):
+            self.block_size = 2 * P * self.chunk
 
         def bad(name: str, rng: str) -> None:
             raise ValueError(f"BeTransConfig.{name} must be {rng}, got {getattr(self, name)!r}")

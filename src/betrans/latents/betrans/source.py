@@ -83,7 +83,9 @@ class BeTransLatent(LatentSource):
         self.cfg = BeTransConfig(
             **coerce_all(option_table(BeTransConfig), options, "BeTrans option(s)")
         )
-        self.cfg.validate(env_cfg.n_targets, env_cfg.travel_steps)
+        self.cfg.validate(
+            env_cfg.n_targets, env_cfg.travel_steps, env_cfg.lf_episodes, env_cfg.episode_steps
+        )
         c = self.cfg
         self.update_every = c.update_every
         torch.manual_seed(seed)
