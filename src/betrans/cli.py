@@ -564,6 +564,58 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_play_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "play",
+        help="play the human paddle in the browser against a trained robot",
+        description="Serve a page on 127.0.0.1 where you choose each pass's target (click a "
+        "row, or arrow keys and Enter) and the robot of a run folder answers in real time "
+        "(see docs/play.md). Needs the play extra: pip install 'betrans[play]'.",
+    )
+    p.add_argument(
+        "--robot", required=True, metavar="RUN_DIR|pretrained:NAME",
+        help="a run folder (betrans train), or pretrained:NAME for a shipped robot",
+    )  # fmt: skip
+    p.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (0: any free one)")
+    p.add_argument("--no-browser", action="store_true", help="do not open the browser")
+    p.add_argument("--speed", type=float, default=5.0, help="steps per second (0.5 to 100)")
+    p.add_argument(
+        "--timeout", type=float, default=60.0, help="seconds to wait for each choice (default 60)"
+    )
+    p.add_argument("--episodes", type=int, default=0, help="episodes per game (0: no limit)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the game (observation noise)")
+    p.set_defaults(func=_play)
+
+
+def _play(args: argparse.Namespace) -> int:
+    try:
+        from betrans.play import server
+    except ImportError as err:
+        raise ValueError(
+            f"betrans play needs the play extra ({err.name} is missing): "
+            "pip install 'betrans[play]'"
+        ) from None
+    from betrans.play.robot import resolve_robot
+
+    sock = server.bind(args.port)  # first: a port in use fails before the robot loads
+    try:
+        app = server.PlayServer(
+            resolve_robot(args.robot),
+            spec=args.robot,
+            speed=args.speed,
+            timeout=args.timeout,
+            episodes=args.episodes,
+            seed=args.seed,
+        )
+        server.serve(app, sock, open_browser=not args.no_browser)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sock.close()
+    print("betrans play: stopped", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="betrans",
@@ -577,6 +629,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep_parser(sub)
     _add_report_parser(sub)
     _add_probe_parser(sub)
+    _add_play_parser(sub)
     return parser
 
 

@@ -1,0 +1,241 @@
+"""The web server of ``betrans play``: one page, one websocket, one game at a time.
+
+Routes (Starlette; served by uvicorn on 127.0.0.1):
+
+* ``GET /`` -- the page (``static/index.html``, package data; a <canvas>, no build step);
+* ``GET /api/game`` -- the server's view of the current or last game as JSON (score, status,
+  latency figures);
+* ``WS /ws`` -- a game. The server sends ``hello`` (the game's sizes, the method), one
+  ``frame`` per step, ``choose`` at each choice moment (the reachable rows and the time
+  limit), ``episode`` after each episode and, last, ``over`` / ``stopped`` / ``error`` with
+  the final score; then it closes the socket. The page sends ``{"type": "choose",
+  "target": ROW}`` and ``{"type": "speed", "value": STEPS_PER_SECOND}``; a message it
+  cannot take is answered by ``{"type": "notice", "message": ...}``.
+
+The game runs in its own thread (``Game.run``); it hands messages to the event loop with
+``call_soon_threadsafe``, and the page's choices reach it through the partner's queue, so
+the event loop never blocks. A page that goes away stops its game; the server goes on, and
+the next page that connects starts a new game.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import json
+import socket
+import sys
+import threading
+from collections.abc import Callable
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import HTMLResponse, JSONResponse
+from starlette.routing import Route, WebSocketRoute
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+from betrans.play.game import Game, check_speed
+from betrans.play.robot import Robot
+
+HOST = "127.0.0.1"
+JOIN_SECONDS = 5.0  # how long a closing page waits for its game thread to end
+
+
+def log_stderr(message: str) -> None:
+    print(f"betrans play: {message}", file=sys.stderr, flush=True)
+
+
+def page_html() -> str:
+    return (resources.files("betrans.play") / "static" / "index.html").read_text("utf-8")
+
+
+class PlayServer:
+    """The app (``.app``) for the robot of ``run_dir``. The robot is loaded once here, so a
+    broken run folder fails before anything is served; each later game loads a fresh copy
+    (a new session: the robot's history starts empty)."""
+
+    def __init__(
+        self,
+        run_dir: Path,
+        *,
+        spec: str | None = None,
+        speed: float = 5.0,
+        timeout: float = 60.0,
+        episodes: int = 0,
+        seed: int | None = 0,
+        log: Callable[[str], None] = log_stderr,
+    ):
+        self.run_dir, self.spec = Path(run_dir), spec or str(run_dir)
+        self.speed = check_speed(speed)
+        if not timeout > 0:
+            raise ValueError(f"--timeout {timeout!r}: the time limit must be > 0 seconds")
+        if episodes < 0:
+            raise ValueError(f"--episodes {episodes!r}: must be >= 0 (0: until the page closes)")
+        self.timeout, self.episodes, self.seed, self.log = timeout, episodes, seed, log
+        self._spare: Robot | None = Robot(self.run_dir, self.spec)  # fails early if broken
+        self.method = self._spare.method
+        self.game: Game | None = None
+        self.thread: threading.Thread | None = None
+        self.games = 0
+        self.app = Starlette(
+            routes=[
+                Route("/", self.index),
+                Route("/api/game", self.api_game),
+                WebSocketRoute("/ws", self.websocket),
+            ]
+        )
+
+    def _robot(self) -> Robot:
+        robot, self._spare = self._spare, None
+        return robot if robot is not None else Robot(self.run_dir, self.spec)
+
+    async def index(self, request: Request) -> HTMLResponse:
+        return HTMLResponse(page_html())
+
+    async def api_game(self, request: Request) -> JSONResponse:
+        if self.game is None:
+            return JSONResponse({"game": 0, "status": "none", "method": self.method})
+        return JSONResponse(self.game.summary())
+
+    @property
+    def busy(self) -> bool:
+        return self.thread is not None and self.thread.is_alive()
+
+    async def websocket(self, ws: WebSocket) -> None:
+        await ws.accept()
+        if self.busy:
+            await ws.send_json(
+                {
+                    "type": "error",
+                    "message": "a game is already being played in another page; close it "
+                    "(or wait for it to end) and reload this one",
+                }
+            )
+            await ws.close()
+            return
+        loop = asyncio.get_running_loop()
+        outbox: asyncio.Queue = asyncio.Queue()
+
+        def send(message: dict) -> None:  # from the game thread
+            loop.call_soon_threadsafe(outbox.put_nowait, message)
+
+        self.games += 1
+        game = Game(
+            self._robot,
+            send,
+            number=self.games,
+            speed=self.speed,
+            timeout=self.timeout,
+            episodes=self.episodes,
+            seed=self.seed,
+            log=self.log,
+        )
+        self.game = game
+        self.thread = thread = threading.Thread(
+            target=game.run, name=f"betrans-play-game-{game.number}", daemon=True
+        )
+        thread.start()
+        sender = asyncio.create_task(self._forward(ws, outbox))
+        try:
+            while True:
+                receiver = asyncio.create_task(ws.receive_text())
+                done, _ = await asyncio.wait(
+                    {receiver, sender}, return_when=asyncio.FIRST_COMPLETED
+                )
+                if sender in done:  # the game ended and the socket is closed
+                    receiver.cancel()
+                    break
+                reply = self._handle(game, receiver.result())
+                if reply is not None:
+                    await ws.send_json(reply)
+        except (WebSocketDisconnect, RuntimeError):
+            pass  # the page went away (or the socket closed under us)
+        finally:
+            game.stop("the page went away")
+            sender.cancel()
+            await asyncio.to_thread(thread.join, JOIN_SECONDS)
+
+    async def _forward(self, ws: WebSocket, outbox: asyncio.Queue) -> None:
+        """Send the game's messages in order; after its last one, close the socket."""
+        while True:
+            message = await outbox.get()
+            try:
+                await ws.send_json(message)
+            except Exception:  # the page has gone; the receiver notices it too
+                return
+            if message["type"] in ("over", "stopped", "error"):
+                try:
+                    await ws.close()
+                except Exception:
+                    pass
+                return
+
+    def _handle(self, game: Game, text: str) -> dict | None:
+        """One message of the page; a notice back when it cannot be taken."""
+        try:
+            message: Any = json.loads(text)
+            kind = message["type"]
+        except (ValueError, TypeError, KeyError):
+            return {"type": "notice", "message": f"not a message: {text[:80]!r}"}
+        if kind == "choose":
+            why = game.partner.submit(message.get("target"))
+            return None if why is None else {"type": "notice", "message": why}
+        if kind == "speed":
+            try:
+                return {"type": "speed", "value": game.set_speed(message.get("value"))}
+            except ValueError as err:
+                return {"type": "notice", "message": str(err)}
+        return {"type": "notice", "message": f"unknown message type {kind!r}"}
+
+
+# ---------------------------------------------------------------------------- serving
+def bind(port: int, host: str = HOST) -> socket.socket:
+    """A listening socket on ``host:port`` (0: any free port); ``ValueError`` naming --port
+    when the port is out of range or in use."""
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"--port {port!r}: must be 0..65535 (0: any free port)")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as err:
+        sock.close()
+        why = "is in use" if err.errno == errno.EADDRINUSE else f"cannot be used ({err.strerror})"
+        raise ValueError(
+            f"--port {port}: {host}:{port} {why}; choose another with --port (0: any free port)"
+        ) from None
+    sock.listen(64)  # connections wait in the backlog until uvicorn accepts them
+    return sock
+
+
+def make_uvicorn(app: Any) -> Any:
+    import uvicorn
+
+    config = uvicorn.Config(
+        app,
+        log_level="warning",
+        ws="websockets-sansio",
+        lifespan="off",
+        timeout_graceful_shutdown=2,
+    )
+    return uvicorn.Server(config)
+
+
+def url_of(sock: socket.socket) -> str:
+    host, port = sock.getsockname()[:2]
+    return f"http://{host}:{port}/"
+
+
+def serve(server: PlayServer, sock: socket.socket, open_browser: bool = True) -> None:
+    """Serve the page on ``sock`` (from ``bind``) until Ctrl-C, opening it in the browser
+    unless told not to."""
+    url = url_of(sock)
+    server.log(f"robot {server.spec} ({server.method}); play at {url} (Ctrl-C to stop)")
+    if open_browser:
+        import webbrowser
+
+        webbrowser.open(url)
+    make_uvicorn(server.app).run(sockets=[sock])
