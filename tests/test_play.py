@@ -79,7 +79,7 @@ def test_choose_returns_the_pages_choice_and_refuses_bad_ones():
     while p.waiting is None and time.monotonic() < deadline:
         time.sleep(0.005)
     req = p.waiting
-    assert asked == [req] and (req.reach_lo, req.reach_hi) == (0, 8)
+    assert asked == [req] and (req.reach_lo, req.reach_hi) == (0, 8) and req.last_hit is None
     assert "out of reach" in p.submit(9)
     assert "row number" in p.submit("2")
     assert p.submit(2) is None
@@ -133,6 +133,23 @@ def test_a_choice_left_from_an_earlier_moment_is_dropped():
     p.timeout = 0.1
     with pytest.raises(ChoiceTimeout):  # the next moment is not answered by the second 5
         p.choose(_history())
+
+
+def test_the_partner_drives_the_real_core_at_every_choice_moment():
+    """In the "pass" mode every arrival but the last asks again, and says if it was hit."""
+    asked, answers = [], iter([4, 4, 0])
+    p = BrowserPartner(timeout=WAIT)
+    p.on_request = lambda req: (asked.append(req), p.submit(next(answers)))
+    cfg = CoPassConfig(travel_steps=2, n_targets=9, preset="changing", passes=3)
+    core = CoPassCore(cfg, 1, p)
+    core.reset()
+    targets = []
+    for _ in range(cfg.episode_steps):
+        core.step(np.array([1]))  # the robot stays on row 4
+        targets.append(int(core.target[0]))
+    assert [r.pass_index for r in asked] == [0, 1, 2]
+    assert [r.last_hit for r in asked] == [None, True, True]  # passes 0 and 1 went to row 4
+    assert sorted(set(targets)) == [0, 4] and core.hits.tolist() == [2]
 
 
 def test_check_speed():
@@ -206,7 +223,9 @@ def test_a_whole_game_over_the_websocket(run_dir):
     assert kinds.count("choose") == 2 and kinds.count("episode") == 2 and final["type"] == "over"
     frames = [m for m in msgs if m["type"] == "frame"]
     steps = hello["episode_steps"]
-    assert len(frames) == 2 * (steps + 1)  # the reset frame and one per step, each episode
+    # each episode: the reset frame, one per step, and one when a choice is asked
+    assert len(frames) == 2 * (steps + 1 + 1)
+    assert [m["type"] for m in msgs[2:4]] == ["frame", "choose"] and msgs[2]["t"] == 1
     last = frames[-1]
     assert (
         (final["hits"], final["passes"])
@@ -218,7 +237,7 @@ def test_a_whole_game_over_the_websocket(run_dir):
     )
     assert final["passes"] == 2 * hello["passes"] and final["episodes"] == 2
     # the oracle's latent is the one-hot of the chosen target
-    chosen = frames[steps]  # the last frame of episode 1
+    chosen = [f for f in frames if f["episode"] == 1][-1]
     assert chosen["latent"] is not None and np.argmax(chosen["latent"]) == chosen["target"]
     assert summary["status"] == "over" and len(summary["latency_ms"]["applied"]) == 2
     score = f"score {final['hits']} / 6 passes in 2 episode(s)"

@@ -94,6 +94,10 @@ class Game:
 
     # ------------------------------------------------------------------ the game thread
     def _ask(self, req: ChoiceRequest) -> None:
+        """A choice moment, inside ``core.step``: the page first sees the game as it is now
+        (at an arrival: the ball at the robot's column, the score with that pass)."""
+        core = self._core
+        self.send(self._frame(core, self._robot, int(core.hits[0]), int(core.pass_index)))
         self.send({"type": "choose", **asdict(req)})
 
     def _wait(self, seconds: float) -> None:
@@ -132,10 +136,10 @@ class Game:
         self.send({"type": self.status, "message": self.reason, **self.summary()})
 
     def _play(self) -> None:
-        robot = self.make_robot()
+        self._robot = robot = self.make_robot()
         self.method = robot.method
         cfg = robot.env_config
-        core = CoPassCore(cfg, 1, self.partner)
+        self._core = core = CoPassCore(cfg, 1, self.partner)
         core.seed(self.seed)
         self.send(
             {

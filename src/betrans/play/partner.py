@@ -37,7 +37,8 @@ class PageGone(GameStopped):
 @dataclass(frozen=True)
 class ChoiceRequest:
     """What the page is asked at a choice moment: the rows the robot can still reach in time
-    (the human of co-pass is collaborative and passes only there) and the time limit."""
+    (the human of co-pass is collaborative and passes only there), the time limit and, at
+    an arrival (the "pass" mode), whether the robot hit the pass that just arrived."""
 
     pass_index: int
     episode: int
@@ -45,6 +46,7 @@ class ChoiceRequest:
     reach_lo: int
     reach_hi: int
     timeout: float
+    last_hit: bool | None  # whether the robot hit the pass that just arrived (None: first)
 
 
 _CLOSED = object()  # the queue's sentinel: the page has gone
@@ -127,6 +129,7 @@ class BrowserPartner:
             reach_lo=int(history.reach_lo[0]),
             reach_hi=int(history.reach_hi[0]),
             timeout=self.timeout,
+            last_hit=bool(history.past_hit[0, -1]) if history.pass_index > 0 else None,
         )
         self._request = req
         try:

@@ -6,9 +6,10 @@ Routes (Starlette; served by uvicorn on 127.0.0.1):
 * ``GET /api/game`` -- the server's view of the current or last game as JSON (score, status,
   latency figures);
 * ``WS /ws`` -- a game. The server sends ``hello`` (the game's sizes, the method), one
-  ``frame`` per step, ``choose`` at each choice moment (the reachable rows and the time
-  limit), ``episode`` after each episode and, last, ``over`` / ``stopped`` / ``error`` with
-  the final score; then it closes the socket. The page sends ``{"type": "choose",
+  ``frame`` per step, ``choose`` at each choice moment (the reachable rows, the time limit,
+  whether the robot hit the pass that just arrived; after a ``frame`` of the game at that
+  moment), ``episode`` after each episode and, last, ``over`` / ``stopped`` / ``error``
+  with the final score; then it closes the socket. The page sends ``{"type": "choose",
   "target": ROW}`` and ``{"type": "speed", "value": STEPS_PER_SECOND}``; a message it
   cannot take is answered by ``{"type": "notice", "message": ...}``.
 
