@@ -2,7 +2,6 @@
 (starlette's TestClient), the command line, and a whole game in a headless Chromium."""
 
 import json
-import os
 import queue
 import shutil
 import signal
@@ -18,6 +17,7 @@ import numpy as np
 import pytest
 from starlette.testclient import TestClient
 from tiny_runs import ARGV
+from websockets.sync.client import connect
 
 from betrans.cli import main
 from betrans.envs.config import CoPassConfig
@@ -336,7 +336,8 @@ def test_play_port_in_use(run_dir, capsys):
 
 
 def test_play_command_serves_until_ctrl_c(pretrained, tmp_path):
-    """The real command in a process, with `pretrained:NAME` resolved to the test's folder."""
+    """The real command in a process, with `pretrained:NAME` resolved to the test's folder;
+    Ctrl-C in the middle of a game stops it and the server cleanly."""
     script = (
         "import sys, pathlib; from betrans.play import robot; "
         f"robot.pretrained_root = lambda: pathlib.Path({str(pretrained)!r}); "
@@ -354,12 +355,16 @@ def test_play_command_serves_until_ctrl_c(pretrained, tmp_path):
         url = line.split("play at ")[1].split()[0]
         with urllib.request.urlopen(url + "api/game", timeout=WAIT) as r:
             assert json.load(r)["status"] == "none"
-        proc.send_signal(signal.SIGINT)
-        rc = proc.wait(WAIT)
+        with connect(url.replace("http", "ws") + "ws", open_timeout=WAIT) as ws:
+            while json.loads(ws.recv(timeout=WAIT))["type"] != "choose":
+                pass
+            proc.send_signal(signal.SIGINT)  # Ctrl-C while the game waits for a choice
+            rc = proc.wait(WAIT)
     finally:
         proc.kill()
     rest = "".join(lines.get(timeout=WAIT) for _ in range(lines.qsize()))
-    assert rc == 0 and "betrans play: stopped" in rest and "Traceback" not in rest
+    assert rc == 0 and "Traceback" not in rest
+    assert "game 1 stopped: the server stopped" in rest and "betrans play: stopped" in rest
 
 
 # ---------------------------------------------------------------------------- the browser
@@ -399,7 +404,6 @@ def test_a_person_plays_a_whole_game_in_the_browser(live_server, tmp_path):
     for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
                 "--window-size=1000,760", "--no-first-run", "--disable-extensions"):  # fmt: skip
         opts.add_argument(arg)
-    os.environ.setdefault("SE_AVOID_STATS", "true")
     driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
     try:
         driver.set_page_load_timeout(WAIT)

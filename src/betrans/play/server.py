@@ -43,6 +43,7 @@ from betrans.play.robot import Robot
 
 HOST = "127.0.0.1"
 JOIN_SECONDS = 5.0  # how long a closing page waits for its game thread to end
+SERVER_STOPPING = 1012  # the close code uvicorn gives open websockets when it shuts down
 
 
 def log_stderr(message: str) -> None:
@@ -140,6 +141,7 @@ class PlayServer:
         )
         thread.start()
         sender = asyncio.create_task(self._forward(ws, outbox))
+        reason = "the page went away"
         try:
             while True:
                 receiver = asyncio.create_task(ws.receive_text())
@@ -152,10 +154,13 @@ class PlayServer:
                 reply = self._handle(game, receiver.result())
                 if reply is not None:
                     await ws.send_json(reply)
-        except (WebSocketDisconnect, RuntimeError):
-            pass  # the page went away (or the socket closed under us)
+        except WebSocketDisconnect as err:
+            if err.code == SERVER_STOPPING:
+                reason = "the server stopped"
+        except RuntimeError:
+            pass  # the socket closed under us: the page went away
         finally:
-            game.stop("the page went away")
+            game.stop(reason)
             sender.cancel()
             await asyncio.to_thread(thread.join, JOIN_SECONDS)
 
