@@ -2,8 +2,10 @@
 
 (a) Per env step cost of ``act`` (KV-cache window scheme) for 1, 16 and 64 environments,
     against the plain full-window forward (``encode``) of the same windows.
-(b) One fine-tuning step (forward over 32 windows of 2C = 24 steps, DN, J_DN backward, Adam)
+(b) One fine-tuning step (forward over 32 windows of 2C steps, DN, J_DN backward, Adam)
     and its matmul FLOP/s as a share of a 2048 x 2048 fp32 torch.mm timed in the same run.
+(a) and (b) for the window derived from the game (the default: C = 51 at the default co-pass)
+and the paper's 25-step window (C = 12, block 125), in the same run.
 (c) Wall time of a short BeTrans training run relative to plain SAC over the same env steps
     (pre-training reported apart).
 
@@ -74,23 +76,11 @@ def run_trainer(method: str, steps: int, latent: dict) -> float:
         return time.perf_counter() - t0
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--n-layer", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=4000, help="env steps of (c)")
-    ap.add_argument("--pretrain-updates", type=int, default=20, help="for (c)")
-    args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    env_cfg = CoPassConfig(preset="changing")
-    src = BeTransLatent(OBS_DIM, N_ACTIONS, env_cfg, n_layer=args.n_layer)
-    print(
-        f"BeTrans n_layer={args.n_layer} H={src.cfg.n_embd} chunk={src.cfg.chunk}, "
-        f"{args.threads} thread(s)"
-    )
+def bench_window(src: BeTransLatent, env_cfg: CoPassConfig, peak: float) -> None:
+    """(a) and (b) for one window setting."""
     print("(a) latent per env step (all envs together)")
     for n in (1, 16, 64):
-        t_act, t_full = bench_act(src, env_cfg, n)
+        t_act, t_full = bench_act(src, env_cfg, n, steps=max(48, 2 * src.cfg.chunk))
         print(
             f"  {n:3d} envs: act {t_act * 1e3:7.2f} ms  full-window forward "
             f"{t_full * 1e3:7.2f} ms  ({t_full / t_act:4.1f}x)"
@@ -110,13 +100,32 @@ def main() -> None:
         counter[0] += 1
 
     t_step = timeit(step, 6)
-    peak = matmul_peak_flops()
     flops = train_flops(src, 2 * src.cfg.chunk * 5, src.cfg.batch_size) / t_step
     print(
         f"(b) fine-tuning step, batch {src.cfg.batch_size} x {2 * src.cfg.chunk * 5} tokens: "
         f"{t_step * 1e3:.1f} ms, {flops / 1e9:.0f} GFLOP/s = {flops / peak:.0%} of fp32 mm "
         f"({peak / 1e9:.0f} GFLOP/s)"
     )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--n-layer", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=4000, help="env steps of (c)")
+    ap.add_argument("--pretrain-updates", type=int, default=20, help="for (c)")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    env_cfg = CoPassConfig(preset="changing")
+    peak = matmul_peak_flops()
+    # the window derived from the game (the default) and the paper's 25-step one
+    for label, window in [("derived", {}), ("paper", {"chunk": 12, "block_size": 125})]:
+        src = BeTransLatent(OBS_DIM, N_ACTIONS, env_cfg, n_layer=args.n_layer, **window)
+        print(
+            f"BeTrans n_layer={args.n_layer} H={src.cfg.n_embd}, {label} window: chunk "
+            f"{src.cfg.chunk}, block_size {src.cfg.block_size}; {args.threads} thread(s)"
+        )
+        bench_window(src, env_cfg, peak)
     lat = {"n_layer": args.n_layer, "pretrain_updates": args.pretrain_updates}
     t0 = time.perf_counter()
     pretrain(BeTransLatent(OBS_DIM, N_ACTIONS, env_cfg, **lat), env_cfg)

@@ -550,6 +550,37 @@ def _add_probe_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_probe)
 
 
+def _add_export_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export",
+        help="a finished run's robot alone: a small run folder to share or ship",
+        description=(
+            "Copy RUN_DIR's config.json, metrics.csv, returns.npz and DONE to --out with a "
+            "checkpoint of the trained networks only (no replay buffer, optimizer moments or "
+            "latent caches), then re-evaluate it on the run's held-out humans and print its "
+            "hit rate beside the recorded one. `betrans play --robot DIR` loads it."
+        ),
+    )
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder")
+    p.add_argument("--out", required=True, help="folder to write the robot into")
+    p.set_defaults(func=_export)
+
+
+def _export(args: argparse.Namespace) -> int:
+    from betrans.rundir import CHECKPOINT, read_done
+    from betrans.training import evaluate_run, export_robot
+
+    out = export_robot(args.run_dir, args.out)
+    size = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
+    recorded = float(read_done(out)["eval_hit_rate"])
+    again = evaluate_run(out)["eval_hit_rate"]
+    print(
+        f"{out}: {size / 1e6:.2f} MB ({CHECKPOINT} {(out / CHECKPOINT).stat().st_size / 1e6:.2f}"
+        f" MB); held-out hit rate {again:.3f} (recorded {recorded:.3f})"
+    )
+    return 0
+
+
 def _probe(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -645,6 +676,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep_parser(sub)
     _add_report_parser(sub)
     _add_probe_parser(sub)
+    _add_export_parser(sub)
     _add_play_parser(sub)
     return parser
 

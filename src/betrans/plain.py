@@ -86,3 +86,9 @@ def generator_from_state(state: dict[str, Any] | None) -> np.random.Generator | 
     bg = bit_generator()
     bg.state = state
     return np.random.Generator(bg)
+
+
+def without_moments(optimizer_state: dict[str, Any]) -> dict[str, Any]:
+    """A ``torch.optim`` state dict with its per-parameter moments dropped (its param groups
+    kept): what a robot that only acts ships instead (loads as a fresh optimizer)."""
+    return {"state": {}, "param_groups": optimizer_state["param_groups"]}

@@ -41,6 +41,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     METRICS,
     RETURNS,
     CheckpointError,
+    RunFolderError,
     atomic_write_bytes,
     atomic_write_text,
     check_run,
@@ -507,6 +508,45 @@ class RunPolicy:
         self.buffer.add(obs, action, reward, next_obs, done, info["target"], next_info["target"])
         if truncated:  # the next episode of the same session (record_rollout continues it)
             self.buffer.origins(np.ones_like(done), np.zeros_like(done))
+
+
+def evaluate_run(run_dir: Path | str, episodes: int | None = None) -> dict[str, float]:
+    """The held-out evaluation of a run folder's trained robot, as at its last evaluation
+    (the same humans, seed and settings): ``eval_return`` and ``eval_hit_rate``."""
+    policy = RunPolicy(run_dir)
+    returns = evaluate(policy.cfg, policy.agent, policy.source, episodes)
+    passes = policy.cfg.env_config().passes
+    return {"eval_return": float(returns.mean()), "eval_hit_rate": float(returns.mean() / passes)}
+
+
+#: the files of a run folder an exported robot keeps besides its slim checkpoint
+EXPORTED = (CONFIG, METRICS, RETURNS, DONE)
+
+
+def export_robot(run_dir: Path | str, out: Path | str) -> Path:
+    """Write ``out``: a run folder of ``run_dir``'s trained robot with what acting needs.
+
+    It keeps config.json, metrics.csv, returns.npz and DONE and writes a checkpoint of the
+    networks alone (no replay buffer, optimizer moments, latent store or env state), so it
+    is a few hundred kB to a few MB; ``RunPolicy``, ``betrans play --robot`` and
+    ``evaluate_run`` load it like any run folder. Training cannot resume from it."""
+    run_dir, out = Path(run_dir), Path(out)
+    if not (run_dir / DONE).is_file():
+        raise RunFolderError(f"{run_dir} is not a finished run (no {DONE}): nothing to export")
+    policy = RunPolicy(run_dir)
+    state = {
+        "loop": {"exported_from": str(run_dir)},  # marks a robot-only checkpoint
+        "agent": policy.agent.acting_state(),
+        "source": policy.source.acting_state(),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    for name in EXPORTED:
+        if (run_dir / name).is_file():
+            atomic_write_bytes(out / name, (run_dir / name).read_bytes())
+    buf = io.BytesIO()
+    torch.save(plain.encode(state, "exported robot"), buf)
+    atomic_write_bytes(out / CHECKPOINT, buf.getvalue())
+    return out
 
 
 def _unusable(path: Path, what: str, err: BaseException) -> str:

@@ -345,6 +345,17 @@ class DiscreteSAC(nn.Module):
             }
         )
 
+    def acting_state(self) -> dict[str, Any]:
+        """``full_state()`` without the optimizers' moments (loads with ``load_full_state``
+        as a fresh optimizer would): what a robot that only acts ships."""
+        from betrans.plain import without_moments
+
+        d = self.full_state()
+        for k in ("q_optimizer", "actor_optimizer", "alpha_optimizer"):
+            if d[k] is not None:
+                d[k] = without_moments(d[k])
+        return d
+
     def load_full_state(self, d: dict[str, Any]) -> None:
         """Restore a full_state() snapshot into this agent (same input_dim, n_actions, nets)."""
         meta = d["meta"]

@@ -104,6 +104,11 @@ class LatentSource:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         pass
 
+    def acting_state(self) -> dict[str, Any]:
+        """What acting needs of ``state_dict()`` (``betrans export``; loads with
+        ``load_state_dict``): sources with optimizers or caches drop their moments and caches."""
+        return self.state_dict()
+
 
 class NoLatent(LatentSource):
     """Plain SAC: conditioned on nothing."""

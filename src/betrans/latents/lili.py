@@ -68,6 +68,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
+from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.checks import check_int, is_real
 from betrans.latents.base import LatentSource
@@ -379,6 +380,9 @@ class LILILatent(LatentSource):
             "opt": self.opt.state_dict(),
             "gen": self.gen.get_state(),
         }
+
+    def acting_state(self) -> dict[str, Any]:
+        return {**self.state_dict(), "opt": plain.without_moments(self.opt.state_dict())}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.net.load_state_dict(state["net"])

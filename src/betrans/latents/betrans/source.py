@@ -16,6 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.latents.base import LatentSource, PretrainData
 from betrans.latents.betrans import losses
@@ -419,6 +420,12 @@ class BeTransLatent(LatentSource):
             "rounds": self.rounds,
             "store": None if self._store is None else self._store.state_dict(),
         }
+
+    def acting_state(self) -> dict[str, Any]:
+        """The networks without Adam's moments or the latent store (which only SAC's replay
+        batches read)."""
+        opt = plain.without_moments(self.opt.state_dict())
+        return {**self.state_dict(), "opt": opt, "store": None}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
