@@ -101,6 +101,21 @@ def test_reactive_robot_misses_only_when_difficulty_matters(preset, n, k):
         assert all(r < 1.0 for r in rates), rates
 
 
+@pytest.mark.parametrize(("n", "k"), [(2, 9), (5, 15), (3, 30)])
+def test_stay_robot_is_the_memoryless_rule_that_wins_repeated_passes(n, k):
+    """Against a time-invariant human the stay rule wins every pass after the first it
+    reaches (at least 80% of 5); with the drifting human it still beats the reactive robot,
+    which is why a robot without memory has a high ceiling in co-pass (docs/methods.md)."""
+    constant = CoPassConfig(
+        travel_steps=n, n_targets=k, population=HumanPopulation(weights=(1, 0, 0))
+    )
+    assert hit_rate(constant, "stay", episodes=4, num_envs=16) >= 0.8
+    for preset in ("fixed", "changing"):
+        cfg = CoPassConfig(travel_steps=n, n_targets=k, preset=preset)
+        assert hit_rate(cfg, "stay", 4) > hit_rate(cfg, "reactive", 4) + 0.1
+        assert hit_rate(cfg, "stay", 4) < 1.0
+
+
 @pytest.mark.parametrize(("n", "k"), GRID)
 def test_reactive_below_oracle_with_noise(n, k):
     cfg = CoPassConfig(travel_steps=n, n_targets=k, preset="noisy")

@@ -1,4 +1,4 @@
-"""Scripted robots for tests and baselines: oracle, reactive and random.
+"""Scripted robots for tests and baselines: oracle, reactive, stay and random.
 
 Each works on a batch: ``act(obs, info) -> actions (B,)`` with the vector env's arrays.
 """
@@ -41,16 +41,28 @@ class OracleRobot(ScriptedRobot):
 class ReactiveRobot(ScriptedRobot):
     """Only watches the ball: waits at the centre, follows the landing row once it is hit."""
 
-    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+    def landing(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where an incoming ball will arrive, and whether the ball is incoming."""
         n, k = self.cfg.travel_steps, self.cfg.n_targets
-        row = self.rows(obs)
         col = (obs[..., 0] + 1.0) * n / 2.0
         ball_row = (obs[..., 1] + 1.0) * (k - 1) / 2.0
         vy = obs[..., 3] * (k - 1) / n
-        landing = np.clip(np.rint(ball_row + vy * col), 0, k - 1)
-        incoming = obs[..., 2] < -0.5
-        goal = np.where(incoming, landing, self.cfg.centre)
-        return self.towards(row, goal)
+        return np.clip(np.rint(ball_row + vy * col), 0, k - 1), obs[..., 2] < -0.5
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        landing, incoming = self.landing(obs)
+        return self.towards(self.rows(obs), np.where(incoming, landing, self.cfg.centre))
+
+
+class StayRobot(ReactiveRobot):
+    """No memory either, but stays where it is instead of going back to the centre: follows
+    an incoming ball, otherwise stays on its row (after a hit, the row the human is likely to
+    pass to again). The best trivial rule where the target rarely moves within an episode."""
+
+    def act(self, obs: np.ndarray, info: dict) -> np.ndarray:
+        landing, incoming = self.landing(obs)
+        row = self.rows(obs)
+        return np.where(incoming, self.towards(row, landing), 1)
 
 
 class RandomRobot(ScriptedRobot):
@@ -60,7 +72,12 @@ class RandomRobot(ScriptedRobot):
         return self.rng.integers(0, 3, size=np.shape(obs)[:-1])
 
 
-ROBOTS = {"oracle": OracleRobot, "reactive": ReactiveRobot, "random": RandomRobot}
+ROBOTS = {
+    "oracle": OracleRobot,
+    "reactive": ReactiveRobot,
+    "stay": StayRobot,
+    "random": RandomRobot,
+}
 
 
 def hit_rate(

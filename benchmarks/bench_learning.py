@@ -1,0 +1,126 @@
+"""Held-out hit rates of the learning tests' configurations over several seeds, on the
+drifting human and on the first-wave one (prints a table; the figures the learning tests'
+docstrings and docs/methods.md quote).
+
+    python benchmarks/bench_learning.py [--config sac|lili|betrans|all] [--seeds 0 1 2]
+        [--humans drifting first-wave] [--workers 2] [--latent-opt history=2]
+
+Configurations (from the tests, so they cannot drift apart):
+
+* ``sac``: tests/test_learning.py (fixed, N=2, K=9, one pass, 10k env steps): oracle, sac;
+* ``lili``: tests/test_lili.py (fixed, N=2, K=9, 2 passes, 10k env steps): sac, lili,
+  rnn-lili;
+* ``betrans``: tests/test_betrans.py (changing, N=2, K=9, 5 passes, 8k env steps): sac,
+  betrans.
+
+Beside each configuration the scripted robots' hit rates on the same held-out humans:
+oracle, stay (no memory: follows the ball, otherwise stays), reactive and random.
+Each run uses one thread; ``--workers`` runs that many at a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+TESTS = str(Path(__file__).resolve().parents[1] / "tests")
+METHODS = {
+    "sac": ("oracle", "sac"),
+    "lili": ("sac", "lili", "rnn-lili"),
+    "betrans": ("sac", "betrans"),
+}
+
+
+def config(name: str, method: str, seed: int, drift: bool, latent: dict):
+    sys.path.insert(0, TESTS)
+    import test_betrans
+    import test_learning
+    import test_lili
+
+    from betrans.training import TrainConfig
+
+    if name == "sac":
+        cfg = test_learning.small(method, seed=seed)
+    elif name == "lili":
+        cfg = TrainConfig(method=method, **{**test_lili.LEARN, "seed": seed})
+    else:
+        cfg = test_betrans.learn_config(method, seed)
+    d = cfg.to_dict()
+    d["env"] = {**d["env"], "drift": drift}
+    if method not in ("sac", "oracle") and latent:
+        d["latent"] = {**d["latent"], **latent}
+    return TrainConfig.from_dict(d)
+
+
+def run(args: tuple) -> tuple:
+    import torch
+
+    torch.set_num_threads(1)
+    from betrans.training import Trainer
+
+    name, method, seed, drift, latent = args
+    cfg = config(name, method, seed, drift, latent)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        hit = Trainer(cfg, Path(tmp)).run(progress=False)["eval_hit_rate"]
+    return args, hit, time.perf_counter() - t0
+
+
+def scripted(name: str, drift: bool) -> str:
+    from betrans.robots import hit_rate
+
+    env = config(name, "sac", 0, drift, {}).env_config(humans="eval")
+    rates = {r: hit_rate(env, r, 50) for r in ("oracle", "stay", "reactive", "random")}
+    return "  ".join(f"{r} {v:.2f}" for r, v in rates.items())
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--config", choices=[*METHODS, "all"], default="all")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument(
+        "--humans",
+        nargs="+",
+        choices=["drifting", "first-wave"],
+        default=["drifting", "first-wave"],
+    )
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument(
+        "--latent-opt", action="append", default=[], help="KEY=VALUE for the latent methods"
+    )
+    args = p.parse_args()
+    latent = {}
+    for kv in args.latent_opt:
+        k, _, v = kv.partition("=")
+        latent[k] = int(v) if v.lstrip("-").isdigit() else v
+    names = list(METHODS) if args.config == "all" else [args.config]
+    jobs = [
+        (name, m, s, h == "drifting", latent)
+        for name in names
+        for h in args.humans
+        for m in METHODS[name]
+        for s in args.seeds
+    ]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.workers) as ex:
+        results = list(ex.map(run, jobs))
+    print(f"{len(jobs)} runs in {time.perf_counter() - t0:.0f} s with {args.workers} workers")
+    for name in names:
+        for h in args.humans:
+            print(f"[{name} test config, {h} human] scripted: {scripted(name, h == 'drifting')}")
+            for m in METHODS[name]:
+                hits = [
+                    hit
+                    for (n, mm, _, d, _), hit, _ in results
+                    if (n, mm, d) == (name, m, h == "drifting")
+                ]
+                per = " ".join(f"{x:.3f}" for x in hits)
+                print(f"  {m:>9}: {per}   mean {sum(hits) / len(hits):.3f}")
+
+
+if __name__ == "__main__":
+    main()
