@@ -66,23 +66,31 @@ def rise(t_half, top=1.0, noise=0.0, seed=0, steps=STEPS):
     return np.clip(c, 0, 1)
 
 
-def paper_grid(root, seeds=3):
-    """A synthetic grid shaped like the paper's results (every claim should hold)."""
+def paper_grid(root, seeds=5, tops=None, speed=None, travel=None, easy_sac=1.0, latent=None):
+    """A synthetic grid shaped like the paper's results (every claim holds), with overrides
+    that break one claim: ``tops`` {experiment: {method: final}}, ``speed`` {method: t_half},
+    ``travel`` [(N, BeTrans t_half)], ``easy_sac`` (SAC's final at K/N < 2), ``latent``
+    [(kind, t_half)]."""
     fine = np.arange(1, 101) * 100.0  # 100 evaluations: times resolved to 100 steps
-    speed = {"oracle": 2500, "lili": 4500, "rnn-lili": 4500, "betrans": 3500, "sac": 4000}
-    tops = {
+    speed = {"oracle": 2500, "lili": 4500, "rnn-lili": 4500, "betrans": 3500, "sac": 4000} | (
+        speed or {}
+    )
+    base = {
         "fixed": {"sac": 0.8},
         "noisy": {"sac": 0.7, "lili": 0.85, "rnn-lili": 0.85},
         "changing": {"sac": 0.6, "lili": 0.7, "rnn-lili": 0.72},
         "long-history": {"sac": 0.3, "lili": 0.5, "rnn-lili": 0.55},
     }
-    for exp, top in tops.items():
+    for exp, top in (tops or {}).items():
+        base[exp] = base[exp] | top
+    for exp, top in base.items():
         for method, t in speed.items():
             for s in range(seeds):
                 curve = rise(t + 100 * s, top.get(method, 1.0), 0.01, s, fine)
                 passes = 1 if exp == "long-history" else 5
                 make_run(root, exp, method, s, curve, passes=passes, steps=fine)
-    for n, t in [(5, 3000), (10, 4500), (2, 2800)]:  # (T10 - T5) / T5 = 1500 / 4900 = 31%
+    # times into the band are t_half + ~2060: (T10 - T5) / T5 = 1500 / 5060 = ~30%
+    for n, t in travel or [(5, 3000), (10, 4500), (2, 2800)]:
         for method in ("oracle", "betrans"):
             for s in range(seeds):
                 curve = rise((t if method == "betrans" else 2000) + 20 * s, 1.0, 0.0, s, fine)
@@ -91,9 +99,10 @@ def paper_grid(root, seeds=3):
         for method in ("oracle", "sac", "lili", "rnn-lili", "betrans"):
             for s in range(seeds):
                 top = 1.0 if k < 10 or method in ("oracle", "betrans") else 0.6
+                top = easy_sac if (k < 10 and method == "sac") else top
                 curve = rise(3000, top, 0.0, s, fine)
                 make_run(root, "sweep-targets", method, s, curve, n_targets=k, steps=fine)
-    for kind, t in [("discrete", 2500), ("continuous", 4000)]:  # 35% faster
+    for kind, t in latent or [("discrete", 2000), ("continuous", 4000)]:  # ~33% faster
         for s in range(seeds):
             curve = rise(t + 50 * s, 1.0, 0.0, s, fine)
             make_run(root, "latent", "betrans", s, curve, latent=kind, steps=fine)
@@ -199,7 +208,23 @@ def test_load_runs_groups_seeds_and_excludes_incomplete(tmp_path):
     m = Measures(runs, reps=100)
     assert m.target("fixed", oracle.variant)[0] == pytest.approx(0.9)
     assert m.target("noisy", oracle.variant)[0] == pytest.approx(0.9)  # same variant elsewhere
-    assert m.reaches(runs.group("fixed", "sac")) == "no"
+    # the Oracle (0.9) is itself below the optimum band: too short to tell
+    assert m.reaches(runs.group("fixed", "sac")) == "unclear"
+
+
+def test_the_optimum_is_every_pass_intercepted_not_the_oracles_mean(tmp_path):
+    for s in range(3):
+        make_run(tmp_path, "fixed", "oracle", s, np.full(10, 1.0))
+        make_run(tmp_path, "fixed", "sac", s, np.full(10, 0.93))
+        make_run(tmp_path, "fixed", "betrans", s, np.full(10, 0.97))
+        make_run(tmp_path, "changing", "oracle", s, np.full(10, 0.93))
+        make_run(tmp_path, "changing", "sac", s, np.full(10, 0.93))
+    m = Measures(load_runs(tmp_path), reps=100)
+    runs = m.runs
+    assert m.reaches(runs.group("fixed", "sac")) == "no"  # 0.93 < 0.95, whatever the Oracle
+    assert m.reaches(runs.group("fixed", "betrans")) == "yes"
+    assert m.reaches(runs.group("changing", "sac")) == "unclear"  # as good as its Oracle
+    assert m.time(runs.group("fixed", "sac")).point == np.inf
 
 
 def test_variant_label_separates_betrans_groups(tmp_path):
@@ -235,12 +260,12 @@ def test_build_report_paper_shaped_grid(tmp_path):
     assert len(verdicts) == 7
     assert "1 incomplete" in text and "sac-s9" in text
     assert "## Final scores" in text and "## Probability of improvement" in text
-    # the synthetic grid was drawn so that every claim holds (claim 5: 31%, claim 7: 35%)
+    # the synthetic grid was drawn so that every claim holds (claim 5: ~30%, claim 7: ~33%)
     assert all(v.endswith(": holds**") for v in verdicts), text
 
 
 def test_report_with_some_experiments_missing(tmp_path):
-    for s in range(3):
+    for s in range(5):
         make_run(tmp_path / "runs", "fixed", "oracle", s, rise(2500, seed=s))
         make_run(tmp_path / "runs", "fixed", "betrans", s, rise(3000, seed=s))
     path = build_report(tmp_path / "runs", tmp_path / "out", reps=100)
@@ -254,7 +279,7 @@ def test_report_with_some_experiments_missing(tmp_path):
 
 def test_report_reports_claims_that_fail(tmp_path):
     """Verdicts follow the data: SAC at the optimum in fixed contradicts claim 1."""
-    for s in range(4):
+    for s in range(5):
         for method in ("oracle", "sac", "lili", "rnn-lili", "betrans"):
             make_run(tmp_path, "fixed", method, s, rise(3000, seed=s))
     (c1,) = [c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200)) if c.number == 1]
@@ -274,7 +299,7 @@ def test_sweep_claims_follow_the_data(tmp_path):
     """Claim 5 fails when N=10 converges as fast as N=5; claim 6 lacks the other methods."""
     fine = np.arange(1, 61) * 100.0
     for n in (5, 10):
-        for s in range(3):
+        for s in range(5):
             curve = rise(2500 + 20 * s, 1.0, 0.0, s, fine)
             make_run(
                 tmp_path, "sweep-travel-steps", "betrans", s, curve, travel_steps=n, steps=fine
@@ -285,6 +310,62 @@ def test_sweep_claims_follow_the_data(tmp_path):
     # N=10, K=15 is K/N = 1.5 < 2: BeTrans reaches the optimum, the other methods are missing
     assert claims[6].verdict == "inconclusive (runs missing)"
     assert any("oracle, sac, lili, rnn-lili" in line for line in claims[6].measured)
+
+
+# one grid per claim where it does not hold: the paper's grid with one result changed
+BREAKS = {
+    1: {"tops": {"fixed": {"sac": 1.0}}},  # SAC reaches the optimum in fixed
+    2: {"tops": {"noisy": {"betrans": 0.7}}},  # BeTrans loses 30% under noise
+    3: {"tops": {"changing": {"lili": 1.0}}},  # LILI reaches the optimum in changing
+    4: {"tops": {"long-history": {"betrans": 0.6, "lili": 1.0}}},  # the gap closes, reverses
+    5: {"travel": [(5, 3000), (10, 3000)]},  # N=10 as fast as N=5
+    6: {"easy_sac": 0.6},  # SAC fails at K/N < 2
+    7: {"latent": [("discrete", 4000), ("continuous", 2500)]},  # discrete slower
+}
+
+
+@pytest.fixture(scope="module")
+def claims_of(tmp_path_factory):
+    """Verdicts of one claim on a synthetic grid (built once per grid)."""
+    cache = {}
+
+    def verdicts(key, **grid):
+        if key not in cache:
+            root = tmp_path_factory.mktemp(f"grid-{key}")
+            paper_grid(root, **grid)
+            claims = evaluate_claims(Measures(load_runs(root), reps=200))
+            cache[key] = {c.number: c for c in claims}
+        return cache[key]
+
+    return verdicts
+
+
+@pytest.mark.parametrize("number", sorted(BREAKS))
+def test_every_claim_holds_fails_and_is_inconclusive_where_it_should(number, claims_of):
+    holds = claims_of("holds")[number]
+    assert holds.verdict == "holds", holds.measured
+    broken = claims_of(f"breaks-{number}", **BREAKS[number])[number]
+    assert broken.verdict == "does not hold", broken.measured
+    # the grid where it holds, with 3 seeds a cell: nothing is decided
+    few = claims_of("3 seeds", seeds=3)[number]
+    assert few.verdict == "inconclusive (3 seeds)", few.measured
+
+
+def test_a_target_figure_needs_its_point_in_the_band_and_the_interval_above_zero():
+    from betrans.analysis.claims import FAILS, HOLDS, UNCLEAR, Claim, _in_band_part
+
+    band = (0.24, 0.46)
+    cases = [
+        ((0.35, 0.10, 0.50), HOLDS),  # point inside, interval > 0
+        ((0.15, 0.05, 0.30), UNCLEAR),  # interval overlaps the band, point outside
+        ((0.30, -0.05, 0.60), UNCLEAR),  # point inside, interval includes 0
+        ((0.10, 0.02, 0.20), FAILS),  # the interval misses the band
+        ((0.60, 0.50, 0.70), FAILS),
+    ]
+    for (point, lo, hi), want in cases:
+        c = Claim(7, "t", "q", "d")
+        _in_band_part(c, point, lo, hi, 0.0, band, "x")
+        assert c.parts == [want], (point, lo, hi)
 
 
 # ------------------------------------------------------------------------------ bad runs

@@ -1,9 +1,11 @@
 """The seven claims of the paper's "Analysis" section, each measured and given a verdict.
 
 A claim is split into parts; each part is "holds", "fails", "unclear" (its interval does not
-decide) or "missing" (its runs are absent). The verdict combines them: any failing part ->
-"does not hold"; else any missing -> "inconclusive (runs missing)"; else any unclear ->
-"inconclusive"; else "holds". The measurements are reported whichever way they fall.
+decide) or "missing" (its runs are absent). The verdict combines them: a group with fewer
+than ``MIN_SEEDS`` seeds in any part -> "inconclusive (n seeds)" (one seed gives a zero-width
+interval, not a decision); else any failing part -> "does not hold"; else any missing ->
+"inconclusive (runs missing)"; else any unclear -> "inconclusive"; else "holds". The
+measurements are reported whichever way they fall.
 """
 
 from __future__ import annotations
@@ -15,7 +17,14 @@ import numpy as np
 
 from betrans import methods as registry
 from betrans.analysis import stats
-from betrans.analysis.measures import TOL, Interval, Measures, describe_variant, difficulty
+from betrans.analysis.measures import (
+    OPTIMUM,
+    TOL,
+    Interval,
+    Measures,
+    describe_variant,
+    difficulty,
+)
 from betrans.analysis.runs import Group
 from betrans.experiments.presets import paper_methods
 
@@ -26,6 +35,8 @@ def baselines() -> list[str]:
 
 
 HOLDS, FAILS, UNCLEAR, MISSING = "holds", "fails", "unclear", "missing"
+#: fewer seeds than this in a group a claim uses: its verdict is "inconclusive (n seeds)"
+MIN_SEEDS = 5
 #: claim 5's "31% longer", read as 31 +- 10 percentage points; claim 7's stated range
 ABOUT_31 = (0.21, 0.41)
 FASTER_24_46 = (0.24, 0.46)
@@ -39,6 +50,12 @@ class Claim:
     definition: str
     measured: list[str] = field(default_factory=list)
     parts: list[str] = field(default_factory=list)
+    #: seeds of every group a part used
+    seeds: list[int] = field(default_factory=list)
+
+    def uses(self, *groups: Group | None) -> None:
+        """Record the groups a part is measured on (their seed counts bound the verdict)."""
+        self.seeds += [len(g.runs) for g in groups if g is not None]
 
     def add(self, part: str, line: str) -> None:
         self.parts.append(part)
@@ -52,6 +69,9 @@ class Claim:
     def verdict(self) -> str:
         if not self.parts:
             return "inconclusive (runs missing)"
+        if self.seeds and min(self.seeds) < MIN_SEEDS:  # too few to decide anything
+            n = min(self.seeds)
+            return f"inconclusive ({n} seed{'s' if n != 1 else ''})"
         if FAILS in self.parts:
             return "does not hold"
         if MISSING in self.parts:
@@ -66,12 +86,15 @@ def _expect_reach(m: Measures, claim: Claim, g: Group | None, name: str, want: b
     if g is None:
         claim.add(MISSING, f"{name}: no complete runs")
         return
+    claim.uses(g)
     r = m.reaches(g)
-    target = m.group_target(g)
     line = (
         f"{name} ({len(g.runs)} seeds): final IQM {m.final(g).fmt()} vs optimum band "
-        f">= {(1 - TOL) * target:.3f} (Oracle's final {target:.3f}); reaches: {r}"
+        f">= {(1 - TOL) * OPTIMUM:.3f} (every pass intercepted; Oracle's final "
+        f"{m.oracle_final(g):.3f}); reaches: {r}"
     )
+    if not m.optimum_shown_reachable(g):
+        line += " (the Oracle is below the band too: the runs are too short to tell)"
     if r == "unclear":
         claim.add(UNCLEAR, line)
     else:
@@ -83,6 +106,7 @@ def _faster(m: Measures, claim: Claim, a: Group, b: Group | None, a_name: str, b
     if b is None:
         claim.add(MISSING, f"{b_name}: no complete runs")
         return
+    claim.uses(a, b)
     ta, tb = m.time_distribution(a), m.time_distribution(b)
     p_less, p_more = float(np.mean(ta < tb)), float(np.mean(ta > tb))
     line = (
@@ -122,7 +146,8 @@ def _in_band_part(
     band: tuple[float, float],
     line: str,
 ) -> None:
-    """holds: interval > 0 and meets ``band``; fails: interval misses ``band``; else unclear."""
+    """holds: the point estimate inside ``band`` and the interval excluding 0; fails: the
+    interval misses ``band``; else unclear (an interval that merely overlaps the band)."""
     if not np.isfinite(point):
         claim.add(FAILS, f"{line}: a convergence time is 'not reached'")
         return
@@ -132,7 +157,7 @@ def _in_band_part(
     line = f"{line}; {excluded:.0%} of resamples had a 'not reached' time"
     if hi < band[0] or lo > band[1]:
         claim.add(FAILS, line)
-    elif lo > 0 and excluded <= (1 - stats.CONFIDENCE) / 2:
+    elif band[0] <= point <= band[1] and lo > 0 and excluded <= (1 - stats.CONFIDENCE) / 2:
         claim.add(HOLDS, line)
     else:
         claim.add(UNCLEAR, line)
@@ -167,14 +192,15 @@ def claim2(m: Measures) -> Claim:
         "BeTrans is robust in modelling behavioural dynamics even in the presence of "
         "significant levels of noise.",
         f"BeTrans's final IQM in `noisy` divided by its final IQM in `fixed`: robust when the "
-        f"whole interval of the ratio is >= {1 - TOL:.2f} (loses under {TOL:.0%}), not robust "
-        f"when it is wholly below.",
+        f"whole interval of the ratio is >= {1 - TOL:.2f} (loses under {TOL:.0%}) and BeTrans "
+        f"reaches the optimum in `noisy` too; not robust when either is contradicted.",
     )
     fixed, noisy = m.runs.group("fixed", "betrans"), m.runs.group("noisy", "betrans")
     if fixed is None or noisy is None:
         missing = [n for n, g in (("fixed", fixed), ("noisy", noisy)) if g is None]
         c.add(MISSING, f"betrans: no complete runs in {', '.join(missing)}")
         return c
+    c.uses(fixed, noisy)
     ratio = stats.bootstrap_distribution(
         lambda a, b: stats.iqm_tasks(a) / max(stats.iqm_tasks(b), 1e-12),
         [noisy.finals],
@@ -194,9 +220,8 @@ def claim2(m: Measures) -> Claim:
         c.add(FAILS, line)
     else:
         c.add(UNCLEAR, line)
-    c.measured.append(
-        f"(for reference) betrans reaches the noisy Oracle's optimum: {m.reaches(noisy)}"
-    )
+    # robust means good under noise, not only as good as without: the optimum band too
+    _expect_reach(m, c, noisy, "betrans (noisy)", want=True)
     return c
 
 
@@ -232,6 +257,7 @@ def claim4(m: Measures) -> Claim:
         c.add(MISSING, "no complete runs: " + ", ".join(missing))
         return c
     order = [groups[e, k] for e in exps for k in names]
+    c.uses(*order)
 
     def gaps(*finals: list[np.ndarray]) -> tuple[float, float]:
         v = [stats.iqm_tasks(f) for f in finals]
@@ -281,10 +307,10 @@ def claim5(m: Measures) -> Claim:
         "It took BeTrans 31% longer to converge to an optimal policy when the number of "
         "timesteps ... doubled from 5 to 10.",
         "Experiment `sweep-travel-steps`, BeTrans: increase = T(N=10) / T(N=5) - 1 of the "
-        "times to converge (each to its variant's Oracle final). 'About 31%' is read as "
-        "21-41% (31 +- 10 points): holds when the interval is > 0 and meets 21-41%; does "
-        "not hold when it misses that range (or BeTrans never converges); else "
-        "inconclusive.",
+        "times to converge (each into the optimum band). 'About 31%' is read as 21-41% "
+        "(31 +- 10 points): holds when the point estimate is in 21-41% and the interval is "
+        "> 0; does not hold when the interval misses that range (or BeTrans never converges "
+        "where the Oracle does); else inconclusive.",
     )
     groups = m.runs.select("sweep-travel-steps", "betrans")
     # the paper's 5 -> 10 when the grid has it, else the smallest doubling it has
@@ -300,7 +326,13 @@ def claim5(m: Measures) -> Claim:
     a, b = f"N={n1}", f"N={n2}"
     if (n2, n1) != (10, 5):
         c.add_note(f"the grid has no N=5 and N=10; compared the doubling {a} -> {b} instead")
+    c.uses(g5, g10)
     never = [n for n, g in ((a, g5), (b, g10)) if not np.isfinite(m.time(g).point)]
+    short = [n for n, g in ((a, g5), (b, g10)) if not m.optimum_shown_reachable(g)]
+    if never and short:
+        times = f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)}"
+        c.add(UNCLEAR, f"{times}: the Oracle is below the optimum band at {', '.join(short)}")
+        return c
     if never:
         times = f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)}"
         c.add(FAILS, f"{times}: BeTrans does not converge at {', '.join(never)}")
@@ -349,8 +381,9 @@ def claim7(m: Measures) -> Claim:
         "The RL policy learned 24-46% faster with discrete than continuous variables for the "
         "custom environment without noise.",
         "Experiment `latent`, BeTrans: speed-up = 1 - T(discrete) / T(continuous) of the times "
-        "to converge, per variant. Holds when the interval is > 0 and meets [24%, 46%]; does "
-        "not hold when it misses that range (or discrete never converges); else inconclusive.",
+        "to converge, per variant. Holds when the point estimate is in [24%, 46%] and the "
+        "interval is > 0; does not hold when the interval misses that range (or discrete "
+        "never converges); else inconclusive.",
     )
     groups = m.runs.select("latent", "betrans")
     variants = sorted({g.variant for g in groups}, key=str)
@@ -364,6 +397,7 @@ def claim7(m: Measures) -> Claim:
         c.add(MISSING, "no variant with complete discrete and continuous BeTrans runs")
         return c
     for v, d, k in pairs:
+        c.uses(d, k)
         point, lo, hi, excl = _ratio_interval(m, d, k, lambda a, b: 1 - a / b)
         line = (
             f"{describe_variant(v)}: T(discrete) {m.time(d).fmt(steps=True)}, T(continuous) "
@@ -371,6 +405,9 @@ def claim7(m: Measures) -> Claim:
         )
         if np.isfinite(m.time(d).point) and not np.isfinite(m.time(k).point):
             c.add(UNCLEAR, f"{line}: continuous never converged, the speed-up is unmeasured")
+            continue
+        if not np.isfinite(m.time(d).point) and not m.optimum_shown_reachable(d):
+            c.add(UNCLEAR, f"{line}: the Oracle is below the optimum band: runs too short")
             continue
         _in_band_part(c, point, lo, hi, excl, FASTER_24_46, line)
     return c

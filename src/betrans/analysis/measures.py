@@ -2,13 +2,16 @@
 
 - final score: hit rate at the last evaluation, one value per seed; IQM over seeds with a
   bootstrap interval (seeds resampled), and mean +- standard error;
+- the optimum: the game's maximum, every pass intercepted (hit rate ``OPTIMUM`` = 1), not
+  the Oracle's own mean; the optimum band is (1 - TOL) x OPTIMUM and up;
 - Oracle's final: mean over seeds of the Oracle's last-evaluation hit rate in the same
-  experiment and variant (else in another experiment with the same variant, else 1.0, the
-  maximum hit rate);
-- reaches the optimum: "yes" when the final IQM's interval lies wholly at or above
-  (1 - TOL) x Oracle's final, "no" when it lies wholly below, "unclear" when it straddles;
+  experiment and variant (else in another experiment with the same variant), shown beside
+  the optimum. Where it is itself below the optimum band the runs were too short to tell
+  whether anything reaches the optimum ("unclear");
+- reaches the optimum: "yes" when the final IQM's interval lies wholly in the optimum band,
+  "no" when it lies wholly below, "unclear" when it straddles;
 - time to converge: ``stats.time_to_converge`` of the seed-mean curve (moving average over
-  ``WINDOW`` evaluations, band TOL below Oracle's final), with a bootstrap interval over seeds.
+  ``WINDOW`` evaluations, into the optimum band), with a bootstrap interval over seeds.
 """
 
 from __future__ import annotations
@@ -21,9 +24,9 @@ from betrans import methods as registry
 from betrans.analysis import stats
 from betrans.analysis.runs import Group, RunSet, Variant
 
-#: relative band below the Oracle's final that counts as "the optimum"
-#: below this Oracle final hit rate the run was too short to tell what the optimum is
-MIN_ORACLE = 0.5
+#: the game's maximum hit rate: every pass intercepted
+OPTIMUM = 1.0
+#: relative band below the optimum that counts as reaching it
 TOL = 0.05
 #: evaluations in the trailing moving average used for convergence
 WINDOW = 3
@@ -76,7 +79,8 @@ class Measures:
         return self._cache[key]
 
     def target(self, experiment: str, variant: Variant) -> tuple[float, str]:
-        """Oracle's final hit rate for this experiment and variant, and where it came from."""
+        """Oracle's final hit rate for this experiment and variant, and where it came from
+        (the optimum, 1.0, where there are no Oracle runs)."""
         oracle = registry.playing("oracle")
         g = self.runs.group(experiment, oracle, variant)
         if g is not None:
@@ -84,10 +88,20 @@ class Measures:
         for other in self.runs.groups:
             if other.method == oracle and other.variant == variant:
                 return float(other.finals.mean()), f"Oracle ({other.experiment})"
-        return 1.0, "maximum (no Oracle runs)"
+        return OPTIMUM, "maximum (no Oracle runs)"
+
+    def oracle_final(self, g: Group) -> float:
+        """The Oracle's final hit rate beside ``g`` (``target``)."""
+        return self.target(g.experiment, g.variant)[0]
+
+    def optimum_shown_reachable(self, g: Group) -> bool:
+        """False where the Oracle beside ``g`` is itself below the optimum band: its runs
+        were too short to tell whether anything reaches the optimum."""
+        return self.oracle_final(g) >= (1 - TOL) * OPTIMUM
 
     def group_target(self, g: Group) -> float:
-        return self.target(g.experiment, g.variant)[0]
+        """The level a group must reach and converge to: the optimum band's reference."""
+        return OPTIMUM
 
     def final(self, g: Group) -> Interval:
         """IQM of the seeds' final hit rates with its bootstrap interval."""
@@ -99,11 +113,10 @@ class Measures:
         return float(m), float(se)
 
     def reaches(self, g: Group) -> str:
-        """ "yes" / "no" / "unclear": is the final IQM within TOL of the Oracle's final?"""
-        target = self.group_target(g)
-        if target < MIN_ORACLE:  # the Oracle itself did not learn: the optimum is unknown
+        """ "yes" / "no" / "unclear": is the final IQM within TOL of the optimum?"""
+        if not self.optimum_shown_reachable(g):  # the Oracle did not get there either
             return "unclear"
-        threshold = (1 - TOL) * target
+        threshold = (1 - TOL) * OPTIMUM
         f = self.final(g)
         if f.lo >= threshold:
             return "yes"

@@ -8,8 +8,8 @@ import numpy as np
 
 from betrans import methods as registry
 from betrans.analysis import figures, probe, stats
-from betrans.analysis.claims import Claim, evaluate_claims
-from betrans.analysis.measures import MIN_ORACLE, TOL, WINDOW, Interval, Measures, describe_variant
+from betrans.analysis.claims import MIN_SEEDS, Claim, evaluate_claims
+from betrans.analysis.measures import OPTIMUM, TOL, WINDOW, Interval, Measures, describe_variant
 from betrans.analysis.robot_figures import robot_figures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet, load_runs
 from betrans.rundir import atomic_write_text
@@ -23,23 +23,28 @@ DEFINITIONS = f"""\
   aggregates (rliable's definition, computed with numpy/scipy). Groups that are compared are
   resampled independently.
 - **IQM**: interquartile mean, `scipy.stats.trim_mean(x, 0.25)` over seeds (and tasks).
+- **The optimum**: the game's maximum, every pass intercepted (hit rate {OPTIMUM:.0f}); the
+  optimum band is (1 - {TOL:.2f}) x {OPTIMUM:.0f} and up.
 - **Oracle's final**: mean over seeds of the Oracle's last-evaluation hit rate in the same
-  experiment and variant (else another experiment with the same N, K and env settings, else
-  1.0).
-- **Reaches the optimum**: yes when the whole interval of the final IQM is at or above
-  (1 - {TOL:.2f}) x Oracle's final, no when the whole interval is below, unclear otherwise
-  (and unclear whenever the Oracle's final is below {MIN_ORACLE}: its runs were too short).
+  experiment and variant (else another experiment with the same N, K and env settings),
+  shown beside the optimum. Where it is itself below the optimum band, the runs were too
+  short to tell: "reaches" is then unclear.
+- **Reaches the optimum**: yes when the whole interval of the final IQM is in the optimum
+  band, no when the whole interval is below it, unclear otherwise.
 - **Time to converge**: first env step from which the trailing moving average (over
-  {WINDOW} evaluations) of the seed-mean hit-rate curve stays at or above
-  (1 - {TOL:.2f}) x Oracle's final until the end of training; "not reached" if it never does.
-  Interval: bootstrap over seeds (resample, recompute the mean curve and its time).
+  {WINDOW} evaluations) of the seed-mean hit-rate curve stays in the optimum band until the
+  end of training; "not reached" if it never does. Interval: bootstrap over seeds (resample,
+  recompute the mean curve and its time).
 - **Sooner**: A converges sooner than B when A's time is smaller in at least
   {(1 + stats.CONFIDENCE) / 2:.1%} of the independent bootstrap resamples.
 - **Probability of improvement** P(X > Y): chance that a random seed of X has a higher
   final score than a random seed of Y, ties 1/2, averaged over tasks.
-- **Verdicts**: does not hold if any part of a claim is contradicted by its interval;
-  else inconclusive (runs missing) if any part lacks runs; else inconclusive if any interval
-  does not decide; else holds.
+- **Verdicts**: inconclusive (n seeds) if any group a claim uses has fewer than
+  {MIN_SEEDS} seeds; else does not hold if any part of a claim is contradicted by its
+  interval; else inconclusive (runs missing) if any part lacks runs; else inconclusive if any
+  interval does not decide; else holds. A claim with a target figure (claims 5 and 7) holds
+  only with its point estimate inside the stated band and its interval excluding 0; an
+  interval that merely overlaps the band is inconclusive.
 """
 
 
