@@ -220,3 +220,15 @@ def test_trained_traces_have_more_lines(rollouts):
     assert n_oracle == oracle.intercepts == 25
     assert n_rand == rand.intercepts < n_oracle
     assert sum(s["hit"] for s in trace_segments(rand)) == n_rand
+
+
+def test_traces_draw_missed_passes_so_no_panel_is_empty(rollouts):
+    """A robot that misses passes still shows them: dashed, marked as misses."""
+    _, rand = rollouts
+    misses = sum(not s["hit"] for s in trace_segments(rand))
+    assert misses > 0
+    ax = plot_traces(rand).axes[0]
+    assert sum(line.get_gid() == "miss" for line in ax.lines) == misses
+    assert all(line.get_linestyle() == "--" for line in ax.lines if line.get_gid() == "miss")
+    bare = plot_traces(rand, show_misses=False).axes[0]
+    assert not any(line.get_gid() == "miss" for line in bare.lines)

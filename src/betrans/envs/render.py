@@ -422,13 +422,15 @@ def plot_traces(
     rollout: Rollout | Mapping[str, Rollout],
     path: str | Path | None = None,
     title: str = "Robot policy",
-    show_misses: bool = False,
+    show_misses: bool = True,
     spread: float = 0.5,
     svg: bool = False,
 ) -> Figure:
-    """The ball's traces over a rollout's episodes (the paper's traces figure): only the
-    passes the robot intercepted, with their returns, one colour per episode (``show_misses``
-    adds the missed passes, thin and grey). Passes that would overlap are spread over
+    """The ball's traces over a rollout's episodes (the paper's traces figure): the passes
+    the robot intercepted, with their returns, one colour per episode, and the missed passes
+    dashed in their episode's colour with an x where they left the field (``show_misses=False``
+    draws intercepts only, as the paper's figure; then a robot that misses every pass leaves
+    an empty panel). Passes that would overlap are spread over
     ``spread`` rows (0: exact positions), so that more passes show as more lines. A mapping
     ``{title: rollout}`` draws one panel each, e.g. ``{"Untrained policy": r0, "Trained
     policy": r1}``. Lines of intercepted passes carry the gid ``"intercept"`` (one per
@@ -457,18 +459,23 @@ def plot_traces(
                     back = seg["back"] + shift
                     ax.plot(*back.T, color=colour, lw=0.9, alpha=0.6, gid="return")
             elif show_misses:
-                ax.plot(*line.T, color="0.55", lw=0.6, alpha=0.5, gid="miss")
+                ax.plot(*line.T, color=colour, lw=0.8, ls="--", alpha=0.55, gid="miss")
+                ax.plot(*line[-1], "x", color=colour, ms=4, alpha=0.8, zorder=4)
         _paddles(ax, r.travel_steps, r.robot_row[-1], r.human_row[-1])
         total = r.episodes * r.passes
         ax.set_title(f"{name}\n{r.intercepts}/{total} passes intercepted", fontsize=8)
     axes[0].set_ylabel("row", fontsize=8)
     episodes = max(r.episodes for r in panels.values())
     handles = [Line2D([], [], color=f"C{e % 10}", lw=1.5) for e in range(episodes)]
+    labels = [f"episode {e + 1}" for e in range(episodes)]
+    if show_misses:
+        handles.append(Line2D([], [], color="0.4", lw=0.8, ls="--", marker="x", ms=4))
+        labels.append("missed pass")
     fig.legend(
         handles,
-        [f"episode {e + 1}" for e in range(episodes)],
+        labels,
         loc="outside lower center",
-        ncol=min(episodes, 5),
+        ncol=min(len(labels), 6),
         fontsize=7,
         frameon=False,
     )
