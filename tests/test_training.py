@@ -180,3 +180,24 @@ def test_evaluation_plays_whole_held_out_sessions(preset):
     if preset == "long-history":
         assert env.session_episodes == 30 and env.lf_episodes == 10
     assert evaluate(cfg, agent, source, episodes=3).shape == (cfg.eval_envs * 3,)
+
+
+def test_update_budget_is_one_flag_away(tmp_path):
+    """--update-every / --updates-per-round override the schedule's SAC update budget."""
+    base = dict(steps=1200, learning_starts=200, eval_every=1200)
+    runs = {
+        name: Trainer(tiny(**base, **kw), tmp_path / name).run(progress=False)["updates"]
+        for name, kw in [
+            ("step", {}),
+            ("half", {"update_every": 8}),
+            ("double", {"updates_per_round": 2}),
+            ("paper", {"schedule": "paper"}),
+        ]
+    }
+    assert runs["half"] == pytest.approx(runs["step"] / 2, abs=2)
+    assert runs["double"] == pytest.approx(runs["step"] * 2, abs=2)
+    assert runs["paper"] <= 5
+    assert tiny(update_every=8).update_schedule() == (8, 1)
+    assert tiny(schedule="paper", updates_per_round=3).update_schedule() == (1000, 3)
+    with pytest.raises(ValueError, match="update_every must be an integer in 1..1000000"):
+        tiny(update_every=0)

@@ -88,6 +88,11 @@ class TrainConfig:
     # update schedule: "step" (CleanRL: one SAC update per 4 env steps) or "paper" (five
     # batches every 1000 env steps, paper section "RL method")
     schedule: str = "step"
+    # env steps (summed over the parallel environments) between SAC update rounds; None: the
+    # schedule's (step: 4, paper: 1000)
+    update_every: int | None = None
+    # SAC updates per round; None: the schedule's (step: 1, paper: 5)
+    updates_per_round: int | None = None
     # replay capacity in transitions
     buffer_size: int = 200_000
     # evaluate on held-out humans every this many env steps
@@ -123,6 +128,9 @@ class TrainConfig:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {sorted(SCHEDULES)}, got {self.schedule!r}")
+        for name in ("update_every", "updates_per_round"):
+            if getattr(self, name) is not None:
+                check_int(name, getattr(self, name), 1, 1_000_000)
         for name, lo in [
             ("steps", 1),
             ("num_envs", 1),
@@ -153,6 +161,11 @@ class TrainConfig:
         if entry is not None and methods.find(entry.name) != entry:
             methods.register(entry, replace=True)
         self.__dict__.update(state)
+
+    def update_schedule(self) -> tuple[int, int]:
+        """(env steps between SAC update rounds, updates per round)."""
+        every, per_round = SCHEDULES[self.schedule]
+        return self.update_every or every, self.updates_per_round or per_round
 
     def env_config(self, humans: str = "train") -> CoPassConfig:
         own = set(ENV_SET_DIRECTLY)
@@ -390,7 +403,7 @@ class Trainer:
                 writer.add_scalar(f"pretrain/{k}", v, 0)
             self.wall += time.perf_counter() - t0
             self.pretrained = True
-        every, per_round = SCHEDULES[cfg.schedule]
+        every, per_round = cfg.update_schedule()
         bar = tqdm(
             total=cfg.steps,
             initial=self.step,
