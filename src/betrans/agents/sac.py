@@ -327,15 +327,14 @@ class DiscreteSAC(nn.Module):
 
     # ------------------------------------------------------------------ checkpointing
 
+    def _meta(self) -> dict[str, Any]:
+        return {"input_dim": self.input_dim, "n_actions": self.n_actions, "cfg": asdict(self.cfg)}
+
     def full_state(self) -> dict[str, Any]:
         """Deep-copied snapshot: params, target params, log_alpha and all optimizer states."""
         return copy.deepcopy(
             {
-                "meta": {
-                    "input_dim": self.input_dim,
-                    "n_actions": self.n_actions,
-                    "cfg": asdict(self.cfg),
-                },
+                "meta": self._meta(),
                 "model": self.state_dict(),
                 "q_optimizer": self.q_optimizer.state_dict(),
                 "actor_optimizer": self.actor_optimizer.state_dict(),
@@ -346,24 +345,23 @@ class DiscreteSAC(nn.Module):
         )
 
     def acting_state(self) -> dict[str, Any]:
-        """``full_state()`` without the optimizers' moments (loads with ``load_full_state``
-        as a fresh optimizer would): what a robot that only acts ships."""
-        from betrans.plain import without_moments
-
-        d = self.full_state()
-        for k in ("q_optimizer", "actor_optimizer", "alpha_optimizer"):
-            if d[k] is not None:
-                d[k] = without_moments(d[k])
-        return d
+        """What a robot that only acts ships: the actor's weights (no critics, targets,
+        temperature or optimizers). ``load_full_state`` restores it into the actor alone;
+        such an agent acts, it does not train."""
+        return copy.deepcopy({"meta": self.full_state()["meta"], "actor": self.actor.state_dict()})
 
     def load_full_state(self, d: dict[str, Any]) -> None:
-        """Restore a full_state() snapshot into this agent (same input_dim, n_actions, nets)."""
+        """Restore a full_state() snapshot into this agent (same input_dim, n_actions, nets),
+        or an ``acting_state()`` into its actor."""
         meta = d["meta"]
         if (meta["input_dim"], meta["n_actions"]) != (self.input_dim, self.n_actions):
             raise ValueError(
                 f"full_state is for input_dim={meta['input_dim']}, n_actions={meta['n_actions']}; "
                 f"this agent has input_dim={self.input_dim}, n_actions={self.n_actions}"
             )
+        if "model" not in d and "actor" in d:  # an exported robot: the actor alone
+            self.actor.load_state_dict(copy.deepcopy(d["actor"]))
+            return
         if (d["alpha_optimizer"] is None) != (self.alpha_optimizer is None):
             raise ValueError("full_state and this agent disagree on alpha_autotune")
         d = copy.deepcopy(d)  # optimizers would otherwise alias the snapshot's tensors
