@@ -336,3 +336,51 @@ def test_cli_sweep_runs(tmp_path, capsys):
     cfg = json.loads((tmp_path / done[0] / "config.json").read_text())["train"]
     assert cfg["experiment"] == "mini" and cfg["steps"] == 300 and cfg["travel_steps"] == 2
     assert "2 done" in capsys.readouterr().out
+
+
+def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
+    from betrans.experiments.estimate import estimate, run_seconds, unit_costs
+    from betrans.training import TrainConfig
+
+    cfg = TrainConfig(
+        method="lili",
+        steps=1000,
+        learning_starts=200,
+        eval_every=500,
+        num_envs=4,
+        latent={"hidden": 16, "update_every": 100},
+    )
+    costs = {"collect_step": 1.0, "sac_update": 0.5, "source_round": 2.0, "pretrain": 7.0}
+    costs["evaluation"] = 3.0
+    # 250 collection steps, (1000 - 200) / 4 = 200 SAC updates, 10 LILI rounds, 3 evaluations
+    assert run_seconds(cfg, costs) == 250 * 1.0 + 200 * 0.5 + 10 * 2.0 + 7.0 + 3 * 3.0
+    paper = TrainConfig(steps=3000, learning_starts=0, eval_every=3000, schedule="paper")
+    assert run_seconds(paper, {**costs, "source_round": 0.0, "pretrain": 0.0}) == (
+        750 * 1.0 + 15 * 0.5 + 2 * 3.0
+    )
+    measured = unit_costs(cfg)
+    assert set(measured) == set(costs) and all(v >= 0 for v in measured.values())
+    assert measured["sac_update"] > 0 and measured["source_round"] > 0
+    est = estimate([cfg, TrainConfig.from_dict({**cfg.to_dict(), "seed": 1})])
+    assert (est.runs, est.configs) == (2, 1)  # seeds share their unit costs
+    assert est.wall_seconds(2) == pytest.approx(est.cpu_seconds / 2)
+    assert "2 runs (1 distinct configurations)" in est.describe(2)
+
+
+def test_reproduce_prints_its_estimate_before_it_starts(tmp_path, capsys):
+    import argparse
+
+    from betrans.cli import _print_estimate
+    from betrans.experiments.presets import RunSpec
+    from betrans.training import TrainConfig, train
+
+    cfg = TrainConfig(steps=200, learning_starts=100, eval_every=200, eval_envs=1)
+    specs = [RunSpec(cfg, tmp_path, "fixed", "default")]
+    _print_estimate(specs, argparse.Namespace(workers=1))
+    err = capsys.readouterr().err
+    assert "1 runs, 0 already done" in err and "estimated" in err and "h of one worker" in err
+    assert "GPU" in err
+    train(cfg, tmp_path, progress=False)
+    _print_estimate(specs, argparse.Namespace(workers=1))  # nothing to do, nothing measured
+    err = capsys.readouterr().err
+    assert "1 runs, 1 already done" in err and "measuring" not in err

@@ -47,7 +47,15 @@ def test_unwritable_out_is_one_error_line(command, where, tmp_path, capsys):
     argv = {
         "train": ["train", *TINY],
         "sweep": ["sweep", *grid, "--steps", "40", "--method", "oracle"],
-        "reproduce": ["reproduce", *grid, "--experiments", "fixed", "--methods", "oracle"],
+        "reproduce": [
+            "reproduce",
+            *grid,
+            "--experiments",
+            "fixed",
+            "--methods",
+            "oracle",
+            "--no-estimate",
+        ],
         "report": ["report", str(tmp_path)],
     }[command]
     rc = _main([*argv, "--out", str(out)])

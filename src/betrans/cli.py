@@ -354,8 +354,43 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--methods", default=None, help="comma-separated methods to keep (default: all)")
     p.add_argument("--no-report", action="store_true", help="run the grid only")
+    p.add_argument(
+        "--no-estimate",
+        action="store_true",
+        help="start at once, without first measuring unit costs to print the estimated time "
+        "(--dry-run never measures)",
+    )
     _add_grid_options(p)
     p.set_defaults(func=_reproduce)
+
+
+def _print_estimate(specs: list, args: argparse.Namespace) -> None:
+    """The runs still to do and their estimated time, measured on this machine now."""
+    import os
+
+    import torch
+
+    from betrans.experiments.estimate import estimate
+    from betrans.rundir import is_complete
+
+    todo = [s for s in specs if not is_complete(s.run_dir)]
+    done = len(specs) - len(todo)
+    workers = args.workers or os.cpu_count() or 1
+    print(f"betrans: {len(specs)} runs, {done} already done", file=sys.stderr)
+    if not todo:
+        return
+    print(
+        "betrans: measuring unit costs to estimate the time (--no-estimate skips)", file=sys.stderr
+    )
+    est = estimate([s.config for s in todo])
+    print(f"betrans: to do: {est.describe(workers)}", file=sys.stderr)
+    gpu = torch.cuda.is_available()
+    print(
+        "betrans: a GPU is present, but runs use the CPU (no --device yet)"
+        if gpu
+        else "betrans: no GPU present",
+        file=sys.stderr,
+    )
 
 
 def _split(text: str | None) -> list[str] | None:
@@ -375,6 +410,8 @@ def _reproduce(args: argparse.Namespace) -> int:
         root=out,
         methods=_split(args.methods),
     )
+    if not (args.no_estimate or args.dry_run):
+        _print_estimate(specs, args)
     rc = _run_specs(specs, args)
     if args.dry_run or args.no_report:
         return rc

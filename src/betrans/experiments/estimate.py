@@ -1,0 +1,141 @@
+"""What a grid will cost, before it runs: measured unit costs times the work of each run.
+
+For every distinct run configuration of a grid (seeds aside), ``unit_costs`` builds the
+run's own ``Trainer`` and times, on this machine and its current load, the pieces a run is
+made of: one collection step (the env, the latent source acting, the policy), one SAC update,
+one round of the latent source's own training and one pre-training update (sources with a
+``pretrain_updates`` option, BeTrans), and one evaluation. ``estimate`` multiplies them by
+the run's counts (env steps, SAC updates from the update schedule, source rounds,
+evaluations) and sums over the grid. It is an estimate: update costs at the start of a run
+(short sequences, a small buffer) can differ from later ones, and workers share the machine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tempfile
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from betrans.rundir import config_key
+
+
+def _median_time(fn: Callable[[], Any], reps: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return sorted(times)[len(times) // 2]
+
+
+def unit_costs(cfg: Any) -> dict[str, float]:
+    """Seconds per collection step, SAC update, source round, pre-training (all of it) and
+    evaluation of one run of ``cfg`` (a ``TrainConfig``), measured now."""
+    from betrans.training import Trainer, evaluate, pretrain
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tr = Trainer(cfg, Path(tmp))
+        fill = max(2, min(512, cfg.buffer_size) // cfg.num_envs)
+        t0 = time.perf_counter()
+        for _ in range(fill):
+            tr.collect_step()
+        collect = (time.perf_counter() - t0) / fill
+        sac = _median_time(tr.sac_update, 5)
+        source_round = 0.0
+        if tr.source.update_every:
+            source_round = _median_time(lambda: tr.source.update(tr.buffer, tr.rng), 2)
+        pre = 0.0
+        probe = _pretrain_probe(cfg)
+        if probe is not None:
+            probe_cfg, probe_updates, real_updates = probe
+            t0 = time.perf_counter()
+            pretrain(Trainer(probe_cfg, Path(tmp) / "p").source, probe_cfg.env_config())
+            pre = (time.perf_counter() - t0) / probe_updates * real_updates
+        one = dataclasses.replace(cfg, eval_episodes=1)
+        per_episode = _median_time(lambda: evaluate(one, tr.agent, tr.source), 1)
+        episodes = cfg.eval_episodes or cfg.env_config().session_episodes
+    return {
+        "collect_step": collect,
+        "sac_update": sac,
+        "source_round": source_round,
+        "pretrain": pre,
+        "evaluation": per_episode * episodes,
+    }
+
+
+def _pretrain_probe(cfg: Any) -> tuple[Any, int, int] | None:
+    """A copy of ``cfg`` whose source pre-trains for 2 updates, and the run's own count."""
+    from betrans import methods
+
+    table = methods.get(cfg.method).option_table()
+    if "pretrain_updates" not in table:
+        return None
+    real = cfg.latent.get("pretrain_updates", table["pretrain_updates"].default)
+    if not real:
+        return None
+    latent = {**cfg.latent, "pretrain_updates": 2}
+    return dataclasses.replace(cfg, latent=latent), 2, int(real)
+
+
+def run_seconds(cfg: Any, costs: dict[str, float]) -> float:
+    """Estimated seconds of one run of ``cfg`` from its unit costs."""
+    every, per_round = cfg.update_schedule()
+    learning = max(0, cfg.steps - cfg.learning_starts)
+    sac_updates = learning // every * per_round
+    collect = cfg.steps / cfg.num_envs * costs["collect_step"]
+    rounds = 0
+    if costs["source_round"]:
+        from betrans import methods
+
+        table = methods.get(cfg.method).option_table()
+        opt = table.get("update_every")
+        update_every = cfg.latent.get("update_every", opt.default if opt else 0)
+        rounds = cfg.steps // update_every if update_every else 0
+    evaluations = cfg.steps // cfg.eval_every + 1
+    return (
+        collect
+        + sac_updates * costs["sac_update"]
+        + rounds * costs["source_round"]
+        + costs["pretrain"]
+        + evaluations * costs["evaluation"]
+    )
+
+
+@dataclasses.dataclass
+class Estimate:
+    runs: int
+    configs: int
+    cpu_seconds: float  # one worker, everything in a row
+    measured_s: float  # what measuring took
+
+    def wall_seconds(self, workers: int) -> float:
+        return self.cpu_seconds / max(1, workers)
+
+    def describe(self, workers: int) -> str:
+        h = self.wall_seconds(workers) / 3600
+        return (
+            f"{self.runs} runs ({self.configs} distinct configurations); estimated "
+            f"{self.cpu_seconds / 3600:.2f} h of one worker, about {h:.2f} h with {workers} "
+            f"workers on this machine (unit costs measured in {self.measured_s:.0f} s under "
+            "its current load)"
+        )
+
+
+def estimate(configs: Iterable[Any], progress: Callable[[str], None] | None = None) -> Estimate:
+    """The cost of running every config (``TrainConfig``s; seeds share their unit costs)."""
+    configs = list(configs)
+    t0 = time.perf_counter()
+    measured: dict[str, dict[str, float]] = {}
+    total = 0.0
+    for cfg in configs:
+        key = config_key({**cfg.to_dict(), "seed": 0})
+        if key not in measured:
+            if progress:
+                progress(f"measuring {cfg.method} ({len(measured) + 1})")
+            measured[key] = unit_costs(cfg)
+        total += run_seconds(cfg, measured[key])
+    return Estimate(len(configs), len(measured), total, time.perf_counter() - t0)
