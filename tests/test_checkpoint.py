@@ -92,18 +92,37 @@ def test_env_state_round_trip_continues_exactly():
         CoPassVectorEnv(2, config=cfg).load_state_dict(a.state_dict())
 
 
-class MyPartner:  # a user partner (reset, choose) with no state_dict
+class MyPartner:  # a user partner (reset, choose) with no state_dict: its attributes are saved
     def reset(self, rng):
-        pass
+        self.rng, self.last, self.seen = rng, 0, []
 
     def choose(self, history):
-        return 0
+        self.seen.append(int(history.robot_row[0]))
+        self.last = (self.last + int(self.rng.integers(1, 4))) % history.n_targets
+        return self.last
 
 
-def test_env_with_a_partner_without_state_dict_names_it_at_save_time():
-    env = CoPassVectorEnv(2, config=CoPassConfig(travel_steps=2, n_targets=9), partner=MyPartner)
+class Unsaveable(MyPartner):
+    def reset(self, rng):
+        super().reset(rng)
+        self.helper = object()
+
+
+def test_a_user_partner_without_state_dict_is_checkpointed_by_its_attributes():
+    cfg = CoPassConfig(travel_steps=2, n_targets=9, preset="changing", passes=3)
+    a = CoPassVectorEnv(2, config=cfg, partner=MyPartner)
+    a.reset(seed=0)
+    for _ in range(10):
+        a.step(np.ones(2, dtype=np.int64))
+    b = CoPassVectorEnv(2, config=cfg, partner=MyPartner)
+    b.load_state_dict(plain.decode(plain.encode(a.state_dict())))
+    for _ in range(40):  # across episode ends: the partners' own streams and records go on
+        ia, ib = a.step(np.ones(2, dtype=np.int64))[4], b.step(np.ones(2, dtype=np.int64))[4]
+        np.testing.assert_array_equal(ia["target"], ib["target"])
+    assert [p.seen for p in a.core.partner.partners] == [p.seen for p in b.core.partner.partners]
+    env = CoPassVectorEnv(2, config=cfg, partner=Unsaveable)
     env.reset(seed=0)
-    with pytest.raises(TypeError, match=r"PerEnvPartners\(MyPartner\) has no state_dict"):
+    with pytest.raises(TypeError, match=r"Unsaveable.helper \(a object\) cannot be checkpointed"):
         env.state_dict()
 
 

@@ -223,22 +223,49 @@ def test_run_folder_reading_needs_no_torch():
     assert out.stdout.strip() == "False"
 
 
+def _old_layout(cfg: TrainConfig, **env) -> dict:
+    """``cfg`` as config.json held it before 0.3.0: no partner fields, the human's settings
+    in env."""
+    train = cfg.to_dict()
+    for k in ("partner", "partner_options", "pretrain_data"):
+        train.pop(k)
+    train["env"] = {**train["env"], **env}
+    return train
+
+
 def test_configs_of_older_versions_keep_the_human_they_ran(tmp_path):
     """Before 0.2.0 the simulated human did not drift: such a run folder is read back with
-    env.drift false, so reloading, probing or resuming it plays the human it was trained on."""
-    from betrans.rundir import read_config
+    its drift false, so reloading, probing or resuming it plays the human it was trained on.
+    Before 0.3.0 the human's settings were in env: they are read back as the biased
+    partner's options, meaning the same human."""
+    from betrans.rundir import check_run, read_config
 
     cfg = TrainConfig(steps=40, learning_starts=20, eval_every=40)
     for version, want in [("0.1.0", False), ("0.2.0", None)]:
         run = tmp_path / version
         run.mkdir()
-        doc = {"betrans_version": version, "train": cfg.to_dict()}
+        doc = {"betrans_version": version, "train": _old_layout(cfg)}
         (run / "config.json").write_text(json.dumps(doc, default=str))
         train = read_config(run)["train"]
-        assert train["env"].get("drift") is want
+        assert train["partner"] == "biased" and "drift" not in train["env"]
+        assert train["partner_options"].get("drift") is want
         assert TrainConfig.from_dict(train).env_config().drift is (want is not False)
-    explicit = {**cfg.to_dict(), "env": {"drift": True}}
+    explicit = _old_layout(cfg, drift=True, stochastic=True, population={"lam_c": 0.3})
     (tmp_path / "0.1.0" / "config.json").write_text(
         json.dumps({"betrans_version": "0.1.0", "train": explicit}, default=str)
     )
-    assert read_config(tmp_path / "0.1.0")["train"]["env"] == {"drift": True}
+    train = read_config(tmp_path / "0.1.0")["train"]
+    assert train["env"] == {}
+    assert train["partner_options"] == {
+        "drift": True,
+        "stochastic": True,
+        "population": {"lam_c": 0.3},
+    }
+    # the same run as the config of today that sets them, given either way
+    today = TrainConfig(
+        steps=40, learning_starts=20, eval_every=40, env={"drift": True, "stochastic": True},
+        partner_options={"population": {"lam_c": 0.3}},
+    )  # fmt: skip
+    assert today.env == {} and today.partner_options == train["partner_options"]
+    assert check_run(tmp_path / "0.1.0", today.to_dict()) is False  # no DONE, but no conflict
+    assert today.env_config() == TrainConfig.from_dict(train).env_config()

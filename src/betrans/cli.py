@@ -4,6 +4,7 @@ experiment grids (reproduce, sweep) and build their report."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import textwrap
@@ -33,7 +34,7 @@ def _kv(text: str) -> tuple[str, Any]:
 
 # ---------------------------------------------------------------------------- train
 #: dict-valued config fields and their KEY=VALUE flag (the rest: --NAME KEY=VALUE)
-_DICT_FLAGS = {"latent": "--latent-opt"}
+_DICT_FLAGS = {"latent": "--latent-opt", "partner_options": "--partner-opt"}
 #: options of the train command that are not TrainConfig fields
 
 
@@ -213,6 +214,284 @@ def _methods(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_partners_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "partners",
+        help="list the partners (who plays the human) and their --partner-opt options",
+        description="Every registered partner (betrans.partners; built-ins and entry points in "
+        "the 'betrans.partners' group) with its options. --partner also takes module:Class.",
+    )
+    p.set_defaults(func=_partners)
+
+
+def _partners(args: argparse.Namespace) -> int:
+    from betrans import partners
+
+    for k in partners.all_partners():
+        print(f"{k.name}: {k.summary or k.source}")
+        for opt in partners.option_table(k).values():
+            default = (
+                "required" if opt.default is dataclasses.MISSING else f"default {opt.default!r}"
+            )
+            print(f"  --partner-opt {opt.name}=<{opt.describe_type()}>  ({default})")
+            if opt.doc:
+                print(textwrap.fill(opt.doc, 79, initial_indent=" " * 6, subsequent_indent=" " * 6))
+    return 0
+
+
+# ---------------------------------------------------------------------------- evaluate, record
+def _add_datasets_option(p: argparse.ArgumentParser, flag: str = "--datasets") -> None:
+    p.add_argument(
+        flag,
+        dest="datasets",
+        default=None,
+        metavar="DIR",
+        help="folder of the datasets (default: $MINARI_DATASETS_PATH, else ~/.minari/datasets)",
+    )
+
+
+def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="score a trained robot against a partner or a recorded human",
+        description="Play the greedy robot of a run folder against held-out humans of a "
+        "partner (by default the one it was trained against) or against a recorded human "
+        "(--dataset: the recording played back), and print its hit rate and return. The "
+        "same evaluation as training's (betrans.training.evaluate).",
+    )
+    p.add_argument(
+        "--robot", required=True, metavar="RUN_DIR|pretrained:NAME",
+        help="a run folder (betrans train), or pretrained:NAME for a shipped robot",
+    )  # fmt: skip
+    _add_partner_options(p, "the robot plays against (default: the run's own)")
+    p.add_argument(
+        "--dataset", default=None, metavar="NAME",
+        help="replay this recorded human (a dataset of betrans record/play) instead of a partner",
+    )  # fmt: skip
+    _add_datasets_option(p)
+    p.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="episodes per human (default: the run's eval_episodes, or the recording's session "
+        "length)",
+    )
+    p.add_argument(
+        "--envs",
+        type=int,
+        default=None,
+        help="humans played in parallel, one session each (default: the run's eval_envs, or "
+        "the recording's sessions)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the humans and the observation noise (default: the run's eval_seed, or "
+        "the recording's)",
+    )
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="NAME",
+        help="also record the play as dataset NAME (under --datasets)",
+    )
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.set_defaults(func=_evaluate)
+
+
+def _positive(name: str, value: int | None) -> int | None:
+    if value is not None and (isinstance(value, bool) or value < 1):
+        raise ValueError(f"{name} must be an integer >= 1, got {value}")
+    return value
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    import dataclasses as dc
+
+    import numpy as np
+
+    from betrans import datasets
+    from betrans.partners import describe
+    from betrans.play.robot import resolve_robot
+    from betrans.training import MAX_SEED, RunPolicy, evaluate
+
+    for flag in ("episodes", "envs"):
+        _positive(f"--{flag}", getattr(args, flag))
+    if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
+        raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
+    run_dir = resolve_robot(args.robot)
+    if args.record:
+        datasets.dataset_id(args.record)  # a bad name fails before anything is played
+    policy = RunPolicy(run_dir)
+    cfg = policy.cfg
+    if args.dataset:
+        if args.partner is not None or args.partner_opt:
+            raise ValueError(
+                "--dataset replays a recorded human: give it without --partner/--partner-opt"
+            )
+        rec = datasets.load(args.dataset, args.datasets)
+        datasets.check_same_game(rec, cfg.env_config(), "the robot")
+        env_cfg = datasets.replay_config(rec)
+        lengths = [len(eps) for eps in rec.sessions.values()]
+        envs = args.envs or len(lengths)
+        episodes = args.episodes or min(lengths)
+        if envs > len(lengths):
+            raise ValueError(
+                f"--envs {envs}: dataset {rec.name} holds {len(lengths)} sessions (humans)"
+            )
+        if episodes > min(lengths[:envs]):
+            raise ValueError(
+                f"--episodes {episodes}: the first {envs} sessions of dataset {rec.name} hold "
+                f"{min(lengths[:envs])} episodes each at least"
+            )
+        recorded_seed = int(rec.episodes[0].get("seed", -1))
+        seed = (
+            args.seed
+            if args.seed is not None
+            else recorded_seed
+            if recorded_seed >= 0
+            else cfg.eval_seed
+        )
+        partner = f"replay of dataset {rec.name}"
+    else:
+        change: dict[str, Any] = {}
+        if args.partner is not None:
+            change = {"partner": args.partner, "partner_options": dict(args.partner_opt)}
+        elif args.partner_opt:
+            change = {"partner_options": {**cfg.partner_options, **dict(args.partner_opt)}}
+        tc = dc.replace(cfg, **change) if change else cfg
+        env_cfg = tc.env_config(humans="eval")
+        envs, episodes = args.envs or cfg.eval_envs, args.episodes
+        episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
+        seed = cfg.eval_seed if args.seed is None else args.seed
+        partner = describe(tc.partner, tc.partner_options)
+    recorder = datasets.Recorder(robot=str(args.robot), seed=seed) if args.record else None
+    returns = evaluate(
+        cfg, policy.agent, policy.source, episodes, env_cfg=env_cfg, envs=envs, seed=seed,
+        on_step=recorder.on_step if recorder else None,
+    )  # fmt: skip
+    se = float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("nan")
+    result = {
+        "robot": str(args.robot),
+        "method": cfg.method,
+        "partner": partner,
+        "hit_rate": float(returns.mean() / env_cfg.passes),
+        "return": float(returns.mean()),
+        "return_se": se,
+        "humans": envs,
+        "episodes": episodes,
+        "seed": seed,
+        "returns": returns.tolist(),
+    }
+    if recorder is not None:
+        result["recorded"] = str(recorder.write(args.record, args.datasets))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{args.robot} ({cfg.method}) against {partner}: hit rate {result['hit_rate']:.3f}, "
+            f"return {result['return']:.3f} +- {se:.3f} over {envs} humans x {episodes} episodes"
+            + (f"; recorded {result['recorded']}" if recorder is not None else "")
+        )
+    return 0
+
+
+def _add_record_parser(sub: argparse._SubParsersAction) -> None:
+    from betrans.robots import ROBOTS
+
+    p = sub.add_parser(
+        "record",
+        help="record play against a partner as a Minari dataset",
+        description="Play a robot against a partner and record every episode as a Minari "
+        "dataset (docs/datasets.md): the robot's observations, actions and rewards, the "
+        "human's targets, the robot's latent, the partner's name and the co-pass settings.",
+    )
+    _add_partner_options(p, "plays the human (default: biased)")
+    p.add_argument("--episodes", type=int, required=True, help="episodes to record, in all")
+    p.add_argument(
+        "--session", type=int, default=None,
+        help="episodes per human (default: the preset's session_episodes); "
+        "ceil(episodes / session) humans play in parallel",
+    )  # fmt: skip
+    _add_datasets_option(p, "--out")
+    p.add_argument("--name", default=None, help="dataset name, a Minari id [namespace/]name[-vN] "
+                   "(default: betrans/<partner>-<preset>-s<seed>-v0)")  # fmt: skip
+    p.add_argument(
+        "--robot", default="reactive", metavar="|".join(ROBOTS) + "|RUN_DIR|pretrained:NAME",
+        help="who plays the robot: a scripted robot (default: reactive, which follows the "
+        "ball), or the greedy robot of a run folder",
+    )  # fmt: skip
+    p.add_argument("--preset", default=None, choices=sorted(PRESETS), help="co-pass preset "
+                   "(default: the run's, or fixed)")  # fmt: skip
+    p.add_argument("--travel-steps", type=int, default=None, help="N (default: the run's, or 5)")
+    p.add_argument("--n-targets", type=int, default=None, help="K (default: the run's, or 15)")
+    p.add_argument("--env", type=_kv, action="append", default=[], metavar="KEY=VALUE",
+                   help="a further co-pass setting (repeatable)")  # fmt: skip
+    p.add_argument("--humans", default="train", choices=["train", "eval"],
+                   help="the random stream of the humans (default: train)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the game (default 0)")
+    p.set_defaults(func=_record)
+
+
+def _record(args: argparse.Namespace) -> int:
+    import dataclasses as dc
+    import re
+
+    from betrans import datasets
+    from betrans.envs.core import N_ACTIONS, OBS_DIM
+    from betrans.latents.base import NoLatent
+    from betrans.robots import ROBOTS
+    from betrans.training import MAX_SEED, TrainConfig, greedy
+
+    _positive("--episodes", args.episodes)
+    _positive("--session", args.session)
+    if not 0 <= args.seed <= MAX_SEED:
+        raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
+    policy = None
+    if args.robot in ROBOTS:
+        base = TrainConfig()
+    else:
+        from betrans.play.robot import resolve_robot
+        from betrans.training import RunPolicy
+
+        policy = RunPolicy(resolve_robot(args.robot))
+        base = policy.cfg
+    change: dict[str, Any] = {}
+    for flag in ("preset", "travel_steps", "n_targets"):
+        if getattr(args, flag) is not None:
+            change[flag] = getattr(args, flag)
+    if args.env:
+        change["env"] = {**base.env, **dict(args.env)}
+    if args.partner is not None:
+        change["partner"] = args.partner
+        change["partner_options"] = dict(args.partner_opt)
+    elif args.partner_opt:
+        change["partner_options"] = {**base.partner_options, **dict(args.partner_opt)}
+    tc = dc.replace(base, **change) if change else base
+    env_cfg = tc.env_config(humans=args.humans)
+    if policy is not None:
+        datasets.check_same_game(
+            datasets.Recording("", None, env_cfg, [], None), policy.cfg.env_config(), "the robot"
+        )  # fmt: skip
+        source, act = policy.source, greedy(policy.agent)
+    else:
+        bot = ROBOTS[args.robot](env_cfg, args.seed)
+        source = NoLatent(OBS_DIM, N_ACTIONS, env_cfg)
+
+        def act(x, obs, info):
+            return bot.act(obs, info)
+
+    label = re.sub(r"[^\w.-]", "_", tc.partner)
+    name = args.name or f"betrans/{label}-{tc.preset}-s{args.seed}"
+    path = datasets.record(
+        env_cfg, source, act, args.episodes, args.session or env_cfg.session_episodes,
+        args.seed, name, args.datasets, robot=args.robot,
+    )  # fmt: skip
+    print(f"recorded {args.episodes} episodes of {args.robot} against {tc.partner} in {path}")
+    return 0
+
+
 def _add_demo_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="play co-pass with scripted robots and print hit rates")
     p.add_argument("--preset", default="fixed", choices=sorted(PRESETS))
@@ -277,6 +556,37 @@ def _add_grid_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--dry-run", action="store_true", help="list the runs of the grid and exit (runs nothing)"
     )
+    _add_partner_options(p, "every run trains and is evaluated against")
+
+
+def _add_partner_options(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--partner",
+        default=None,
+        metavar="NAME",
+        help=f"who {what}: biased (the paper's simulated human, the default), replay, "
+        "module:Class, or a name registered under the betrans.partners entry points "
+        "(`betrans partners` lists them and their options)",
+    )
+    p.add_argument(
+        "--partner-opt",
+        dest="partner_opt",
+        type=_kv,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an option of the partner, e.g. stochastic=true (repeatable)",
+    )
+
+
+def _partner_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """``partner``/``partner_options`` TrainConfig overrides from --partner/--partner-opt."""
+    out: dict[str, Any] = {}
+    if args.partner is not None:
+        out["partner"] = args.partner
+    if args.partner_opt:
+        out["partner_options"] = dict(args.partner_opt)
+    return out
 
 
 def _run_specs(specs: list, args: argparse.Namespace) -> int:
@@ -374,6 +684,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         root=out,
         methods=_split(args.methods),
+        overrides=_partner_overrides(args),
     )
     rc = _run_specs(specs, args)
     if args.dry_run or args.no_report:
@@ -405,12 +716,23 @@ def _sweep_specs(args: argparse.Namespace) -> list:
         if not (o.nested or o.is_dict) and k not in ("method", "seed", "experiment")
     }
     env_fields = set(option_table(CoPassConfig)) - set(ENV_SET_DIRECTLY)
+    from betrans import partners
+    from betrans.envs.config import HUMAN_KEYS
+
+    partner = args.partner or TrainConfig.partner
+    env_fields |= set(HUMAN_KEYS) & set(partners.option_table(partner))  # as before 0.3.0
     tables = {
         "sac": set(option_table(option_table(TrainConfig)["sac"].type)),
         "env": env_fields,
         "latent": {k for m in meths for k in methods.get(m).option_table()},
+        "partner": set(partners.option_table(partner)),
     }
-    what = {"sac": "SAC option", "env": "co-pass option", "latent": f"latent option of {meths}"}
+    what = {
+        "sac": "SAC option",
+        "env": "co-pass option",
+        "latent": f"latent option of {meths}",
+        "partner": f"option of partner {partner!r}",
+    }
     axes: list[tuple[str, list[Any]]] = []
     for text in args.param:
         if "=" not in text:
@@ -426,7 +748,8 @@ def _sweep_specs(args: argparse.Namespace) -> list:
             raise ValueError(
                 f"unknown sweep parameter {key!r}: expected a TrainConfig field "
                 f"({', '.join(sorted(train_fields))}), a co-pass option "
-                f"({', '.join(sorted(env_fields))}), sac.<option> or latent.<option>"
+                f"({', '.join(sorted(env_fields))}), sac.<option>, latent.<option> or "
+                "partner.<option>"
             )
         parsed = [_kv(f"{key}={v.strip()}")[1] for v in values.split(",") if v.strip()]
         # a repeated value (travel_steps=2,2) names one run folder: list it once
@@ -440,7 +763,7 @@ def _sweep_specs(args: argparse.Namespace) -> list:
             raise ValueError(f"--param {key} given twice")
         axes.append((key, parsed))
     profile = PROFILES["quick" if args.quick else "full"]
-    base: dict[str, Any] = {"preset": args.preset}
+    base: dict[str, Any] = {"preset": args.preset, **_partner_overrides(args)}
     if args.steps is not None:
         base["steps"] = args.steps
     root = Path(args.out) / args.name
@@ -448,10 +771,13 @@ def _sweep_specs(args: argparse.Namespace) -> list:
     seen: set[str] = set()  # a method the axis does not apply to (latent.kind for sac) runs once
     for combo in itertools.product(*[[(k, v) for v in vals] for k, vals in axes]):
         over: dict[str, Any] = {**base, "env": {}, "sac": {}, "latent": {}}
+        over["partner_options"] = dict(base.get("partner_options", {}))
         for key, value in combo:
             head, _, tail = key.partition(".")
             if head in ("sac", "latent", "env") and tail:
                 over[head][tail] = value
+            elif head == "partner" and tail:
+                over["partner_options"][tail] = value
             elif key in train_fields:
                 over[key] = value
             else:
@@ -640,6 +966,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train_parser(sub)
     _add_methods_parser(sub)
+    _add_partners_parser(sub)
+    _add_evaluate_parser(sub)
+    _add_record_parser(sub)
     _add_demo_parser(sub)
     _add_reproduce_parser(sub)
     _add_sweep_parser(sub)

@@ -152,14 +152,32 @@ def _version(text: Any) -> tuple[int, ...]:
         return (0,)
 
 
+#: the simulated human's settings, among the game's (``env``) before 0.3.0
+_HUMAN_KEYS = ("population", "lf_episodes", "stochastic", "drift")
+#: TrainConfig fields added in 0.3.0 and what a config without them ran with
+_ADDED_0_3 = {"partner": "biased", "partner_options": {}, "pretrain_data": ""}
+
+
 def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
-    """A config written by an older betrans, with the settings it ran under made explicit:
-    before 0.2.0 the simulated human did not drift (``env.drift`` false)."""
+    """A config written by an older betrans in the current layout, with the settings it ran
+    under made explicit: before 0.2.0 the simulated human did not drift (``env.drift``
+    false); before 0.3.0 the human's settings (population, lf_episodes, stochastic, drift)
+    were in ``env`` and the partner was always the simulated human: they move to
+    ``partner_options`` of partner ``biased``."""
     train = doc["train"]
     env = train.get("env")
     if _version(doc.get("betrans_version")) < (0, 2, 0) and isinstance(env, dict):
         if "drift" not in env:
-            doc = {**doc, "train": {**train, "env": {**env, "drift": False}}}
+            env = {**env, "drift": False}
+            doc = {**doc, "train": {**train, "env": env}}
+            train = doc["train"]
+    if "partner" not in train:
+        train = {**train, **{k: v for k, v in _ADDED_0_3.items() if k not in train}}
+        if isinstance(env, dict) and isinstance(train["partner_options"], dict):
+            moved = {k: env[k] for k in _HUMAN_KEYS if k in env}
+            train["env"] = {k: v for k, v in env.items() if k not in moved}
+            train["partner_options"] = {**moved, **train["partner_options"]}
+        doc = {**doc, "train": train}
     return doc
 
 

@@ -59,7 +59,7 @@ MAX_SEED = 2**62
 _MISFIT = (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError)
 SCHEDULES = {"step": (4, 1), "paper": (1000, 5)}  # (env steps per round, updates per round)
 #: CoPassConfig fields that TrainConfig sets itself (not through ``env``)
-ENV_SET_DIRECTLY = ("travel_steps", "n_targets", "preset", "humans")
+ENV_SET_DIRECTLY = ("travel_steps", "n_targets", "preset", "humans", "partner", "partner_options")
 
 
 @dataclass
@@ -78,8 +78,17 @@ class TrainConfig:
     travel_steps: int = 5
     # co-pass number of targets K (paper: 3..40)
     n_targets: int = 15
-    # further CoPassConfig fields (e.g. obs_noise, passes, session_episodes, population)
+    # further CoPassConfig fields (e.g. obs_noise, passes, session_episodes, ball_observed)
     env: dict[str, Any] = field(default_factory=dict)
+    # who plays the human in training, held-out evaluation and pre-training: biased (the
+    # paper's simulated human), replay (a recorded one), module:Class, or a name registered
+    # under the betrans.partners entry points (`betrans partners` lists them)
+    partner: str = "biased"
+    # options of the partner (biased: population, lf_episodes, stochastic, drift)
+    partner_options: dict[str, Any] = field(default_factory=dict)
+    # a dataset of recorded play (betrans.datasets: a name under the datasets folder, or a
+    # folder) that the method pre-trains on instead of random-action steps; "" = random steps
+    pretrain_data: str = ""
     # environments stepped together for collection
     num_envs: int = 4
     # random-action steps before learning starts
@@ -115,7 +124,7 @@ class TrainConfig:
         if not isinstance(self.sac, SACConfig):
             raise ValueError(f"sac must be a SACConfig or a dict of its fields, got {self.sac!r}")
         method = methods.get(self.method)  # ValueError listing the registered methods
-        for name in ("env", "latent"):
+        for name in ("env", "latent", "partner_options"):
             if not isinstance(getattr(self, name), dict):
                 raise ValueError(f"{name} must be a dict, got {getattr(self, name)!r}")
         if self.preset not in PRESETS:
@@ -136,21 +145,60 @@ class TrainConfig:
             check_int(name, getattr(self, name), lo, MAX_SEED if "seed" in name else None)
         if self.eval_episodes is not None:
             check_int("eval_episodes", self.eval_episodes, 1)
+        if not isinstance(self.pretrain_data, str):
+            raise ValueError(
+                f"pretrain_data must be a dataset name or folder, got {self.pretrain_data!r}"
+            )
+        self._move_human_settings()
         self.sac.validate()
         env_cfg = self.env_config()  # validates travel_steps, n_targets and the env overrides
         # checked, kept as given (config.json unchanged); make_source converts the strings
         method.check_options(self.latent, env_cfg)
 
-    # a pickled config (a grid worker's) carries its method's registry entry, so a method
-    # registered at runtime in the parent is known in the worker too
+    def _move_human_settings(self) -> None:
+        """The simulated human's settings given among the game's (``env``, ``--env``, as
+        before 0.3.0) become the partner's options, where the partner has them."""
+        from betrans import partners
+        from betrans.envs.config import HUMAN_KEYS
+
+        moved = {k: self.env[k] for k in HUMAN_KEYS if k in self.env}
+        if not moved:
+            return
+        table = partners.option_table(self.partner)
+        for k in moved:
+            if k not in table:
+                raise ValueError(
+                    f"env {k} is an option of the biased partner (--partner-opt {k}=...), and "
+                    f"this run's partner {self.partner!r} has no such option (its options: "
+                    f"{', '.join(sorted(table)) or 'none'})"
+                )
+            if k in self.partner_options:
+                raise ValueError(f"{k} given twice: in env and in partner_options (--partner-opt)")
+        self.env = {k: v for k, v in self.env.items() if k not in moved}
+        self.partner_options = {**self.partner_options, **moved}
+
+    # a pickled config (a grid worker's) carries its method's and its partner's registry
+    # entries, so a method or partner registered at runtime in the parent is known in the
+    # worker too
     def __getstate__(self) -> dict[str, Any]:
-        return {**self.__dict__, "_method_entry": methods.find(self.method)}
+        from betrans import partners
+
+        return {
+            **self.__dict__,
+            "_method_entry": methods.find(self.method),
+            "_partner_entry": partners.find(self.partner),
+        }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
+        from betrans import partners
+
         state = dict(state)
         entry = state.pop("_method_entry", None)
         if entry is not None and methods.find(entry.name) != entry:
             methods.register(entry, replace=True)
+        kind = state.pop("_partner_entry", None)
+        if kind is not None and partners.find(kind.name) != kind:
+            partners.register(kind, replace=True)
         self.__dict__.update(state)
 
     def env_config(self, humans: str = "train") -> CoPassConfig:
@@ -161,6 +209,8 @@ class TrainConfig:
             hints = [
                 "humans is set by the trainer (train and eval streams) and cannot be overridden"
                 if k == "humans"
+                else "partner_options: set them with --partner-opt KEY=VALUE"
+                if k == "partner_options"
                 else f"{k}: set it directly (--{k.replace('_', '-')})"
                 for k in bad
                 if k in own
@@ -169,20 +219,19 @@ class TrainConfig:
                 f"unknown co-pass option(s) {bad} in env; valid: {sorted(allowed)}"
                 + (f" ({'; '.join(hints)})" if hints else "")
             )
+        from betrans import partners
+
         table = {k: v for k, v in option_table(CoPassConfig).items() if k in allowed}
         kw = coerce_all(table, self.env, "co-pass option(s)")
-        if isinstance(kw.get("population"), dict):
-            from betrans.humans.population import HumanPopulation
-
-            pop = option_table(HumanPopulation, "population")
-            kw["population"] = HumanPopulation(
-                **coerce_all(pop, kw["population"], "population option(s)")
-            )
+        # typed here (strings as the CLI gives them), checked again by CoPassConfig
+        options = partners.check_options(self.partner, self.partner_options)
         return CoPassConfig(
             travel_steps=self.travel_steps,
             n_targets=self.n_targets,
             preset=self.preset,
             humans=humans,
+            partner=self.partner,
+            partner_options=options,
             **kw,
         )
 
@@ -202,24 +251,88 @@ class TrainConfig:
 
 
 # ---------------------------------------------------------------------------- evaluation
-def evaluate(
-    cfg: TrainConfig, agent: DiscreteSAC, source: Any, episodes: int | None = None
+#: ``act(x, obs, info) -> actions``: a robot's actions from its [observation, latent] input
+#: ``x`` (and, for scripted robots, the observation and the ground-truth info)
+Act = Any
+
+
+def play_sessions(
+    env_cfg: CoPassConfig,
+    source: Any,
+    act: Act,
+    envs: int,
+    episodes: int,
+    seed: int,
+    on_step: Any = None,
 ) -> np.ndarray:
-    """Greedy returns (eval_envs * episodes,) on held-out humans, one session each."""
-    env_cfg = cfg.env_config(humans="eval")
-    episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
-    env = CoPassVectorEnv(cfg.eval_envs, config=env_cfg)
-    buffer = SequenceBuffer(episodes * env_cfg.episode_steps + 1, cfg.eval_envs, OBS_DIM)
-    rollout = Rollout(env, buffer, source, seed=cfg.eval_seed)
-    returns = np.zeros((episodes, cfg.eval_envs))
+    """Play ``episodes`` episodes (one session of humans) in ``envs`` environments of
+    ``env_cfg`` (reset with ``seed``), the robot acting by ``act`` on the latents of
+    ``source``; returns (envs * episodes,) returns, human-major. ``on_step(step)`` is called
+    after every step with a ``PlayedStep`` (the recorder of ``betrans.datasets``)."""
+    env = CoPassVectorEnv(envs, config=env_cfg)
+    buffer = SequenceBuffer(episodes * env_cfg.episode_steps + 1, envs, OBS_DIM)
+    rollout = Rollout(env, buffer, source, seed=seed)
+    returns = np.zeros((episodes, envs))
     for e in range(episodes):
         for _ in range(env_cfg.episode_steps):
             x = rollout.policy_input()
-            with torch.no_grad():
-                action = agent.act(torch.from_numpy(x), greedy=True).numpy()
-            reward, _ = rollout.step(action)
+            obs, info = rollout.obs, rollout.info
+            action = np.asarray(act(x, obs, info), dtype=np.int64).reshape(envs)
+            reward, done = rollout.step(action)
             returns[e] += reward
+            if on_step is not None:
+                on_step(PlayedStep(obs, action, reward, rollout.last_obs, done, info,
+                                   rollout.last_info, rollout.z, rollout.env.core))  # fmt: skip
     return returns.T.reshape(-1)  # human-major: all episodes of human 0, then human 1, ...
+
+
+@dataclass
+class PlayedStep:
+    """One step of ``play_sessions`` for every environment: what the robot saw and did, the
+    reward, the observation and info after it (the episode's last ones when ``done``), the
+    latent it acted on and the game (``core``: its partner, config)."""
+
+    obs: np.ndarray
+    action: np.ndarray
+    reward: np.ndarray
+    next_obs: np.ndarray
+    done: bool
+    info: dict[str, Any]
+    next_info: dict[str, Any]
+    latent: np.ndarray
+    core: Any
+
+
+def greedy(agent: DiscreteSAC) -> Act:
+    """The ``act`` of a SAC agent's greedy policy."""
+
+    def act(x: np.ndarray, obs: np.ndarray, info: dict) -> np.ndarray:
+        with torch.no_grad():
+            return agent.act(torch.from_numpy(x), greedy=True).numpy()
+
+    return act
+
+
+def evaluate(
+    cfg: TrainConfig,
+    agent: DiscreteSAC,
+    source: Any,
+    episodes: int | None = None,
+    *,
+    env_cfg: CoPassConfig | None = None,
+    envs: int | None = None,
+    seed: int | None = None,
+    on_step: Any = None,
+) -> np.ndarray:
+    """Greedy returns (envs * episodes,) on held-out humans, one session each: by default
+    the run's partner from the evaluation stream, ``eval_envs`` humans, ``eval_episodes``
+    episodes (a session), reset with ``eval_seed``; ``env_cfg``, ``envs`` and ``seed``
+    replace them (``betrans evaluate`` against another partner or a recording)."""
+    env_cfg = env_cfg if env_cfg is not None else cfg.env_config(humans="eval")
+    episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
+    envs = envs or cfg.eval_envs
+    seed = cfg.eval_seed if seed is None else seed
+    return play_sessions(env_cfg, source, greedy(agent), envs, episodes, seed, on_step)
 
 
 def build_robot(cfg: TrainConfig) -> tuple[Any, DiscreteSAC]:
@@ -239,6 +352,7 @@ class Rollout:
         buffer.origins(everyone, everyone)
         self.ctx = source.new_context(buffer)
         self.z = None
+        self.last_obs, self.last_info = self.obs, self.info  # after the last step (pre-reset)
 
     def policy_input(self) -> np.ndarray:
         """[observation, latent] of the live environments (the latent asked once per step)."""
@@ -256,6 +370,8 @@ class Rollout:
         if done:
             new_session = np.asarray(info["episode"]) == 0
             self.buffer.origins(np.ones_like(new_session), new_session)
+        self.last_obs = final_obs
+        self.last_info = info["final_info"] if done else info
         self.obs, self.info = next_obs, info
         return reward, done
 
@@ -275,14 +391,21 @@ def collect_random(env_cfg: CoPassConfig, steps: int, n_envs: int, seed: int) ->
 
 
 def pretrain(
-    source: LatentSource, env_cfg: CoPassConfig, progress: bool = False
+    source: LatentSource, env_cfg: CoPassConfig, progress: bool = False, data: str = ""
 ) -> dict[str, float]:
-    """Pre-train ``source`` on the random-action data it asks for (``pretrain_data``) from
-    environments configured by ``env_cfg``; returns its final losses ({} if it asks none)."""
+    """Pre-train ``source`` on the data it asks for (``pretrain_data``): random-action steps
+    from environments configured by ``env_cfg``, or, with ``data`` (a dataset name or folder,
+    ``betrans.datasets``), the recorded play of that dataset instead; returns its final
+    losses ({} if it asks none)."""
     request = source.pretrain_data()
     if request is None:
         return {}
-    buffer = collect_random(env_cfg, request.steps, request.envs, request.seed)
+    if data:
+        from betrans.datasets import pretrain_buffer
+
+        buffer = pretrain_buffer(data, env_cfg, request.steps)
+    else:
+        buffer = collect_random(env_cfg, request.steps, request.envs, request.seed)
     return source.pretrain(buffer, progress=progress)
 
 
@@ -385,7 +508,8 @@ class Trainer:
         writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
         if not self.pretrained:
             t0 = time.perf_counter()
-            for k, v in pretrain(self.source, cfg.env_config(), progress).items():
+            data = cfg.pretrain_data
+            for k, v in pretrain(self.source, cfg.env_config(), progress, data).items():
                 writer.add_scalar(f"pretrain/{k}", v, 0)
             self.wall += time.perf_counter() - t0
             self.pretrained = True

@@ -43,6 +43,16 @@ DEFINITIONS = f"""\
 """
 
 
+def _partner_of(train: dict) -> str:
+    """How the report names a run's partner: ``biased`` (the paper's simulated human) or
+    the partner's name, with its options."""
+    from betrans.partners import describe
+
+    options = train.get("partner_options") or {}
+    options = {k: v for k, v in options.items() if not isinstance(v, dict | list)}
+    return describe(str(train.get("partner", "biased")), options)
+
+
 def _header(runs: RunSet) -> list[str]:
     n_runs = len(runs.runs)
     seeds = [len(g.runs) for g in runs.groups]
@@ -60,6 +70,13 @@ def _header(runs: RunSet) -> list[str]:
     if seeds:
         lines.append(f"- seeds per group: {min(seeds)} to {max(seeds)}")
         lines.append(f"- training budgets (env steps): {', '.join(f'{b:,}' for b in budgets)}")
+    who: dict[str, int] = {}
+    for r in runs.runs:
+        name = _partner_of(r.train)
+        who[name] = who.get(name, 0) + 1
+    if who:
+        shown = ", ".join(f"{name} ({n} runs)" for name, n in sorted(who.items()))
+        lines.append(f"- partners (who played the human): {shown}")
     experiments = sorted({g.experiment for g in runs.groups})
     lines.append(f"- experiments present: {', '.join(experiments) if experiments else 'none'}")
     if runs.incomplete:

@@ -160,6 +160,13 @@ def _passes(train: dict[str, Any]) -> int:
 
 def _variant(train: dict[str, Any]) -> Variant:
     env = dict(train.get("env") or {})
+    # the partner's options count as the game's settings do (the human's were in env before
+    # 0.3.0: drift=false names the same variant either way); a partner other than the paper's
+    # human is a setting too
+    options = train.get("partner_options")
+    env.update(options if isinstance(options, dict) else {})
+    if train.get("partner", "biased") != "biased":
+        env["partner"] = train["partner"]
     env.pop("population", None)  # the human population is the same object across a grid
     items = {
         "preset": train.get("preset", "fixed"),

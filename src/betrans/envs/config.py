@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import InitVar, asdict, dataclass, field, is_dataclass, replace
 from typing import Any
 
+from betrans import partners
 from betrans.checks import check_bool, check_int, is_real
-from betrans.humans.population import HumanPopulation
 
 #: The paper's experiments (section "Experiment"): how the simulated human behaves.
 PRESETS: dict[str, dict[str, Any]] = {
@@ -26,16 +26,29 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
+#: the simulated human's own settings: options of the ``biased`` partner since betrans 0.3.0
+#: (``partner_options``); before, fields of the co-pass config (still accepted as arguments)
+HUMAN_KEYS = ("population", "lf_episodes", "stochastic", "drift")
+#: preset keys that are the human's (the default of the partner's option of that name)
+_PRESET_HUMAN = ("lf_episodes",)
+
 #: Paper's noise: variance 1 unit in x (columns) and 0.5 unit in y (rows).
 NOISE_VARIANCE = (1.0, 0.5)
 
 
 @dataclass(frozen=True)
 class CoPassConfig:
-    """All settings of one co-pass game (see docs/copass.md).
+    """All settings of one co-pass game (see docs/copass.md) and who plays the human.
 
-    ``preset`` fills ``target_changes``, ``obs_noise`` and ``lf_episodes`` (and, for
-    long-history, ``passes`` and ``session_episodes``) unless they are given explicitly.
+    ``preset`` fills ``target_changes``, ``obs_noise`` (and, for long-history, ``passes`` and
+    ``session_episodes``) unless they are given explicitly, and the human's look-back
+    ``lf_episodes`` unless the partner's options give it.
+
+    ``partner`` names the human (``betrans.partners``: ``biased``, the paper's simulated human,
+    by default; ``module:Class``; a registered name) and ``partner_options`` its options. The
+    simulated human's settings ``population``, ``lf_episodes``, ``stochastic`` and ``drift``
+    are ``biased`` options; as arguments here they still work (they go to
+    ``partner_options``) and read back as properties of the options in force.
     """
 
     travel_steps: int = 5  # N: steps the ball needs between the paddles (paper: 1..20)
@@ -45,28 +58,31 @@ class CoPassConfig:
     target_changes: str | None = None  # "episode" or "pass"
     obs_noise: float | None = None  # scale of the paper's observation noise (0 = none)
     ball_observed: bool = True  # False hides the ball from the robot
-    lf_episodes: int | None = None  # episodes z_lf looks back over
     session_episodes: int | None = None  # consecutive episodes with the same human (default 10)
-    population: HumanPopulation = field(default_factory=HumanPopulation)
-    stochastic: bool = False  # sample the target from the mixture instead of its argmax
-    # shift z_lf and z_hf by per-human offsets so the human keeps changing (docs/copass.md);
-    # False: the first-wave human, which stops changing against a robot that intercepts
-    drift: bool = True
     humans: str = "train"  # random stream of the humans: "train" or held-out "eval"
     history_memory: int = 10  # episodes of arrivals a partner is shown
+    # who plays the human: biased (the paper's simulated human), module:Class or a name
+    # registered under betrans.partners (betrans.partners)
+    partner: str = partners.DEFAULT
+    # the partner's options (biased: population, lf_episodes, stochastic, drift)
+    partner_options: dict[str, Any] = field(default_factory=dict)
+    # the biased human's settings as arguments (before 0.3.0 fields): go to partner_options
+    population: InitVar[Any] = None
+    lf_episodes: InitVar[Any] = None
+    stochastic: InitVar[Any] = None
+    drift: InitVar[Any] = None
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, population, lf_episodes, stochastic, drift) -> None:
         if not isinstance(self.preset, str) or self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         defaults = {"passes": 5, "session_episodes": 10, **PRESETS[self.preset]}
         for key, value in defaults.items():
-            if getattr(self, key) is None:
+            if key not in _PRESET_HUMAN and getattr(self, key) is None:
                 object.__setattr__(self, key, value)
         for name, lo, hi in [
             ("travel_steps", 1, 20),
             ("n_targets", 3, 40),
             ("passes", 1, 1000),
-            ("lf_episodes", 1, 1000),
             ("session_episodes", 1, None),
             ("history_memory", 1, 1000),
         ]:
@@ -84,12 +100,41 @@ class CoPassConfig:
         object.__setattr__(self, "obs_noise", float(noise))
         if not isinstance(self.humans, str) or self.humans not in ("train", "eval"):
             raise ValueError(f"humans must be 'train' or 'eval', got {self.humans!r}")
-        if isinstance(self.population, dict):
-            object.__setattr__(self, "population", HumanPopulation.from_dict(self.population))
-        if not isinstance(self.population, HumanPopulation):
-            raise ValueError(f"population must be a HumanPopulation, got {self.population!r}")
-        for name in ("ball_observed", "stochastic", "drift"):
-            object.__setattr__(self, name, check_bool(name, getattr(self, name)))
+        object.__setattr__(self, "ball_observed", check_bool("ball_observed", self.ball_observed))
+        if not isinstance(self.partner_options, dict):
+            raise ValueError(f"partner_options must be a dict, got {self.partner_options!r}")
+        given = dict(population=population, lf_episodes=lf_episodes, stochastic=stochastic)
+        given["drift"] = drift
+        legacy = {k: v for k, v in given.items() if v is not None}
+        options = dict(self.partner_options)
+        if legacy:
+            table = partners.option_table(self.partner)
+            for k in legacy:
+                if k not in table:
+                    raise ValueError(
+                        f"{k} is an option of the biased partner, not of co-pass, and partner "
+                        f"{self.partner!r} has no such option (its options: "
+                        f"{', '.join(sorted(table)) or 'none'})"
+                    )
+                if k in options:
+                    raise ValueError(f"{k} given twice: as an argument and in partner_options")
+            options.update(legacy)
+        typed = partners.check_options(self.partner, options, convert=False)
+        object.__setattr__(self, "partner_options", typed)
+
+    def partner_settings(self) -> dict[str, Any]:
+        """Every option of the partner in force (defaults, the preset's look-back, given)."""
+        return partners.settings(
+            self.partner, self.partner_options, {"lf_episodes": self.lf_episodes}
+        )
+
+    def canonical(self) -> dict[str, Any]:
+        """``to_dict()`` with every partner option in force: two configs of the same game and
+        human compare equal in this form, however their options were given."""
+        settings = {
+            k: asdict(v) if is_dataclass(v) else v for k, v in self.partner_settings().items()
+        }
+        return {**self.to_dict(), "partner_options": settings}
 
     @property
     def episode_steps(self) -> int:
@@ -110,17 +155,62 @@ class CoPassConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CoPassConfig:
-        d = dict(d)
-        if isinstance(d.get("population"), dict):
-            pop = dict(d["population"])
-            if pop.get("weights") is not None:
-                pop["weights"] = tuple(pop["weights"])
-            d["population"] = HumanPopulation.from_dict(pop)
-        return cls(**d)
+        """A config from ``to_dict()`` (or one of before 0.3.0, with the human's fields)."""
+        d = upgrade_dict(d)
+        options = dict(d.get("partner_options") or {})
+        pop = options.get("population")
+        if isinstance(pop, dict) and pop.get("weights") is not None:
+            options["population"] = {**pop, "weights": tuple(pop["weights"])}
+        return cls(**{**d, "partner_options": options})
 
     def replace(self, **changes: Any) -> CoPassConfig:
-        """A copy with ``changes``; a new ``preset`` re-derives the fields it fills."""
+        """A copy with ``changes``; a new ``preset`` re-derives the fields it fills; the
+        human's settings (``drift=...``) go to the partner's options."""
         if "preset" in changes and changes["preset"] != self.preset:
-            derived = {"passes", "session_episodes", *PRESETS[self.preset]}
+            derived = {"passes", "session_episodes", *PRESETS[self.preset]} - set(_PRESET_HUMAN)
             changes = {**{k: None for k in derived}, **changes}
-        return replace(self, **changes)
+        legacy = {k: changes.pop(k) for k in HUMAN_KEYS if k in changes}
+        if legacy:
+            options = {**changes.get("partner_options", self.partner_options), **legacy}
+            changes["partner_options"] = options
+        # (dataclasses.replace would pass the properties' values as the InitVar arguments)
+        return replace(self, **changes, **dict.fromkeys(HUMAN_KEYS))
+
+
+def _lf_episodes(self: CoPassConfig) -> int:
+    """Episodes of history the human reads: the partner's ``lf_episodes`` option when it is
+    given, else the preset's (10 in long-history, 1 elsewhere); the methods size their
+    look-back from it."""
+    given = self.partner_options.get("lf_episodes")
+    return int(given) if given is not None else int(PRESETS[self.preset]["lf_episodes"])
+
+
+def _human_setting(name: str) -> property:
+    def get(self: CoPassConfig) -> Any:
+        return self.partner_settings().get(name)
+
+    get.__doc__ = f"The partner's ``{name}`` option in force (None if it has none)."
+    return property(get)
+
+
+# read-only views of the biased human's settings (fields before 0.3.0); set after the class
+# is made, so that the dataclass keeps their InitVar arguments
+for _name in ("population", "stochastic", "drift"):
+    setattr(CoPassConfig, _name, _human_setting(_name))
+CoPassConfig.lf_episodes = property(_lf_episodes)  # type: ignore[assignment]
+
+
+def upgrade_dict(d: dict[str, Any]) -> dict[str, Any]:
+    """A ``CoPassConfig.to_dict()`` of before 0.3.0 (the human's settings among the game's) in
+    the current layout: those settings moved into ``partner_options`` of ``biased``."""
+    if "partner" in d or not any(k in d for k in HUMAN_KEYS):
+        return dict(d)
+    d = dict(d)
+    moved = {k: d.pop(k) for k in HUMAN_KEYS if k in d}
+    if moved.get("lf_episodes") is not None:
+        preset = d.get("preset", "fixed")
+        if moved["lf_episodes"] == PRESETS.get(preset, {}).get("lf_episodes"):
+            moved.pop("lf_episodes")  # the preset's: left to the preset, as before
+    d["partner"] = partners.DEFAULT
+    d["partner_options"] = {k: v for k, v in moved.items() if v is not None}
+    return d

@@ -30,8 +30,10 @@ seed continues the session; ``reset(seed=...)`` starts a fresh one).
 ## Arguments
 Every field of ``betrans.envs.config.CoPassConfig`` (``travel_steps``, ``n_targets``,
 ``passes``, ``preset``, ``obs_noise``, ``ball_observed``, ``session_episodes``,
-``population``, ``stochastic``, ``humans``, ...), plus ``partner`` (a user partner; see
-``betrans.humans.partner``) and ``render_mode`` ("rgb_array" or "ansi").
+``humans``, ``partner_options``, ...; the simulated human's ``population``, ``stochastic``,
+``drift``, ``lf_episodes`` go to the ``biased`` partner's options), plus ``partner`` (a
+partner's name, ``"biased"`` or ``"module:Class"`` (``betrans.partners``), or a partner
+object; see ``betrans.humans.partner``) and ``render_mode`` ("rgb_array" or "ansi").
 
 ## Info
 ``target``, ``latent`` (the mixture p(z)), ``weights``, ``human_id``, ``pass_index``,
@@ -49,7 +51,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from betrans.envs.config import CoPassConfig
+from betrans.envs.config import HUMAN_KEYS, CoPassConfig
 from betrans.envs.core import N_ACTIONS, OBS_DIM, CoPassCore, StepResult
 from betrans.plain import generator_from_state, generator_state
 
@@ -57,13 +59,22 @@ RENDER_MODES = ("rgb_array", "ansi")
 
 
 def _config(config: CoPassConfig | None, kwargs: dict[str, Any]) -> CoPassConfig:
-    valid = {f.name for f in fields(CoPassConfig)}
+    valid = {f.name for f in fields(CoPassConfig)} | set(HUMAN_KEYS)
     unknown = sorted(set(kwargs) - valid)
     if unknown:
         raise ValueError(f"unknown co-pass argument(s) {unknown}; valid: {sorted(valid)}")
     if config is not None:
         return config.replace(**kwargs) if kwargs else config
     return CoPassConfig(**kwargs)
+
+
+def _partner_arg(partner: object | None, kwargs: dict[str, Any]) -> object | None:
+    """A partner given by name (``partner="biased"``, ``"module:Class"``) is the config's
+    ``partner`` field (moved into ``kwargs``); an object is the user's partner itself."""
+    if isinstance(partner, str):
+        kwargs["partner"] = partner
+        return None
+    return partner
 
 
 def _check_render_mode(render_mode: str | None) -> None:
@@ -85,6 +96,7 @@ class SingleGame:
         render_mode: str | None,
         kwargs: dict[str, Any],
     ) -> None:
+        partner = _partner_arg(partner, kwargs)
         self.config = _config(config, kwargs)
         _check_render_mode(render_mode)
         self.render_mode = render_mode
@@ -190,6 +202,7 @@ class CoPassVectorEnv(gym.vector.VectorEnv):
         render_mode: str | None = None,
         **kwargs: Any,
     ):
+        partner = _partner_arg(partner, kwargs)
         self.config = _config(config, kwargs)
         _check_render_mode(render_mode)
         self.render_mode = render_mode

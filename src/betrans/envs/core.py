@@ -25,15 +25,14 @@ the target can always intercept.
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium.error import ResetNeeded as GymResetNeeded
 
+from betrans import partners
 from betrans.checks import check_int
 from betrans.envs.config import NOISE_VARIANCE, CoPassConfig
-from betrans.humans.biased import BiasedHuman
 from betrans.humans.partner import PassHistory, VectorPartner, as_vector_partner, partner_name
 from betrans.plain import generator_from_state, generator_state
 
@@ -69,16 +68,11 @@ class StepResult(NamedTuple):  # a NamedTuple: cheaper to make than a dataclass,
 
 
 def make_partner(cfg: CoPassConfig, partner: object | None) -> VectorPartner:
-    """The configured simulated human, or the user's partner wrapped for a batch."""
+    """The partner ``cfg`` names (``cfg.partner`` with ``cfg.partner_options``; the paper's
+    simulated human by default, ``betrans.partners``), or the user's partner object wrapped
+    for a batch."""
     if partner is None:
-        return BiasedHuman(
-            cfg.n_targets,
-            cfg.travel_steps,
-            cfg.population,
-            cfg.lf_episodes,
-            cfg.stochastic,
-            cfg.drift,
-        )
+        return partners.build(cfg)
     return as_vector_partner(partner)
 
 
@@ -132,7 +126,7 @@ class CoPassCore:
             )
         state = {k: getattr(self, k) for k in _DYNAMIC if hasattr(self, k)}
         return {
-            "config": asdict(self.cfg),
+            "config": self.cfg.canonical(),
             "num_envs": self.num_envs,
             **state,
             "human_rng": generator_state(self.human_rng),
@@ -142,8 +136,12 @@ class CoPassCore:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a ``state_dict()`` of a core of the same config and number of envs."""
-        mine = {"config": asdict(self.cfg), "num_envs": self.num_envs}
+        mine = {"config": self.cfg.canonical(), "num_envs": self.num_envs}
         theirs = {k: state[k] for k in mine}
+        try:  # a state of before 0.3.0 (the human's settings among the game's) compares too
+            theirs["config"] = CoPassConfig.from_dict(theirs["config"]).canonical()
+        except (TypeError, ValueError):
+            pass
         if _as_lists(theirs) != _as_lists(mine):
             raise ValueError(
                 f"co-pass state is for {theirs['num_envs']} env(s) of {theirs['config']}, "

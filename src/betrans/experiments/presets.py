@@ -322,11 +322,14 @@ def expand(
     seeds: int | Iterable[int] | None = None,
     root: str | Path = "runs",
     methods: Iterable[str] | None = None,
+    overrides: dict[str, Any] | None = None,
 ) -> list[RunSpec]:
     """RunSpecs of the named experiments (default: all) under ``root``.
 
     ``seeds``: a count (seeds 0..S-1) or explicit seeds; default the profile's. ``methods``:
-    keep only these methods (default: each experiment's own)."""
+    keep only these methods (default: each experiment's own). ``overrides``: TrainConfig
+    fields set in every run (``partner``, ``partner_options``: who plays the human); a dict
+    field is merged into each variant's."""
     p = PROFILES[profile] if isinstance(profile, str) else profile
     if isinstance(profile, str) and profile not in PROFILES:
         raise ValueError(f"profile must be one of {sorted(PROFILES)}, got {profile!r}")
@@ -344,10 +347,18 @@ def expand(
             for method in v.methods:
                 if keep is not None and method not in keep:
                     continue
+                over = _merge(v.overrides, overrides or {})
                 for seed in seed_list:
-                    cfg = make_config(p, method, seed, v.overrides, name)
+                    cfg = make_config(p, method, seed, over, name)
                     specs.append(RunSpec(cfg, out, name, v.name))
     return specs
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = {**out.get(k, {}), **v} if isinstance(v, dict) else v
+    return out
 
 
 def _seed_list(seeds: int | Iterable[int]) -> list[int]:

@@ -31,6 +31,7 @@ to those rows instead.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -48,6 +49,36 @@ def reflect(row: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     y = np.mod(row - lo, period)
     y = np.where(y > span, period - y, y)
     return np.where(span > 0, lo + y, lo)
+
+
+@dataclass(frozen=True)
+class BiasedOptions:
+    """The options of the ``biased`` partner (``--partner-opt KEY=VALUE``): the simulated
+    human's own settings, apart from the game's (``CoPassConfig``)."""
+
+    # the population the humans' weights (w_c, w_lf, w_hf) are drawn from: lam_c, lam_lf,
+    # lam_hf in (0, 1) or fixed weights, e.g. {"weights": [1, 0, 0]}
+    population: HumanPopulation = field(default_factory=HumanPopulation)
+    # episodes z_lf looks back over, 1..1000 (None: the preset's, 10 in long-history, else 1)
+    lf_episodes: int | None = None
+    # sample the target from the mixture instead of taking its argmax
+    stochastic: bool = False
+    # shift z_lf and z_hf by per-human offsets so that the human keeps changing; false: the
+    # first-wave human, which stops changing against a robot that intercepts
+    drift: bool = True
+
+    def __post_init__(self) -> None:
+        pop = self.population
+        if isinstance(pop, dict):
+            object.__setattr__(self, "population", HumanPopulation.from_dict(pop))
+        if not isinstance(self.population, HumanPopulation):
+            raise ValueError(f"population must be a HumanPopulation, got {pop!r}")
+        if self.lf_episodes is not None:
+            object.__setattr__(
+                self, "lf_episodes", check_int("lf_episodes", self.lf_episodes, 1, 1000)
+            )
+        for name in ("stochastic", "drift"):
+            object.__setattr__(self, name, check_bool(name, getattr(self, name)))
 
 
 class BiasedHuman:

@@ -13,10 +13,13 @@ Two forms plug in:
 * ``VectorPartner`` -- one object serving a whole batch of environments with array
   operations (the built-in ``BiasedHuman`` is one). Use it when speed matters.
 
-A training checkpoint saves the environment's state, so a partner that is checkpointed needs
-``state_dict()`` (arrays and plain values only) and ``load_state_dict(state, rng)`` (``rng``:
-the environment's human stream, the one its last ``reset`` was given). ``BiasedHuman`` has
-them; saving an environment whose partner lacks them raises a ``TypeError`` naming it.
+A training checkpoint saves the environment's state, so a ``VectorPartner`` that is
+checkpointed needs ``state_dict()`` (arrays and plain values only) and
+``load_state_dict(state, rng)`` (``rng``: the environment's human stream, the one its last
+``reset`` was given). ``BiasedHuman`` has them; saving an environment whose partner lacks them
+raises a ``TypeError`` naming it. A one-environment ``Partner`` may have them too; without
+them ``PerEnvPartners`` saves its attributes, which must then be plain values, numpy arrays or
+random generators (the ``rng`` of ``reset`` is restored as the environment's stream).
 """
 
 from __future__ import annotations
@@ -113,8 +116,10 @@ class PerEnvPartners:
             )
         self.partners: list[Any] = []
         self._ids = np.zeros(0, dtype=np.int64)
+        self._rng: np.random.Generator | None = None
 
     def reset(self, rng: np.random.Generator, n: int) -> None:
+        self._rng = rng
         self.partners = [self._make() for _ in range(n)]
         for p in self.partners:
             p.reset(rng)
@@ -140,6 +145,67 @@ class PerEnvPartners:
             [getattr(p, "weights", (np.nan, np.nan, np.nan)) for p in self.partners], dtype=float
         ).reshape(len(self.partners), 3)
         return {"weights": weights, "human_id": self._ids}
+
+    # -- checkpoints: each partner's own state_dict(), or its attributes
+    def state_dict(self) -> dict[str, Any]:
+        return {"ids": self._ids, "partners": [self._save(p) for p in self.partners]}
+
+    def _save(self, p: Any) -> dict[str, Any]:
+        own = getattr(p, "state_dict", None)
+        if callable(own):
+            return {"own": own()}
+        name = type(p).__name__
+        return {"attrs": {k: self._plain(v, f"{name}.{k}") for k, v in vars(p).items()}}
+
+    def _plain(self, v: Any, where: str) -> Any:
+        if v is self._rng and v is not None:
+            return {_RNG: "env"}
+        if isinstance(v, np.random.Generator):
+            return {_RNG: v.bit_generator.state}
+        if isinstance(v, np.ndarray) and not v.dtype.hasobject:
+            return v
+        if isinstance(v, str | int | float | bool | np.generic | type(None)):
+            return v
+        if isinstance(v, list | tuple):
+            items = [self._plain(x, f"{where}[{i}]") for i, x in enumerate(v)]
+            return items if isinstance(v, list) else tuple(items)
+        if isinstance(v, dict) and all(isinstance(k, str) for k in v) and _RNG not in v:
+            return {k: self._plain(x, f"{where}[{k!r}]") for k, x in v.items()}
+        raise TypeError(
+            f"partner attribute {where} (a {type(v).__name__}) cannot be checkpointed: keep "
+            "plain values, numpy arrays or generators, or give the partner state_dict() and "
+            "load_state_dict(state, rng)"
+        )
+
+    def _restore(self, v: Any, rng: np.random.Generator | None) -> Any:
+        if isinstance(v, dict) and _RNG in v:
+            if v[_RNG] == "env":
+                return rng
+            from betrans.plain import generator_from_state
+
+            return generator_from_state(v[_RNG])
+        if isinstance(v, dict):
+            return {k: self._restore(x, rng) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            items = [self._restore(x, rng) for x in v]
+            return items if isinstance(v, list) else tuple(items)
+        return v
+
+    def load_state_dict(self, state: dict[str, Any], rng: np.random.Generator | None) -> None:
+        self._rng = rng
+        self._ids = np.array(state["ids"])
+        self.partners = []
+        for saved in state["partners"]:
+            p = self._make()
+            if "own" in saved:
+                p.load_state_dict(saved["own"], rng)
+            else:
+                for k, v in saved["attrs"].items():
+                    setattr(p, k, self._restore(v, rng))
+            self.partners.append(p)
+
+
+_RNG = "__partner_rng__"
 
 
 def partner_name(partner: Any) -> str:

@@ -1,0 +1,328 @@
+"""The partner registry: who plays the human, as a configuration choice.
+
+A partner is named by ``CoPassConfig.partner`` (``TrainConfig.partner``, ``--partner``):
+
+* a registered name: ``biased`` (the paper's simulated human, the default), ``replay`` (a
+  recorded human played back, ``betrans.datasets``), or a name a package registers under the
+  ``betrans.partners`` entry-point group;
+* or ``module:Class``: any importable class, a ``Partner`` (``reset(rng)``,
+  ``choose(history)``; one per environment) or a ``VectorPartner`` (``choose_batch``).
+
+Its options (``partner_options``, ``--partner-opt KEY=VALUE``) are typed and validated like a
+method's: the fields of its options dataclass, or the keyword parameters of the class's
+``__init__``. Parameters named ``n_targets`` or ``travel_steps`` are the game's: the co-pass
+config fills them in. ``lf_episodes`` (the human's look-back, in episodes), when the partner
+has it and it is not given, is the preset's (10 in long-history, 1 elsewhere).
+
+Adding a partner (no edit to this package)::
+
+    from betrans.partners import PartnerKind, register
+    register(PartnerKind("strider", "mypkg.humans:Strider", summary="moves on every pass"))
+
+or, for every command and every grid worker, an entry point in your package::
+
+    [project.entry-points."betrans.partners"]
+    strider = "mypkg.humans:PARTNER"   # a PartnerKind, or a callable returning one or a list
+
+``module:Class`` needs no registration at all. A partner registered at runtime also reaches
+the grid's worker processes: a pickled ``TrainConfig`` carries its entry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import importlib
+import inspect
+import warnings
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import Any
+
+from betrans.options import Option, check, coerce_all, signature_table
+from betrans.options import option_table as dataclass_table
+
+GROUP = "betrans.partners"
+DEFAULT = "biased"
+#: ``__init__`` parameters the co-pass config fills in (the game's, not the partner's options)
+GAME_PARAMS = ("n_targets", "travel_steps")
+
+
+@dataclass(frozen=True)
+class PartnerKind:
+    """One partner: the class that plays the human and its options."""
+
+    name: str
+    """Partner name, as in ``--partner``."""
+    source: str
+    """"module:Class" of the partner (a ``Partner`` or ``VectorPartner`` class), imported
+    lazily."""
+    options: str | None = None
+    """"module:Dataclass" of its options; None: the keyword parameters of its ``__init__``."""
+    summary: str = ""
+    """One line for ``betrans partners`` and ``--help``."""
+
+    def __post_init__(self) -> None:
+        if not self.name or any(c in self.name for c in "/ ,="):
+            raise ValueError(
+                f"a partner name must be non-empty without '/', ' ', ',', '=': {self!r}"
+            )
+        for what, target in (("source", self.source), ("options", self.options)):
+            if target is not None and target.count(":") != 1:
+                raise ValueError(
+                    f"partner {self.name!r}: {what} must be 'module:attr', got {target!r}"
+                )
+
+
+BIASED = PartnerKind(
+    DEFAULT,
+    "betrans.humans.biased:BiasedHuman",
+    options="betrans.humans.biased:BiasedOptions",
+    summary="the paper's simulated human (time-invariant, low- and high-frequency parts)",
+)
+REPLAY = PartnerKind(
+    "replay",
+    "betrans.datasets:ReplayPartner",
+    summary="a recorded human (a dataset of betrans record or play) played back",
+)
+BUILTINS = (BIASED, REPLAY)
+
+_REGISTRY: dict[str, PartnerKind] = {}
+_loaded = False
+
+
+def register(kind: PartnerKind, replace: bool = False) -> PartnerKind:
+    """Add ``kind`` to the registry (ValueError if another partner has its name, unless
+    ``replace``). Returns it."""
+    _load()
+    return _add(kind, replace)
+
+
+def _add(kind: PartnerKind, replace: bool) -> PartnerKind:
+    if not isinstance(kind, PartnerKind):
+        raise TypeError(f"expected a betrans.partners.PartnerKind, got {kind!r}")
+    old = _REGISTRY.get(kind.name)
+    if old is not None and old != kind and not replace:
+        raise ValueError(f"partner {kind.name!r} is already registered as {old!r}")
+    _REGISTRY[kind.name] = kind
+    _table.cache_clear()
+    return kind
+
+
+def unregister(name: str) -> None:
+    """Remove a partner (tests)."""
+    _load()
+    _REGISTRY.pop(name, None)
+
+
+def _load() -> None:
+    global _loaded
+    if _loaded:
+        return
+    _loaded = True
+    for k in BUILTINS:
+        _REGISTRY.setdefault(k.name, k)
+    for ep in entry_points(group=GROUP):
+        try:
+            obj = ep.load()
+            found = obj() if callable(obj) and not isinstance(obj, PartnerKind) else obj
+            for k in [found] if isinstance(found, PartnerKind) else list(found):
+                _add(k, replace=False)
+        except Exception as err:  # a broken plugin must not break the others
+            warnings.warn(f"betrans: partner entry point {ep.name!r} failed: {err}", stacklevel=2)
+
+
+def all_partners() -> list[PartnerKind]:
+    _load()
+    return sorted(_REGISTRY.values(), key=lambda k: (k.name != DEFAULT, k.name))
+
+
+def names() -> list[str]:
+    return [k.name for k in all_partners()]
+
+
+def find(name: str) -> PartnerKind | None:
+    """The registered partner called ``name`` (None if there is none)."""
+    _load()
+    return _REGISTRY.get(name)
+
+
+def get(spec: str) -> PartnerKind:
+    """The partner ``spec`` names: a registered name or ``module:Class``; ValueError listing
+    the registered ones."""
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(
+            f"partner must be a name ({', '.join(names())}) or module:Class, got {spec!r}"
+        )
+    kind = find(spec)
+    if kind is not None:
+        return kind
+    if spec.count(":") == 1 and all(spec.split(":")):
+        return PartnerKind(spec.split(":")[1], spec)
+    raise ValueError(f"partner must be one of {names()} or module:Class, got {spec!r}")
+
+
+def resolve_class(kind: PartnerKind) -> type:
+    module, attr = kind.source.split(":")
+    try:
+        obj = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as err:
+        raise ValueError(f"partner {kind.source!r} cannot be imported: {err}") from None
+    if not callable(obj):
+        raise ValueError(f"partner {kind.source!r} is a {type(obj).__name__}, not a class")
+    return obj
+
+
+def _options_class(kind: PartnerKind) -> type | None:
+    if kind.options is None:
+        return None
+    module, attr = kind.options.split(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+@functools.cache
+def _table(kind: PartnerKind) -> dict[str, Option]:
+    cls = _options_class(kind)
+    owner = f"partner {kind.name}"
+    if cls is not None:
+        return dataclass_table(cls, owner)
+    init = resolve_class(kind)
+    init = init.__init__ if inspect.isclass(init) else init
+    skip = 1 if inspect.isfunction(init) or inspect.ismethod(init) else 0
+    table = signature_table(init, skip, owner) if init is not object.__init__ else {}
+    return {k: v for k, v in table.items() if k not in GAME_PARAMS}
+
+
+def option_table(spec: str | PartnerKind) -> dict[str, Option]:
+    """The options of partner ``spec``: name -> Option (type, default, doc)."""
+    kind = spec if isinstance(spec, PartnerKind) else get(spec)
+    return _table(kind)
+
+
+def check_options(
+    spec: str, options: dict[str, Any] | None, convert: bool = True
+) -> dict[str, Any]:
+    """``options`` of partner ``spec``, typed and validated (strings converted when
+    ``convert``, as the CLI gives them); ValueError naming a bad option and its valid values.
+    Only the given options are returned (the defaults stay implicit)."""
+    kind = get(spec)
+    options = dict(options or {})
+    table = option_table(kind)
+    what = f"partner option(s) of {kind.name!r}"
+    if options and not table:
+        raise ValueError(f"partner {kind.name!r} takes no options, got {sorted(options)}")
+    if convert:
+        typed = coerce_all(table, options, what)
+    else:
+        unknown = sorted(set(options) - set(table))
+        if unknown:
+            raise ValueError(f"unknown {what} {unknown}; valid: {', '.join(sorted(table))}")
+        typed = {}
+        checked = _options_class(kind) is None  # else its dataclass checks the values
+        for k, v in options.items():
+            opt = table[k]
+            if not checked or (opt.nested and isinstance(v, dict)):
+                typed[k] = v
+                continue
+            try:
+                typed[k] = check(opt.type, v)
+            except TypeError as err:
+                raise ValueError(f"partner {kind.name!r}: {k}={v!r} is invalid: {err}") from None
+    for k, v in list(typed.items()):  # nested option dataclasses (the biased human's population)
+        opt = table[k]
+        if opt.nested and isinstance(v, dict):
+            if convert:
+                sub = dataclass_table(opt.type, k)
+                typed[k] = opt.type(**coerce_all(sub, v, f"{k} option(s)"))
+            else:
+                from_dict = getattr(opt.type, "from_dict", None)
+                typed[k] = from_dict(v) if from_dict else opt.type(**v)
+    cls = _options_class(kind)
+    if cls is not None:
+        try:
+            made = cls(**typed)  # its __post_init__ checks the ranges
+        except TypeError as err:
+            raise ValueError(f"{what}: {err}") from None
+        typed = {k: getattr(made, k) for k in typed}
+    return typed
+
+
+def settings(spec: str, options: dict[str, Any], defaults: dict[str, Any]) -> dict[str, Any]:
+    """Every option of partner ``spec`` in force: its defaults, ``defaults`` (the game's, for
+    options left at None or not given) and ``options``."""
+    table = option_table(spec)
+    out = {k: (None if o.default is dataclasses.MISSING else o.default) for k, o in table.items()}
+    for k, v in defaults.items():
+        if k in out and out[k] is None:
+            out[k] = v
+    out.update({k: v for k, v in options.items() if v is not None or k not in defaults})
+    return out
+
+
+def build(cfg: Any) -> Any:
+    """The ``VectorPartner`` that ``cfg`` (a ``CoPassConfig``) names, with its options; a
+    ``Partner`` class runs one instance per environment (``PerEnvPartners``)."""
+    from betrans.humans.partner import PerEnvPartners
+
+    kind = get(cfg.partner)
+    cls = resolve_class(kind)
+    kw = settings(cfg.partner, cfg.partner_options, {"lf_episodes": cfg.lf_episodes})
+    params = _init_params(cls)
+    for name in GAME_PARAMS:
+        if name in params:
+            kw[name] = getattr(cfg, name)
+    kw = {k: v for k, v in kw.items() if k in params or _takes_kwargs(cls)}
+    if hasattr(cls, "choose_batch"):
+        return _make(kind, cls, kw)
+    _make(kind, cls, kw)  # fail here, once, on bad options
+    return PerEnvPartners(functools.partial(_make, kind, cls, kw))
+
+
+def _make(kind: PartnerKind, cls: type, kw: dict[str, Any]) -> Any:
+    try:
+        return cls(**kw)
+    except (TypeError, ValueError) as err:
+        first = (str(err).splitlines() or [""])[0]
+        raise ValueError(f"partner {kind.name!r}: {first}") from None
+
+
+def _init_params(cls: Any) -> set[str]:
+    try:
+        return set(inspect.signature(cls).parameters)
+    except (TypeError, ValueError):
+        return set()
+
+
+def _takes_kwargs(cls: Any) -> bool:
+    try:
+        params = inspect.signature(cls).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.kind is p.VAR_KEYWORD for p in params)
+
+
+def describe(spec: str, options: dict[str, Any]) -> str:
+    """``name`` or ``name(key=value, ...)``: how reports and the CLI show a partner."""
+    if not options:
+        return spec
+    shown = ", ".join(f"{k}={v}" for k, v in sorted(options.items()))
+    return f"{spec}({shown})"
+
+
+__all__ = [
+    "BUILTINS",
+    "DEFAULT",
+    "GROUP",
+    "PartnerKind",
+    "all_partners",
+    "build",
+    "check_options",
+    "describe",
+    "find",
+    "get",
+    "names",
+    "option_table",
+    "register",
+    "settings",
+    "unregister",
+]

@@ -1,0 +1,207 @@
+"""The partner as a configuration choice (betrans.partners): --partner NAME|module:Class and
+--partner-opt on train, evaluate, sweep and reproduce; stored in config.json, used in
+training, held-out evaluation and grid workers; the human's settings as the biased
+partner's options."""
+
+import json
+import pickle
+
+import numpy as np
+import pytest
+from tiny_runs import ARGV, tiny
+
+from betrans import partners
+from betrans.cli import main
+from betrans.envs.config import CoPassConfig
+from betrans.training import RunPolicy, TrainConfig
+
+
+class Strider:
+    """A user partner written here: moves its target `stride` rows on after every pass."""
+
+    def __init__(self, stride: int = 3):
+        if not 1 <= stride <= 8:
+            raise ValueError(f"stride must be an integer in 1..8, got {stride}")
+        self.stride = stride
+
+    def reset(self, rng):
+        self.rng, self.last = rng, None
+
+    def choose(self, history) -> int:
+        lo, hi = int(history.reach_lo[0]), int(history.reach_hi[0])
+        start = int(history.robot_row[0]) if self.last is None else self.last + self.stride
+        self.last = lo + (start - lo) % (hi - lo + 1)
+        return self.last
+
+
+SPEC = f"{__name__}:Strider"
+STEPS = ["--preset", "changing"]  # a choice at every pass: the partner is asked often
+
+
+@pytest.fixture(scope="module")
+def strider_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs")
+    argv = [*ARGV, *STEPS, "--partner", SPEC, "--partner-opt", "stride=2", "--out", str(out)]
+    assert main(argv) == 0
+    return out / "changing-oracle-s0"
+
+
+def test_a_partner_class_of_a_test_module_is_trained_against_through_the_cli(strider_run):
+    train = json.loads((strider_run / "config.json").read_text())["train"]
+    assert train["partner"] == SPEC and train["partner_options"] == {"stride": 2}
+    assert (strider_run / "DONE").exists() and (strider_run / "checkpoint.pt").exists()
+    # the run folder reloads with it: the robot, and its evaluation env plays Strider
+    policy = RunPolicy(strider_run)
+    env_cfg = policy.cfg.env_config(humans="eval")
+    assert (env_cfg.partner, env_cfg.partner_options) == (SPEC, {"stride": 2})
+    from betrans.envs.copass import CoPassVectorEnv
+
+    env = CoPassVectorEnv(2, config=env_cfg)
+    env.reset(seed=0)
+    inner = env.core.partner.partners
+    assert [type(p).__name__ for p in inner] == ["Strider", "Strider"]
+    assert {p.stride for p in inner} == {2}
+    # the same command again: a finished run of the same config, not retrained
+    argv = [*ARGV, *STEPS, "--partner", SPEC, "--partner-opt", "stride=2"]
+    assert main([*argv, "--out", str(strider_run.parent)]) == 0
+    # another partner in the same folder is another run: refused, naming the field
+    with pytest.raises(ValueError, match="partner_options.stride"):
+        from betrans.training import train
+
+        train(
+            tiny(preset="changing", partner=SPEC, partner_options={"stride": 3}), strider_run.parent
+        )
+
+
+def test_evaluate_scores_a_run_against_its_partner_or_another(strider_run, capsys):
+    assert main(["evaluate", "--robot", str(strider_run), "--json"]) == 0
+    own = json.loads(capsys.readouterr().out)
+    assert own["partner"] == f"{SPEC}(stride=2)" and own["humans"] == 2
+    assert 0.0 <= own["hit_rate"] <= 1.0 and len(own["returns"]) == 4
+    assert main(["evaluate", "--robot", str(strider_run), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == own  # deterministic
+    argv = ["evaluate", "--robot", str(strider_run), "--partner", "biased", "--envs", "3"]
+    assert main([*argv, "--episodes", "1", "--partner-opt", "stochastic=true"]) == 0
+    text = capsys.readouterr().out
+    assert "against biased(stochastic=True): hit rate" in text and "3 humans x 1 episodes" in text
+
+
+def test_training_against_a_user_partner_resumes_exactly(tmp_path, monkeypatch):
+    """A user Partner without state_dict is checkpointed by its attributes."""
+    from tiny_runs import crash_at_checkpoint
+
+    from betrans.training import train
+
+    cfg = tiny(preset="changing", partner=SPEC, partner_options={"stride": 1})
+    whole = train(cfg, tmp_path / "whole", progress=False)
+    original = crash_at_checkpoint(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, tmp_path / "cut", progress=False)
+    monkeypatch.setattr("betrans.training.Trainer.save_checkpoint", original)
+    cut = train(cfg, tmp_path / "cut", progress=False)
+    a = np.load(whole / "returns.npz")["returns"]
+    b = np.load(cut / "returns.npz")["returns"]
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--partner", "nobody"], "partner must be one of ['biased', 'replay'"),
+        (["--partner", "no_such_module:X"], "partner 'no_such_module:X' cannot be imported"),
+        (["--partner", SPEC, "--partner-opt", "speed=2"], "unknown partner option(s) of 'Strider' ['speed']; valid: stride"),
+        (["--partner", SPEC, "--partner-opt", "stride=fast"], "partner Strider.stride='fast' is invalid: expected int"),
+        (["--partner", SPEC, "--partner-opt", "stride=9"], "partner 'Strider': stride must be an integer in 1..8, got 9"),
+        (["--partner-opt", "lf_episodes=0"], "lf_episodes must be an integer in 1..1000, got 0"),
+        (["--partner-opt", "stochastic=maybe"], "stochastic"),
+        (["--partner-opt", 'population={"lam": 0.3}'], "unknown population option(s) ['lam']"),
+        (["--partner", SPEC, "--env", "drift=false"], "env drift is an option of the biased partner (--partner-opt drift=...)"),
+        (["--env", "drift=false", "--partner-opt", "drift=true"], "drift given twice"),
+        (["--env", "partner=biased"], "set it directly (--partner)"),
+    ],
+)  # fmt: skip
+def test_bad_partner_settings_are_one_line_errors(argv, message, tmp_path, capsys):
+    assert main([*ARGV, "--out", str(tmp_path), *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("betrans: error: ") and err.count("\n") == 1
+    assert message in err
+    assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_the_human_settings_moved_to_the_biased_partner_every_old_way_still_works():
+    old = CoPassConfig(preset="long-history", drift=False, stochastic=True)
+    new = CoPassConfig(preset="long-history", partner_options={"drift": False, "stochastic": True})
+    assert old == new and (old.drift, old.stochastic, old.lf_episodes) == (False, True, 10)
+    assert CoPassConfig().replace(drift=False) == CoPassConfig(partner_options={"drift": False})
+    # the presets still fill lf_episodes (the biased human's look-back, and the methods')
+    assert CoPassConfig(preset="fixed").lf_episodes == 1
+    assert CoPassConfig(preset="long-history", lf_episodes=4).lf_episodes == 4
+    assert TrainConfig(env={"lf_episodes": 3}).env_config().lf_episodes == 3
+    from betrans.latents.lili import LILILatent
+
+    lili = LILILatent(5, 3, CoPassConfig(preset="long-history", n_targets=9, travel_steps=2))
+    assert lili.history == 10
+    # a partner without those options refuses them with the reason
+    with pytest.raises(ValueError, match="stochastic is an option of the biased partner"):
+        CoPassConfig(partner=SPEC, stochastic=True)
+    assert CoPassConfig(partner=SPEC).stochastic is None
+    # a checkpoint's env state of before 0.3.0 (the human's fields in its config) still loads
+    from betrans.envs.copass import CoPassVectorEnv
+
+    cfg = CoPassConfig(travel_steps=2, n_targets=9, passes=3)
+    env = CoPassVectorEnv(2, config=cfg)
+    env.reset(seed=0)
+    state = env.state_dict()
+    legacy = {k: v for k, v in cfg.to_dict().items() if k not in ("partner", "partner_options")}
+    legacy |= {"population": {"lam_c": 0.5, "lam_lf": 0.5, "lam_hf": 0.5, "weights": None}}
+    legacy |= {"lf_episodes": 1, "stochastic": False, "drift": True}
+    state["core"]["config"] = legacy
+    CoPassVectorEnv(2, config=cfg).load_state_dict(state)
+
+
+def test_a_runtime_registered_partner_travels_to_grid_workers_in_the_pickled_config():
+    kind = partners.PartnerKind("strider-test", SPEC, summary="registered at runtime")
+    partners.register(kind, replace=True)
+    try:
+        cfg = tiny(partner="strider-test", partner_options={"stride": 2})
+        blob = pickle.dumps(cfg)
+        partners.unregister("strider-test")  # as in a fresh worker process
+        back = pickle.loads(blob)
+        assert partners.find("strider-test") == kind
+        assert back.env_config().partner == "strider-test"
+    finally:
+        partners.unregister("strider-test")
+
+
+def test_sweep_and_reproduce_take_the_partner(tmp_path, capsys):
+    argv = ["sweep", "--param", "partner.stride=1,2", "--method", "oracle", "--seeds", "1"]
+    argv += ["--quick", "--partner", SPEC, "--out", str(tmp_path), "--dry-run"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "partner.stride=1" in out and "partner.stride=2" in out
+    from betrans.experiments.presets import expand
+
+    specs = expand("fixed", "quick", seeds=1, root=tmp_path, overrides={"partner": SPEC})
+    assert {s.config.partner for s in specs} == {SPEC}
+    assert main(["reproduce", "--quick", "--experiments", "fixed", "--partner", SPEC,
+                 "--partner-opt", "stride=2", "--dry-run", "--out", str(tmp_path)]) == 0  # fmt: skip
+
+
+def test_a_grid_worker_trains_against_a_test_module_partner(tmp_path):
+    """The spawned worker imports the partner by module:Class (the test folder is on its
+    path, as the parent's is)."""
+    from betrans.experiments.grid import run_grid
+
+    cfg = tiny(preset="changing", partner=SPEC, partner_options={"stride": 2}, steps=200)
+    result = run_grid([(cfg, tmp_path)], backend="local", workers=1, progress=False)
+    assert result.ok, [r.error for r in result.runs]
+    train = json.loads((tmp_path / "changing-oracle-s0" / "config.json").read_text())["train"]
+    assert train["partner"] == SPEC
+
+
+def test_the_report_names_the_partner(strider_run, tmp_path):
+    from betrans.analysis.report import _header
+    from betrans.analysis.runs import load_runs
+
+    header = "\n".join(_header(load_runs(strider_run.parent)))
+    assert f"partners (who played the human): {SPEC}(stride=2) (1 runs)" in header
