@@ -104,18 +104,22 @@ def test_training_against_a_user_partner_resumes_exactly(tmp_path, monkeypatch):
     np.testing.assert_array_equal(a, b)
 
 
+OPT = ["--partner", SPEC, "--partner-opt"]
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
         (["--partner", "nobody"], "partner must be one of ['biased', 'replay'"),
         (["--partner", "no_such_module:X"], "partner 'no_such_module:X' cannot be imported"),
-        (["--partner", SPEC, "--partner-opt", "speed=2"], "unknown partner option(s) of 'Strider' ['speed']; valid: stride"),
-        (["--partner", SPEC, "--partner-opt", "stride=fast"], "partner Strider.stride='fast' is invalid: expected int"),
-        (["--partner", SPEC, "--partner-opt", "stride=9"], "partner 'Strider': stride must be an integer in 1..8, got 9"),
+        ([*OPT, "speed=2"], "unknown partner option(s) of 'Strider' ['speed']; valid: stride"),
+        ([*OPT, "stride=fast"], "partner Strider.stride='fast' is invalid: expected int"),
+        ([*OPT, "stride=9"], "partner 'Strider': stride must be an integer in 1..8, got 9"),
         (["--partner-opt", "lf_episodes=0"], "lf_episodes must be an integer in 1..1000, got 0"),
         (["--partner-opt", "stochastic=maybe"], "stochastic"),
         (["--partner-opt", 'population={"lam": 0.3}'], "unknown population option(s) ['lam']"),
-        (["--partner", SPEC, "--env", "drift=false"], "env drift is an option of the biased partner (--partner-opt drift=...)"),
+        (["--partner", SPEC, "--env", "drift=false"], "env drift is an option of the biased "
+         "partner (--partner-opt drift=...), and this run's partner"),
         (["--env", "drift=false", "--partner-opt", "drift=true"], "drift given twice"),
         (["--env", "partner=biased"], "set it directly (--partner)"),
     ],
@@ -183,8 +187,8 @@ def test_sweep_and_reproduce_take_the_partner(tmp_path, capsys):
 
     specs = expand("fixed", "quick", seeds=1, root=tmp_path, overrides={"partner": SPEC})
     assert {s.config.partner for s in specs} == {SPEC}
-    assert main(["reproduce", "--quick", "--experiments", "fixed", "--partner", SPEC,
-                 "--partner-opt", "stride=2", "--dry-run", "--out", str(tmp_path)]) == 0  # fmt: skip
+    argv = ["reproduce", "--quick", "--experiments", "fixed", *OPT, "stride=2", "--dry-run"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
 
 
 def test_a_grid_worker_trains_against_a_test_module_partner(tmp_path):
