@@ -342,6 +342,8 @@ def load(name: str, root: str | Path | None = None) -> Recording:
     if given.is_dir() and ((given / "data").is_dir() or (given / "metadata.json").is_file()):
         data = given / "data" if (given / "data").is_dir() else given
         path = data.parent
+    elif name.startswith(("/", ".", "~")) or name.count("/") > 1:
+        raise ValueError(f"no dataset folder {name} (a dataset's folder holds data/)")
     else:
         ident = dataset_id(name)
         path = datasets_root(root) / ident
@@ -486,12 +488,12 @@ def record(
     return rec.write(name, root)
 
 
-def replay_config(
-    rec: Recording, root: str | Path | None = None, humans: str = "eval"
-) -> CoPassConfig:
-    """The recording's co-pass, its human replaced by the recording itself."""
+def replay_config(rec: Recording) -> CoPassConfig:
+    """The recording's co-pass, its human replaced by the recording itself (the humans'
+    stream, which seeds the observation noise too, is the recording's: the same seed then
+    replays the same game)."""
     options = {"dataset": str(rec.path)}
-    return rec.config.replace(partner="replay", partner_options=options, humans=humans)
+    return rec.config.replace(partner="replay", partner_options=options)
 
 
 # ---------------------------------------------------------------------------- pre-training

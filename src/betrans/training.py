@@ -420,6 +420,15 @@ class Trainer:
         self.gen = torch.Generator().manual_seed(cfg.seed)
         env_cfg = cfg.env_config()
         self.source, self.agent = build_robot(cfg)
+        if cfg.pretrain_data:  # checked before the run folder is made
+            if self.source.pretrain_data() is None:
+                raise ValueError(
+                    f"method {cfg.method!r} does not pre-train (with these options): "
+                    "pretrain_data (--pretrain-data) is for methods that do, e.g. betrans"
+                )
+            from betrans.datasets import check_same_game, load
+
+            check_same_game(load(cfg.pretrain_data), env_cfg, "the run")
         env = CoPassVectorEnv(cfg.num_envs, config=env_cfg)
         capacity = max(1, cfg.buffer_size // cfg.num_envs)
         self.buffer = SequenceBuffer(capacity, cfg.num_envs, OBS_DIM)
