@@ -13,7 +13,7 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "extending.md"
 
 def test_extending_examples_run(tmp_path, monkeypatch, capsys):
     blocks = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)
-    assert len(blocks) == 3  # a partner, a method, an experiment
+    assert len(blocks) == 4  # a partner (and training against it), a method, an experiment
     (tmp_path / "extending_example.py").write_text("\n\n".join(blocks))
     monkeypatch.chdir(tmp_path)
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -21,6 +21,8 @@ def test_extending_examples_run(tmp_path, monkeypatch, capsys):
         importlib.import_module("extending_example")
         out = capsys.readouterr().out
         assert "against Strider: oracle 1.00" in out
+        assert "against extending_example:Strider(stride=2): hit rate" in out
+        assert (tmp_path / "runs" / "changing-oracle-s0" / "DONE").exists()
         assert (tmp_path / "runs" / "fixed-constant-s0" / "DONE").exists()
         assert "12 runs" in out
     finally:

@@ -119,7 +119,8 @@ def test_train_help_documents_every_field():
     sub = build_parser()._subparsers._group_actions[0].choices["train"]
     text = " ".join(sub.format_help().split())
     for name, opt in option_table(TrainConfig).items():
-        flag = {"latent": "--latent-opt"}.get(name, "--" + name.replace("_", "-"))
+        flags = {"latent": "--latent-opt", "partner_options": "--partner-opt"}
+        flag = flags.get(name, "--" + name.replace("_", "-"))
         if opt.nested:
             for sub_name, sub_opt in option_table(opt.type).items():
                 assert f"--{name}.{sub_name.replace('_', '-')}" in text

@@ -449,3 +449,26 @@ def test_a_person_plays_a_whole_game_in_the_browser(live_server, tmp_path):
         shutil.copy(shot, "/tmp/play_screenshot.png")
     finally:
         driver.quit()
+
+
+def test_a_game_is_recorded_as_a_dataset_and_replays(run_dir, tmp_path, capsys):
+    pytest.importorskip("minari")
+    from betrans import datasets
+    from betrans.cli import main
+
+    logs = []
+    srv = PlayServer(run_dir, speed=100, timeout=WAIT, episodes=2, log=logs.append,
+                     record=str(tmp_path))  # fmt: skip
+    with TestClient(srv.app) as client, client.websocket_connect("/ws") as ws:
+        msgs = _play_game(ws, choose=lambda req: req["reach_hi"])
+    chosen = [m["reach_hi"] for m in msgs if m["type"] == "choose"]
+    assert msgs[-1]["type"] == "over" and srv.game.recorded is not None
+    assert logs[-1] == f"game 1 recorded: {srv.game.recorded}"
+    rec = datasets.load(str(srv.game.recorded))
+    assert [m["partner"] for m in rec.episodes] == ["person", "person"]
+    assert [int(c) for m in rec.episodes for c in m["choices"]] == chosen
+    # the person, replayed against the same robot: the same game
+    assert main(["evaluate", "--robot", str(run_dir), "--dataset", str(srv.game.recorded),
+                 "--json"]) == 0  # fmt: skip
+    replay = json.loads(capsys.readouterr().out)
+    assert sum(replay["returns"]) == msgs[-1]["hits"] and replay["episodes"] == 2

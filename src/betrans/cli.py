@@ -801,7 +801,8 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
             "Run every combination of the --param values, for each --method and seed. "
             "--param takes any TrainConfig field (steps, travel_steps, n_targets, num_envs, "
             "learning_starts, schedule, eval_every, ...), any co-pass option (obs_noise, "
-            "passes, ball_observed, session_episodes, ...), sac.<option> or latent.<option>; "
+            "passes, ball_observed, session_episodes, ...), sac.<option>, latent.<option> or "
+            "partner.<option> (an option of the --partner, e.g. partner.stochastic=false,true); "
             "values are JSON where they parse (numbers, true/false). Runs land in "
             "OUT/NAME/<k=v,...>/<preset>-<method>-s<seed>/ and are skipped when done, resumed "
             "when interrupted. Example: betrans sweep --param travel_steps=5,10 "
@@ -926,6 +927,15 @@ def _add_play_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--episodes", type=int, default=0, help="episodes per game (0: no limit)")
     p.add_argument("--seed", type=int, default=0, help="seed of the game (observation noise)")
+    p.add_argument(
+        "--record",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="DIR",
+        help="record each game as a Minari dataset betrans/play-<time>-g<game> in DIR (no DIR: "
+        "$MINARI_DATASETS_PATH, else ~/.minari/datasets; docs/datasets.md)",
+    )
     p.set_defaults(func=_play)
 
 
@@ -948,6 +958,7 @@ def _play(args: argparse.Namespace) -> int:
             timeout=args.timeout,
             episodes=args.episodes,
             seed=args.seed,
+            record=args.record,
         )
         server.serve(app, sock, open_browser=not args.no_browser)
     except KeyboardInterrupt:

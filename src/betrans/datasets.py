@@ -124,8 +124,17 @@ class Recorder:
     """Collects the episodes of a batch of environments as they are played, step by step
     (``on_step``, the ``PlayedStep`` callback of ``training.play_sessions``, or ``add``)."""
 
-    def __init__(self, robot: str = "", seed: int | None = None, limit: int | None = None):
+    def __init__(
+        self,
+        robot: str = "",
+        seed: int | None = None,
+        limit: int | None = None,
+        partner: str | None = None,
+    ):
         self.robot, self.seed, self.limit = robot, seed, limit
+        #: the partner's name in the metadata (default: the config's; ``betrans play``: a
+        #: person, whom no config names)
+        self.partner = partner
         self.episodes: list[dict[str, Any]] = []  # finished, in the order they ended
         self._live: list[dict[str, list]] | None = None
         self._session: np.ndarray | None = None  # the session index of each environment
@@ -188,7 +197,8 @@ class Recorder:
         lat = np.stack(live["latent"], axis=1)  # (n, T, dim)
         lat = np.concatenate([lat, np.zeros_like(lat[:, :1])], axis=1)
         moments = choice_steps(cfg)
-        options = json.dumps(cfg.partner_options, default=_jsonable, sort_keys=True)
+        given = cfg.partner_options if self.partner is None else {}
+        options = json.dumps(given, default=_jsonable, sort_keys=True)
         for i in range(n):
             t = actions.shape[1]
             self.episodes.append(
@@ -204,7 +214,7 @@ class Recorder:
                         "robot_latent": lat[i],
                     },
                     "metadata": {
-                        "partner": cfg.partner,
+                        "partner": cfg.partner if self.partner is None else self.partner,
                         "partner_options": options,
                         "human_id": int(live["human_id"][i]),
                         "weights": live["weights"][i],

@@ -55,8 +55,13 @@ class Game:
         episodes: int = 0,
         seed: int | None = 0,
         log: Callable[[str], None] = print,
+        record: str | None = None,
     ):
         self.make_robot, self.send, self.log = make_robot, send, log
+        #: datasets folder the game is recorded to (``betrans.datasets``; "" the default
+        #: one, None: not recorded); ``recorded``: the dataset written, if any
+        self.record, self.recorded = record, None
+        self.recorder: Any = None
         self.number, self.episodes, self.seed = number, episodes, seed
         self.speed = check_speed(speed)
         self.partner = BrowserPartner(timeout, on_request=self._ask)
@@ -133,6 +138,7 @@ class Game:
             self.status, self.reason = "error", f"{type(err).__name__}: {err}"
         score = f"score {self.hits} / {self.passes} passes in {self.episodes_done} episode(s)"
         self.log(f"game {self.number} {self.status}: {self.reason}; {score}")
+        self._write_recording()
         self.send({"type": self.status, "message": self.reason, **self.summary()})
 
     def _play(self) -> None:
@@ -141,6 +147,11 @@ class Game:
         cfg = robot.env_config
         self._core = core = CoPassCore(cfg, 1, self.partner)
         core.seed(self.seed)
+        if self.record is not None:
+            from betrans.datasets import Recorder
+
+            spec = str(robot.run_dir)
+            self.recorder = Recorder(robot=spec, seed=self.seed, partner="person")
         self.send(
             {
                 "type": "hello",
@@ -174,6 +185,9 @@ class Game:
                 next_info = core.info()
                 step = (obs, np.array([action]), res.reward, res.obs, res.truncated)
                 robot.on_step(*step, info, next_info)
+                if self.recorder is not None:
+                    z = None if robot.latent is None else robot.latent.reshape(1, -1)
+                    self.recorder.add(core, *step, info, next_info, z)
                 obs, done, info = res.obs, res.truncated, next_info
                 self.send(self._frame(core, robot, int(core.hits[0]), int(core.pass_index)))
                 self._stamp(answered)
@@ -185,6 +199,22 @@ class Game:
             self.send({"type": "episode", **self.summary()})
             if not self.episodes or self.episodes_done < self.episodes:
                 self._wait(PAUSE_STEPS / self.speed)
+
+    def _write_recording(self) -> None:
+        """The game's whole episodes as a dataset (one line in the terminal, never raises)."""
+        rec = self.recorder
+        if rec is None:
+            return
+        if not rec.episodes:
+            self.log(f"game {self.number}: no whole episode played, nothing recorded")
+            return
+        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+        name = f"betrans/play-{stamp}-g{self.number}"
+        try:
+            self.recorded = rec.write(name, self.record or None, "a person played the human")
+            self.log(f"game {self.number} recorded: {self.recorded}")
+        except (ValueError, OSError) as err:
+            self.log(f"game {self.number} not recorded: {err}")
 
     def _stamp(self, answered: int) -> None:
         """Latency of the frame just sent, measured from the choice it answers."""

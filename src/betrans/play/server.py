@@ -69,8 +69,14 @@ class PlayServer:
         episodes: int = 0,
         seed: int | None = 0,
         log: Callable[[str], None] = log_stderr,
+        record: str | None = None,
     ):
         self.run_dir, self.spec = Path(run_dir), spec or str(run_dir)
+        self.record = record  # datasets folder each game is recorded to ("": the default)
+        if record is not None:
+            from betrans.datasets import _minari
+
+            _minari()  # the datasets extra: fails before anything is served
         self.speed = check_speed(speed)
         if not timeout > 0:
             raise ValueError(f"--timeout {timeout!r}: the time limit must be > 0 seconds")
@@ -134,6 +140,7 @@ class PlayServer:
             episodes=self.episodes,
             seed=self.seed,
             log=self.log,
+            record=self.record,
         )
         self.game = game
         self.thread = thread = threading.Thread(
