@@ -471,9 +471,13 @@ def _record(args: argparse.Namespace) -> int:
     tc = dc.replace(base, **change) if change else base
     env_cfg = tc.env_config(humans=args.humans)
     if policy is not None:
-        datasets.check_same_game(
-            datasets.Recording("", None, env_cfg, [], None), policy.cfg.env_config(), "the robot"
-        )  # fmt: skip
+        mine, robots = env_cfg, policy.cfg.env_config()
+        for k in ("travel_steps", "n_targets"):
+            if getattr(mine, k) != getattr(robots, k):
+                raise ValueError(
+                    f"--robot {args.robot} was trained with {k}={getattr(robots, k)}, not "
+                    f"{getattr(mine, k)}: leave --{k.replace('_', '-')} out to record its own"
+                )
         source, act = policy.source, greedy(policy.agent)
     else:
         bot = ROBOTS[args.robot](env_cfg, args.seed)

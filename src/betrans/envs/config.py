@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import InitVar, asdict, dataclass, field, is_dataclass, replace
 from typing import Any
 
@@ -127,6 +128,9 @@ class CoPassConfig:
         return partners.settings(
             self.partner, self.partner_options, {"lf_episodes": self.lf_episodes}
         )
+
+    def __hash__(self) -> int:  # partner_options is a dict: hash the config's JSON form
+        return hash(json.dumps(self.to_dict(), sort_keys=True, default=str))
 
     def canonical(self) -> dict[str, Any]:
         """``to_dict()`` with every partner option in force: two configs of the same game and
