@@ -443,12 +443,16 @@ class ReplayPartner:
         for i, s in enumerate(self.assigned):
             eps = self.sessions[s]["choices"]
             if h.episode >= len(eps) or h.pass_index >= len(eps[h.episode]):
-                have = len(eps[h.episode]) if h.episode < len(eps) else 0
+                held = (
+                    f"{len(eps[h.episode])} choices in that episode"
+                    if h.episode < len(eps)
+                    else f"that session holds {len(eps)} episodes"
+                )
                 raise ValueError(
                     f"dataset {self.name}: the recording has no choice for episode {h.episode}, "
-                    f"choice {h.pass_index} of its session {s} ({len(eps)} episodes, "
-                    f"{have} choices in that one): play it with the co-pass settings it was "
-                    "recorded with (`betrans evaluate --dataset` does) and at most its episodes"
+                    f"choice {h.pass_index} of its session {s} ({held}): play it with the "
+                    "co-pass settings it was recorded with (`betrans evaluate --dataset` does; "
+                    "session_episodes at most its session length)"
                 )
             targets[i] = eps[h.episode][h.pass_index]
         if (targets < 0).any() or (targets >= h.n_targets).any():
