@@ -209,3 +209,26 @@ def test_the_report_names_the_partner(strider_run, tmp_path):
 
     header = "\n".join(_header(load_runs(strider_run.parent)))
     assert f"partners (who played the human): {SPEC}(stride=2) (1 runs)" in header
+
+
+def test_a_partner_registered_under_the_entry_point_group_is_known(monkeypatch):
+    class EntryPoint:
+        name = "strider-ep"
+
+        def load(self):
+            return partners.PartnerKind("strider-ep", SPEC, summary="from a package")
+
+    class Broken(EntryPoint):
+        name = "broken"
+
+        def load(self):
+            raise ImportError("no module named nowhere")
+
+    groups = {partners.GROUP: [EntryPoint(), Broken()]}
+    monkeypatch.setattr(partners, "entry_points", lambda group: groups.get(group, []))
+    monkeypatch.setattr(partners, "_loaded", False)
+    monkeypatch.setattr(partners, "_REGISTRY", {})
+    with pytest.warns(UserWarning, match="partner entry point 'broken' failed"):
+        assert "strider-ep" in partners.names()
+    cfg = TrainConfig(partner="strider-ep", partner_options={"stride": 2})
+    assert cfg.env_config().partner_settings() == {"stride": 2}
