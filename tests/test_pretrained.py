@@ -10,7 +10,7 @@ from tiny_runs import tiny
 
 from betrans.cli import main
 from betrans.envs.copass import CoPassVectorEnv
-from betrans.play.robot import Robot, resolve_robot
+from betrans.play.robot import Robot, pretrained_names, pretrained_root, resolve_robot
 from betrans.rundir import CHECKPOINT, CONFIG, DONE, RunFolderError, read_done
 from betrans.training import RunPolicy, evaluate_run, export_robot, train
 
@@ -72,3 +72,19 @@ def test_export_command_and_its_errors(tmp_path, capsys):
         export_robot(unfinished, tmp_path / "x")
     assert main(["export", str(unfinished), "--out", str(tmp_path / "x")]) == 2
     assert "not a finished run" in capsys.readouterr().err
+SHIPPED = pretrained_names()
+
+
+def test_robots_are_shipped_small():
+    assert {"oracle-fixed", "sac-fixed", "betrans-fixed"} <= set(SHIPPED)
+    assert {"oracle-changing", "sac-changing", "betrans-changing"} <= set(SHIPPED)
+    total = sum(f.stat().st_size for f in pretrained_root().rglob("*") if f.is_file())
+    assert total < 5e6, f"{total / 1e6:.1f} MB shipped"
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_each_shipped_robot_still_scores_what_it_recorded(name):
+    """Played on its run's held-out humans, within 0.05 of the hit rate recorded in DONE."""
+    run = pretrained_root() / name
+    recorded = read_done(run)["eval_hit_rate"]
+    assert evaluate_run(run)["eval_hit_rate"] == pytest.approx(recorded, abs=0.05)
