@@ -1,0 +1,435 @@
+"""A population of discrete SAC agents (the seeds of one experiment cell) trained together.
+
+``PopulationSAC(members)`` takes M independently initialised ``DiscreteSAC`` agents of the
+same sizes and config and stacks every tensor along a leading member axis, in the layout of
+``torch.func.stack_module_state``: actor weight ``(M, out, in)`` and bias ``(M, out)``, twin
+critics and their targets ``(M, 2, in, out)`` / ``(M, 2, 1, out)``, ``log_alpha`` ``(M,)``.
+Slot ``i`` of a stacked tensor is member i's solo tensor, so the optimizer states and a
+member's checkpoint map one to one.
+
+One update is one backward and one fused Adam step per optimizer for all members. The loss is
+the sum over members of each member's solo loss (batch means inside), so member i's gradient
+is its solo gradient; Adam and the Polyak target update are elementwise; gradient clipping, if
+set, uses each member's own norm. Member i of a population thus follows the run of the solo
+agent it was built from, on the same batches, up to float rounding (tests/test_population.py).
+
+The forward passes are batched matmuls (``torch.bmm``): each member's layer is one matrix of a
+batch, both critics of all members are one ``(2M, B, in) @ (2M, in, out)``. On this CPU with one
+thread that measured faster than ``torch.func.vmap`` over ``functional_call`` of the solo
+modules (benchmarks/bench_population.py prints both).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from betrans.agents.sac import DiscreteSAC, _adam
+
+#: what ``update`` returns, one array over the members for each (DiscreteSAC.update's keys)
+LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
+_OPTIMIZERS = ("q_optimizer", "actor_optimizer", "alpha_optimizer")
+
+
+def _check_members(members: list[Any]) -> None:
+    """Raise a one-line ValueError naming the first reason these cannot form a population."""
+    if not members:
+        raise ValueError("PopulationSAC needs at least one member, got 0 (M=0)")
+    for i, m in enumerate(members):
+        if not isinstance(m, DiscreteSAC):
+            raise ValueError(f"member {i} is a {type(m).__name__}, not a DiscreteSAC")
+    first = members[0]
+    cfg0 = asdict(first.cfg)
+    for i, m in enumerate(members[1:], start=1):
+        for name in ("input_dim", "n_actions"):
+            if getattr(m, name) != getattr(first, name):
+                raise ValueError(
+                    f"member {i} has {name}={getattr(m, name)} but member 0 has "
+                    f"{name}={getattr(first, name)}: all members need the same sizes"
+                )
+        diff = sorted(k for k, v in asdict(m.cfg).items() if cfg0[k] != v)
+        if diff:
+            raise ValueError(
+                f"member {i}'s SACConfig differs from member 0's in {diff}: all members need "
+                "the same config"
+            )
+
+
+def _stack_param(members: list[DiscreteSAC], module: str, name: str, grad: bool) -> nn.Parameter:
+    t = torch.stack([dict(getattr(m, module).named_parameters())[name].detach() for m in members])
+    return nn.Parameter(t.clone(), requires_grad=grad)
+
+
+class PopulationSAC(nn.Module):
+    """M discrete SAC agents with every parameter stacked along a leading member axis.
+
+    Inputs carry the member axis first: ``x`` ``(M, B, input_dim)``, actions ``(M, B)`` long,
+    rewards and ``terminated`` ``(M, B)`` float; each member gets its own batch.
+    """
+
+    def __init__(self, members: Sequence[DiscreteSAC]) -> None:
+        super().__init__()
+        members = list(members)
+        _check_members(members)
+        first = members[0]
+        self.cfg = copy.deepcopy(first.cfg)
+        self.input_dim, self.n_actions = first.input_dim, first.n_actions
+        self.n_members = len(members)
+        self.target_entropy = first.target_entropy
+        self._n_layers = self.cfg.n_hidden_layers + 1
+        # parameter names of the solo modules, in their parameters() (= optimizer) order
+        self._actor_names = [n for n, _ in first.actor.named_parameters()]
+        self._q_names = [n for n, _ in first.q.named_parameters()]
+
+        self.actor_params = nn.ParameterList(
+            [_stack_param(members, "actor", n, True) for n in self._actor_names]
+        )
+        self.q_params = nn.ParameterList(
+            [_stack_param(members, "q", n, True) for n in self._q_names]
+        )
+        self.q_target_params = nn.ParameterList(
+            [_stack_param(members, "q_target", n, False) for n in self._q_names]
+        )
+        self.log_alpha = nn.Parameter(
+            torch.stack([m.log_alpha.detach() for m in members]).clone(),
+            requires_grad=self.cfg.alpha_autotune,
+        )
+
+        cfg = self.cfg
+        self._q_list = list(self.q_params)
+        self._q_target_list = list(self.q_target_params)
+        self._actor_list = list(self.actor_params)
+        self.q_optimizer = _adam(self._q_list, cfg.q_lr, cfg.adam_eps)
+        self.actor_optimizer = _adam(self._actor_list, cfg.policy_lr, cfg.adam_eps)
+        self.alpha_optimizer = (
+            _adam([self.log_alpha], cfg.q_lr, cfg.adam_eps) if cfg.alpha_autotune else None
+        )
+        for attr in _OPTIMIZERS:
+            if getattr(self, attr) is not None:
+                self._stack_optimizer_state(attr, members)
+
+    # ------------------------------------------------------------------ optimizer state
+
+    def _stack_optimizer_state(self, attr: str, members: list[DiscreteSAC]) -> None:
+        """Carry the members' Adam states over (they must all be fresh or all at one step)."""
+        states = [getattr(m, attr).state_dict()["state"] for m in members]
+        if not any(states):
+            return
+        opt = getattr(self, attr)
+        n_params = len(opt.param_groups[0]["params"])
+        for i, s in enumerate(states):
+            if sorted(s) != list(range(n_params)):
+                raise ValueError(
+                    f"member {i}'s {attr} has state for {len(s)} of {n_params} parameters "
+                    "while another member's differs: members must all be fresh or all trained"
+                )
+        steps = [float(s[0]["step"]) for s in states]
+        if len(set(steps)) > 1:
+            raise ValueError(
+                f"the members' {attr} are at different steps {steps}: a population steps all "
+                "members together"
+            )
+        stacked = {
+            j: {
+                k: (v.clone() if k == "step" else torch.stack([s[j][k] for s in states]))
+                for k, v in states[0][j].items()
+            }
+            for j in range(n_params)
+        }
+        sd = opt.state_dict()
+        opt.load_state_dict({"state": stacked, "param_groups": sd["param_groups"]})
+
+    # ------------------------------------------------------------------ forward passes
+
+    def _actor_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x (M, B, in) -> logits (M, B, A)."""
+        h = x
+        p = self.actor_params
+        last = self._n_layers - 1
+        for k in range(self._n_layers):
+            w, b = p[2 * k], p[2 * k + 1]  # (M, out, in), (M, out)
+            h = torch.bmm(h, w.mT).add_(b.unsqueeze(1))
+            if k < last:
+                h = h.relu_()  # in place: bmm's backward needs its inputs, not its output
+        return h
+
+    def _q_forward(self, params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+        """Twin critics (online or target `params`) of every member: x (M, B, in) -> (M, 2, B, A).
+
+        Both critics of all members are one batch of 2M matrices per layer."""
+        m, b, d = x.shape
+        h = x.unsqueeze(1).expand(m, 2, b, d).reshape(2 * m, b, d)
+        n = self._n_layers
+        for k in range(n):
+            w, bias = params[k], params[n + k]  # (M, 2, in, out), (M, 2, 1, out)
+            h = torch.bmm(h, w.flatten(0, 1)).add_(bias.flatten(0, 1))
+            if k < n - 1:
+                h = h.relu_()
+        return h.view(m, 2, b, -1)
+
+    # ------------------------------------------------------------------ acting
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        """Current temperatures exp(log_alpha), detached, shape (M,)."""
+        return self.log_alpha.detach().exp()
+
+    def _check_x(self, name: str, x: torch.Tensor) -> None:
+        if x.dim() != 3 or x.shape[0] != self.n_members or x.shape[2] != self.input_dim:
+            raise ValueError(
+                f"{name} must be (M={self.n_members}, B, input_dim={self.input_dim}), "
+                f"got {tuple(x.shape)}"
+            )
+
+    @torch.no_grad()
+    def act(
+        self,
+        x: torch.Tensor,
+        greedy: bool = False,
+        generators: Sequence[torch.Generator] | None = None,
+    ) -> torch.Tensor:
+        """x (M, B, input_dim) -> actions LongTensor (M, B).
+
+        greedy=True takes each member's argmax; otherwise member i samples its categorical
+        policy with ``generators[i]``, the draws its solo agent makes with that generator
+        (``generators=None``: torch's global generator, one draw for all members)."""
+        x = x.float()
+        self._check_x("x", x)
+        logits = self._actor_forward(x)  # (M, B, A)
+        if greedy:
+            return logits.argmax(dim=-1)
+        probs = F.softmax(logits, dim=-1)
+        if generators is None:
+            m, b, a = probs.shape
+            return torch.multinomial(probs.reshape(m * b, a), 1).view(m, b)
+        if len(generators) != self.n_members:
+            raise ValueError(
+                f"act needs one generator per member ({self.n_members}), got {len(generators)}"
+            )
+        return torch.stack(
+            [
+                torch.multinomial(probs[i], 1, generator=g).squeeze(1)
+                for i, g in enumerate(generators)
+            ]
+        )
+
+    @torch.no_grad()
+    def action_probs(self, x: torch.Tensor) -> torch.Tensor:
+        """Policy probabilities (M, B, A)."""
+        return F.softmax(self._actor_forward(x.float()), dim=-1)
+
+    # ------------------------------------------------------------------ losses
+
+    def _critic_losses(
+        self,
+        x: torch.Tensor,
+        a: torch.Tensor,
+        r: torch.Tensor,
+        x_next: torch.Tensor,
+        terminated: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-member critic losses (M,) (sum over the twins of the MSE to the soft Bellman
+        target, as DiscreteSAC) and per-member mean Q(x, a) (M,)."""
+        m, b = a.shape
+        alpha = self.alpha.view(m, 1, 1)
+        with torch.no_grad():
+            logits_n = self._actor_forward(x_next)  # (M, B, A)
+            pi_n = F.softmax(logits_n, dim=-1)
+            logpi_n = F.log_softmax(logits_n, dim=-1)
+            q_targ_n = self._q_forward(self._q_target_list, x_next).amin(dim=1)  # (M, B, A)
+            v_n = (pi_n * (q_targ_n - alpha * logpi_n)).sum(dim=-1)  # (M, B)
+            y = self.cfg.reward_scale * r + self.cfg.gamma * (1.0 - terminated) * v_n
+        q = self._q_forward(self._q_list, x)  # (M, 2, B, A)
+        q_a = q.gather(3, a.view(m, 1, b, 1).expand(m, 2, b, 1)).squeeze(3)  # (M, 2, B)
+        losses = (q_a - y.unsqueeze(1)).square().mean(dim=2).sum(dim=1)  # (M,)
+        return losses, q_a.detach().mean(dim=(1, 2))
+
+    def _actor_alpha_losses(
+        self, x: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Per-member actor losses, temperature losses, mean entropies, alphas; each (M,)."""
+        m = x.shape[0]
+        alpha = self.alpha
+        logits = self._actor_forward(x)  # (M, B, A)
+        pi = F.softmax(logits, dim=-1)
+        logpi = F.log_softmax(logits, dim=-1)
+        with torch.no_grad():
+            min_q = self._q_forward(self._q_list, x).amin(dim=1)  # (M, B, A)
+        actor = (pi * (alpha.view(m, 1, 1) * logpi - min_q)).sum(dim=-1).mean(dim=-1)
+        pi_d, logpi_d = pi.detach(), logpi.detach()
+        entropy = -(pi_d * logpi_d).sum(dim=-1).mean(dim=-1)
+        if self.cfg.alpha_autotune:
+            la = self.log_alpha.view(m, 1, 1)
+            alpha_loss = (pi_d * (-la * (logpi_d + self.target_entropy))).sum(dim=-1).mean(dim=-1)
+        else:
+            alpha_loss = torch.zeros(m, dtype=torch.float32)
+        return actor, alpha_loss, entropy, alpha
+
+    def _check_batch(self, x, a, r, x_next, terminated) -> None:
+        self._check_x("x", x)
+        self._check_x("x_next", x_next)
+        mb = tuple(x.shape[:2])
+        for name, t in (("a", a), ("r", r), ("terminated", terminated)):
+            if tuple(t.shape) != mb or tuple(x_next.shape[:2]) != mb:
+                raise ValueError(
+                    f"{name} must be (M, B)={mb} like x's leading axes, got {tuple(t.shape)} "
+                    f"(x_next {tuple(x_next.shape)})"
+                )
+
+    def compute_losses(
+        self,
+        x: torch.Tensor,
+        a: torch.Tensor,
+        r: torch.Tensor,
+        x_next: torch.Tensor,
+        terminated: torch.Tensor,
+    ) -> dict[str, torch.Tensor]:
+        """Every member's losses at the current parameters (no step), each (M,)."""
+        x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
+        self._check_batch(x, a, r, x_next, terminated)
+        critic, q_mean = self._critic_losses(x, a.long(), r, x_next, terminated)
+        actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
+        vals = (critic, actor, alpha_loss, q_mean, entropy, alpha)
+        return dict(zip(LOSS_KEYS, vals, strict=True))
+
+    # ------------------------------------------------------------------ learning
+
+    def _clip_per_member(self, params: list[nn.Parameter], max_norm: float) -> None:
+        """clip_grad_norm_ of each member's own gradients (its global norm over `params`)."""
+        grads = [p.grad for p in params if p.grad is not None]
+        if not grads:
+            return
+        m = self.n_members
+        sq = torch.stack([g.reshape(m, -1).square().sum(dim=1) for g in grads])  # (P, M)
+        total = sq.sum(dim=0).sqrt()  # (M,)
+        coef = (max_norm / (total + 1e-6)).clamp(max=1.0)
+        for g in grads:
+            g.mul_(coef.view((m,) + (1,) * (g.dim() - 1)))
+
+    def update(
+        self,
+        x: torch.Tensor,
+        a: torch.Tensor,
+        r: torch.Tensor,
+        x_next: torch.Tensor,
+        terminated: torch.Tensor,
+    ) -> dict[str, np.ndarray]:
+        """One SAC step of every member on its own batch (DiscreteSAC.update's order: critics,
+        then actor and temperature, then the soft target update). Returns each loss and
+        diagnostic as a float64 array over the members (one host sync)."""
+        cfg = self.cfg
+        x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
+        self._check_batch(x, a, r, x_next, terminated)
+
+        critic, q_mean = self._critic_losses(x, a.long(), r, x_next, terminated)
+        self.q_optimizer.zero_grad(set_to_none=True)
+        critic.sum().backward()  # the members' graphs are disjoint: each gets its own gradient
+        if cfg.grad_clip is not None:
+            self._clip_per_member(self._q_list, cfg.grad_clip)
+        self.q_optimizer.step()
+
+        actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            (actor.sum() + alpha_loss.sum()).backward()
+        else:
+            actor.sum().backward()
+        if cfg.grad_clip is not None:
+            self._clip_per_member(self._actor_list, cfg.grad_clip)
+        self.actor_optimizer.step()
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.step()
+
+        with torch.no_grad():
+            torch._foreach_lerp_(self._q_target_list, self._q_list, cfg.tau)
+
+        vals = torch.stack(
+            [critic.detach(), actor.detach(), alpha_loss.detach(), q_mean, entropy, alpha]
+        )
+        rows = vals.to(torch.float64).numpy()
+        return {k: rows[j].copy() for j, k in enumerate(LOSS_KEYS)}
+
+    # ------------------------------------------------------------------ members
+
+    def _index(self, i: int) -> int:
+        if not isinstance(i, int) or isinstance(i, bool) or not 0 <= i < self.n_members:
+            raise ValueError(f"member index must be an int in 0..{self.n_members - 1}, got {i!r}")
+        return i
+
+    def member(self, i: int) -> DiscreteSAC:
+        """A solo DiscreteSAC holding member i's current parameters and optimizer states (a
+        copy: training it leaves the population alone). Torch's global RNG is untouched."""
+        i = self._index(i)
+        with torch.random.fork_rng(devices=[]):
+            solo = DiscreteSAC(self.input_dim, self.n_actions, copy.deepcopy(self.cfg))
+        pairs = [
+            (solo.actor, self._actor_names, self.actor_params),
+            (solo.q, self._q_names, self.q_params),
+            (solo.q_target, self._q_names, self.q_target_params),
+        ]
+        with torch.no_grad():
+            for module, names, stacked in pairs:
+                own = dict(module.named_parameters())
+                for name, p in zip(names, stacked, strict=True):
+                    own[name].copy_(p[i])
+            solo.log_alpha.copy_(self.log_alpha[i])
+        for attr in _OPTIMIZERS:
+            opt = getattr(self, attr)
+            if opt is None:
+                continue
+            sd = opt.state_dict()
+            state = {
+                j: {k: (v.clone() if k == "step" else v[i].clone()) for k, v in s.items()}
+                for j, s in sd["state"].items()
+            }
+            getattr(solo, attr).load_state_dict(
+                {"state": state, "param_groups": copy.deepcopy(sd["param_groups"])}
+            )
+        return solo
+
+    def member_state(self, i: int) -> dict[str, Any]:
+        """Member i's ``DiscreteSAC.full_state()``: what its own run folder's checkpoint holds."""
+        return self.member(i).full_state()
+
+    # ------------------------------------------------------------------ checkpointing
+
+    def _meta(self) -> dict[str, Any]:
+        return {
+            "n_members": self.n_members,
+            "input_dim": self.input_dim,
+            "n_actions": self.n_actions,
+            "cfg": asdict(self.cfg),
+        }
+
+    def full_state(self) -> dict[str, Any]:
+        """Deep-copied snapshot of the whole population (stacked params and optimizer states)."""
+        return copy.deepcopy(
+            {
+                "meta": self._meta(),
+                "model": self.state_dict(),
+                **{attr: self._optimizer_state(attr) for attr in _OPTIMIZERS},
+            }
+        )
+
+    def _optimizer_state(self, attr: str) -> dict[str, Any] | None:
+        opt = getattr(self, attr)
+        return opt.state_dict() if opt is not None else None
+
+    def load_full_state(self, d: dict[str, Any]) -> None:
+        """Restore a ``full_state()`` snapshot of a population of the same shape and config."""
+        if d["meta"] != self._meta():
+            diff = sorted(k for k in self._meta() if d["meta"].get(k) != self._meta()[k])
+            raise ValueError(f"full_state is for another population: it differs in {diff}")
+        d = copy.deepcopy(d)  # optimizers would otherwise alias the snapshot's tensors
+        self.load_state_dict(d["model"])
+        for attr in _OPTIMIZERS:
+            if getattr(self, attr) is not None:
+                getattr(self, attr).load_state_dict(d[attr])
