@@ -47,16 +47,19 @@ class VmapPopulationSAC(PopulationSAC):
     def __init__(self, members: list[DiscreteSAC]) -> None:
         super().__init__(members)
         # templates only: functional_call replaces every parameter, so they hold no data
-        self._actor_t = copy.deepcopy(members[0].actor).to("meta")
-        self._q_t = copy.deepcopy(members[0].q).to("meta")
+        self._actor_tmpl = copy.deepcopy(members[0].actor).to("meta")
+        self._q_tmpl = copy.deepcopy(members[0].q).to("meta")
 
     def _actor_forward(self, x: torch.Tensor) -> torch.Tensor:
-        params = dict(zip(self._actor_names, self.actor_params, strict=True))
-        return vmap(lambda p, xx: functional_call(self._actor_t, p, (xx,)))(params, x)
+        params = {  # nn.Linear's (out, in) weights: views of the stacked (M, in, out)
+            n: (p.mT if t else p)
+            for n, p, t in zip(self._actor_names, self.actor_params, self._actor_t, strict=True)
+        }
+        return vmap(lambda p, xx: functional_call(self._actor_tmpl, p, (xx,)))(params, x)
 
     def _q_forward(self, params, x: torch.Tensor) -> torch.Tensor:
         p = dict(zip(self._q_names, params, strict=True))
-        return vmap(lambda p, xx: functional_call(self._q_t, p, (xx,)))(p, x)
+        return vmap(lambda p, xx: functional_call(self._q_tmpl, p, (xx,)))(p, x)
 
 
 def update_flops(batch: int, sizes: list[int]) -> float:

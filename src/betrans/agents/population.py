@@ -1,10 +1,12 @@
 """A population of discrete SAC agents (the seeds of one experiment cell) trained together.
 
 ``PopulationSAC(members)`` takes M independently initialised ``DiscreteSAC`` agents of the
-same sizes and config and stacks every tensor along a leading member axis, in the layout of
-``torch.func.stack_module_state``: actor weight ``(M, out, in)`` and bias ``(M, out)``, twin
-critics and their targets ``(M, 2, in, out)`` / ``(M, 2, 1, out)``, ``log_alpha`` ``(M,)``.
-Slot ``i`` of a stacked tensor is member i's solo tensor, so the optimizer states and a
+same sizes and config and stacks every tensor along a leading member axis: twin critics and
+their targets ``(M, 2, in, out)`` / ``(M, 2, 1, out)`` and actor biases ``(M, out)`` as
+``torch.func.stack_module_state`` stacks them, ``log_alpha`` ``(M,)``, and actor weights
+transposed to ``(M, in, out)`` (``torch.bmm`` with a contiguous right operand measured
+12-40% faster here than with the transposed nn.Linear layout). Slot ``i`` of a stacked tensor
+is member i's solo tensor (transposed for actor weights), so the optimizer states and a
 member's checkpoint map one to one.
 
 One update is one backward and one fused Adam step per optimizer for all members. The loss is
@@ -62,9 +64,21 @@ def _check_members(members: list[Any]) -> None:
             )
 
 
-def _stack_param(members: list[DiscreteSAC], module: str, name: str, grad: bool) -> nn.Parameter:
-    t = torch.stack([dict(getattr(m, module).named_parameters())[name].detach() for m in members])
-    return nn.Parameter(t.clone(), requires_grad=grad)
+def _stack(tensors: list[torch.Tensor], transpose: bool) -> torch.Tensor:
+    """A new contiguous (M, ...) tensor of the members' tensors (each transposed if asked)."""
+    return torch.stack([t.detach().mT if transpose else t.detach() for t in tensors]).contiguous()
+
+
+def _unstack(t: torch.Tensor, i: int, transpose: bool) -> torch.Tensor:
+    """Member i's solo tensor (a copy) of a stacked tensor."""
+    return t[i].mT.contiguous() if transpose else t[i].clone()
+
+
+def _stack_param(
+    members: list[DiscreteSAC], module: str, name: str, grad: bool, transpose: bool = False
+) -> nn.Parameter:
+    tensors = [dict(getattr(m, module).named_parameters())[name] for m in members]
+    return nn.Parameter(_stack(tensors, transpose), requires_grad=grad)
 
 
 class PopulationSAC(nn.Module):
@@ -87,9 +101,14 @@ class PopulationSAC(nn.Module):
         # parameter names of the solo modules, in their parameters() (= optimizer) order
         self._actor_names = [n for n, _ in first.actor.named_parameters()]
         self._q_names = [n for n, _ in first.q.named_parameters()]
+        # actor weights are stored (M, in, out), the transpose of nn.Linear's (out, in)
+        self._actor_t = [n.endswith("weight") for n in self._actor_names]
 
         self.actor_params = nn.ParameterList(
-            [_stack_param(members, "actor", n, True) for n in self._actor_names]
+            [
+                _stack_param(members, "actor", n, True, t)
+                for n, t in zip(self._actor_names, self._actor_t, strict=True)
+            ]
         )
         self.q_params = nn.ParameterList(
             [_stack_param(members, "q", n, True) for n in self._q_names]
@@ -111,6 +130,12 @@ class PopulationSAC(nn.Module):
         self.alpha_optimizer = (
             _adam([self.log_alpha], cfg.q_lr, cfg.adam_eps) if cfg.alpha_autotune else None
         )
+        # per optimizer, which of its parameters are stored transposed
+        self._transposed = {
+            "q_optimizer": [False] * len(self._q_list),
+            "actor_optimizer": self._actor_t,
+            "alpha_optimizer": [False],
+        }
         for attr in _OPTIMIZERS:
             if getattr(self, attr) is not None:
                 self._stack_optimizer_state(attr, members)
@@ -122,7 +147,7 @@ class PopulationSAC(nn.Module):
         states = [getattr(m, attr).state_dict()["state"] for m in members]
         if not any(states):
             return
-        opt = getattr(self, attr)
+        opt, tr = getattr(self, attr), self._transposed[attr]
         n_params = len(opt.param_groups[0]["params"])
         for i, s in enumerate(states):
             if sorted(s) != list(range(n_params)):
@@ -138,7 +163,7 @@ class PopulationSAC(nn.Module):
             )
         stacked = {
             j: {
-                k: (v.clone() if k == "step" else torch.stack([s[j][k] for s in states]))
+                k: (v.clone() if k == "step" else _stack([s[j][k] for s in states], tr[j]))
                 for k, v in states[0][j].items()
             }
             for j in range(n_params)
@@ -154,8 +179,8 @@ class PopulationSAC(nn.Module):
         p = self.actor_params
         last = self._n_layers - 1
         for k in range(self._n_layers):
-            w, b = p[2 * k], p[2 * k + 1]  # (M, out, in), (M, out)
-            h = torch.bmm(h, w.mT).add_(b.unsqueeze(1))
+            w, b = p[2 * k], p[2 * k + 1]  # (M, in, out), (M, out)
+            h = torch.bmm(h, w).add_(b.unsqueeze(1))
             if k < last:
                 h = h.relu_()  # in place: bmm's backward needs its inputs, not its output
         return h
@@ -370,24 +395,25 @@ class PopulationSAC(nn.Module):
         i = self._index(i)
         with torch.random.fork_rng(devices=[]):
             solo = DiscreteSAC(self.input_dim, self.n_actions, copy.deepcopy(self.cfg))
+        no_t = [False] * len(self._q_names)
         pairs = [
-            (solo.actor, self._actor_names, self.actor_params),
-            (solo.q, self._q_names, self.q_params),
-            (solo.q_target, self._q_names, self.q_target_params),
+            (solo.actor, self._actor_names, self.actor_params, self._actor_t),
+            (solo.q, self._q_names, self.q_params, no_t),
+            (solo.q_target, self._q_names, self.q_target_params, no_t),
         ]
         with torch.no_grad():
-            for module, names, stacked in pairs:
+            for module, names, stacked, transposed in pairs:
                 own = dict(module.named_parameters())
-                for name, p in zip(names, stacked, strict=True):
-                    own[name].copy_(p[i])
+                for name, p, t in zip(names, stacked, transposed, strict=True):
+                    own[name].copy_(p[i].mT if t else p[i])
             solo.log_alpha.copy_(self.log_alpha[i])
         for attr in _OPTIMIZERS:
             opt = getattr(self, attr)
             if opt is None:
                 continue
-            sd = opt.state_dict()
+            sd, tr = opt.state_dict(), self._transposed[attr]
             state = {
-                j: {k: (v.clone() if k == "step" else v[i].clone()) for k, v in s.items()}
+                j: {k: (v.clone() if k == "step" else _unstack(v, i, tr[j])) for k, v in s.items()}
                 for j, s in sd["state"].items()
             }
             getattr(solo, attr).load_state_dict(
