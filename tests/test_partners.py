@@ -225,9 +225,10 @@ def test_a_partner_registered_under_the_entry_point_group_is_known(monkeypatch):
             raise ImportError("no module named nowhere")
 
     groups = {partners.GROUP: [EntryPoint(), Broken()]}
-    monkeypatch.setattr(partners, "entry_points", lambda group: groups.get(group, []))
-    monkeypatch.setattr(partners, "_loaded", False)
-    monkeypatch.setattr(partners, "_REGISTRY", {})
+    registry = partners._REGISTRY
+    monkeypatch.setattr(registry, "entry_points", lambda group: groups.get(group, []))
+    monkeypatch.setattr(registry, "items", {})
+    monkeypatch.setattr(registry, "loaded", False)
     with pytest.warns(UserWarning, match="partner entry point 'broken' failed"):
         assert "strider-ep" in partners.names()
     cfg = TrainConfig(partner="strider-ep", partner_options={"stride": 2})

@@ -72,6 +72,8 @@ def test_export_command_and_its_errors(tmp_path, capsys):
         export_robot(unfinished, tmp_path / "x")
     assert main(["export", str(unfinished), "--out", str(tmp_path / "x")]) == 2
     assert "not a finished run" in capsys.readouterr().err
+
+
 SHIPPED = pretrained_names()
 
 

@@ -26,13 +26,12 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
-import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
 from typing import Any
 
 from betrans.options import Option, coerce_all, option_table, signature_table
+from betrans.registry import Registry
 
 GROUP = "betrans.methods"
 #: the roles a method plays in the paper's comparison (claims and the report use them)
@@ -191,69 +190,37 @@ BETRANS = Method(
 )
 BUILTINS = (ORACLE, SAC, LILI, RNN_LILI, BETRANS)
 
-_REGISTRY: dict[str, Method] = {}
-_loaded = False
+_REGISTRY: Registry[Method] = Registry(
+    "method", Method, GROUP, BUILTINS, on_change=lambda: _option_table.cache_clear()
+)
 
 
 def register(method: Method, replace: bool = False) -> Method:
     """Add ``method`` to the registry (ValueError if another method has its name, unless
     ``replace``). Returns it."""
-    _load()
-    return _add(method, replace)
-
-
-def _add(method: Method, replace: bool) -> Method:
-    if not isinstance(method, Method):
-        raise TypeError(f"expected a betrans.methods.Method, got {method!r}")
-    old = _REGISTRY.get(method.name)
-    if old is not None and old != method and not replace:
-        raise ValueError(f"method {method.name!r} is already registered as {old!r}")
-    _REGISTRY[method.name] = method
-    _option_table.cache_clear()
-    return method
+    return _REGISTRY.register(method, replace)
 
 
 def unregister(name: str) -> None:
     """Remove a method (tests; a run of it can no longer be built)."""
-    _load()
-    _REGISTRY.pop(name, None)
-
-
-def _load() -> None:
-    """Register the built-ins, then every ``betrans.methods`` entry point (once)."""
-    global _loaded
-    if _loaded:
-        return
-    _loaded = True
-    for m in BUILTINS:
-        _REGISTRY.setdefault(m.name, m)
-    for ep in entry_points(group=GROUP):
-        try:
-            obj = ep.load()
-            found = obj() if callable(obj) and not isinstance(obj, Method) else obj
-            for m in [found] if isinstance(found, Method) else list(found):
-                _add(m, replace=False)
-        except Exception as err:  # a broken plugin must not break the others
-            warnings.warn(f"betrans: method entry point {ep.name!r} failed: {err}", stacklevel=2)
+    _REGISTRY.unregister(name)
 
 
 def get(name: str) -> Method:
     """The method called ``name``; ValueError listing the known ones."""
-    _load()
-    if name not in _REGISTRY:
+    method = _REGISTRY.find(name)
+    if method is None:
         raise ValueError(f"method must be one of {names()}, got {name!r}")
-    return _REGISTRY[name]
+    return method
 
 
 def find(name: str) -> Method | None:
     """The method called ``name``, None if it is not registered (e.g. a plugin's old runs)."""
-    _load()
-    return _REGISTRY.get(name)
+    return _REGISTRY.find(name)
 
 
 def all_methods() -> list[Method]:
     """Every registered method, in display order."""
-    _load()
     return sorted(_REGISTRY.values(), key=lambda m: (m.order, m.name))
 
 

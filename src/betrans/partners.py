@@ -34,13 +34,12 @@ import dataclasses
 import functools
 import importlib
 import inspect
-import warnings
 from dataclasses import dataclass
-from importlib.metadata import entry_points
 from typing import Any
 
 from betrans.options import Option, check, coerce_all, signature_table
 from betrans.options import option_table as dataclass_table
+from betrans.registry import Registry
 
 GROUP = "betrans.partners"
 DEFAULT = "biased"
@@ -87,53 +86,23 @@ REPLAY = PartnerKind(
 )
 BUILTINS = (BIASED, REPLAY)
 
-_REGISTRY: dict[str, PartnerKind] = {}
-_loaded = False
+_REGISTRY: Registry[PartnerKind] = Registry(
+    "partner", PartnerKind, GROUP, BUILTINS, on_change=lambda: _table.cache_clear()
+)
 
 
 def register(kind: PartnerKind, replace: bool = False) -> PartnerKind:
     """Add ``kind`` to the registry (ValueError if another partner has its name, unless
     ``replace``). Returns it."""
-    _load()
-    return _add(kind, replace)
-
-
-def _add(kind: PartnerKind, replace: bool) -> PartnerKind:
-    if not isinstance(kind, PartnerKind):
-        raise TypeError(f"expected a betrans.partners.PartnerKind, got {kind!r}")
-    old = _REGISTRY.get(kind.name)
-    if old is not None and old != kind and not replace:
-        raise ValueError(f"partner {kind.name!r} is already registered as {old!r}")
-    _REGISTRY[kind.name] = kind
-    _table.cache_clear()
-    return kind
+    return _REGISTRY.register(kind, replace)
 
 
 def unregister(name: str) -> None:
     """Remove a partner (tests)."""
-    _load()
-    _REGISTRY.pop(name, None)
-
-
-def _load() -> None:
-    global _loaded
-    if _loaded:
-        return
-    _loaded = True
-    for k in BUILTINS:
-        _REGISTRY.setdefault(k.name, k)
-    for ep in entry_points(group=GROUP):
-        try:
-            obj = ep.load()
-            found = obj() if callable(obj) and not isinstance(obj, PartnerKind) else obj
-            for k in [found] if isinstance(found, PartnerKind) else list(found):
-                _add(k, replace=False)
-        except Exception as err:  # a broken plugin must not break the others
-            warnings.warn(f"betrans: partner entry point {ep.name!r} failed: {err}", stacklevel=2)
+    _REGISTRY.unregister(name)
 
 
 def all_partners() -> list[PartnerKind]:
-    _load()
     return sorted(_REGISTRY.values(), key=lambda k: (k.name != DEFAULT, k.name))
 
 
@@ -143,8 +112,7 @@ def names() -> list[str]:
 
 def find(name: str) -> PartnerKind | None:
     """The registered partner called ``name`` (None if there is none)."""
-    _load()
-    return _REGISTRY.get(name)
+    return _REGISTRY.find(name)
 
 
 def get(spec: str) -> PartnerKind:
