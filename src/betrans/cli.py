@@ -207,11 +207,17 @@ def _methods(args: argparse.Namespace) -> int:
     for m in methods.all_methods():
         label = f"; variant label: {m.label}" if m.label else ""
         print(f"{m.name} ({m.title}): {m.summary or m.source}{label}")
-        for opt in m.option_table().values():
-            print(f"  --latent-opt {opt.name}=<{opt.describe_type()}>  (default {opt.default!r})")
-            if opt.doc:
-                print(textwrap.fill(opt.doc, 79, initial_indent=" " * 6, subsequent_indent=" " * 6))
+        _print_options("--latent-opt", m.option_table())
     return 0
+
+
+def _print_options(flag: str, table: dict) -> None:
+    """One line per option (type and default, or 'required'), then its doc, indented."""
+    for opt in table.values():
+        default = "required" if opt.default is dataclasses.MISSING else f"default {opt.default!r}"
+        print(f"  {flag} {opt.name}=<{opt.describe_type()}>  ({default})")
+        if opt.doc:
+            print(textwrap.fill(opt.doc, 79, initial_indent=" " * 6, subsequent_indent=" " * 6))
 
 
 def _add_partners_parser(sub: argparse._SubParsersAction) -> None:
@@ -229,13 +235,7 @@ def _partners(args: argparse.Namespace) -> int:
 
     for k in partners.all_partners():
         print(f"{k.name}: {k.summary or k.source}")
-        for opt in partners.option_table(k).values():
-            default = (
-                "required" if opt.default is dataclasses.MISSING else f"default {opt.default!r}"
-            )
-            print(f"  --partner-opt {opt.name}=<{opt.describe_type()}>  ({default})")
-            if opt.doc:
-                print(textwrap.fill(opt.doc, 79, initial_indent=" " * 6, subsequent_indent=" " * 6))
+        _print_options("--partner-opt", partners.option_table(k))
     return 0
 
 
