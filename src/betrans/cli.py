@@ -1070,6 +1070,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"betrans: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `betrans methods | head`: the reader left; nothing to say
+        sys.stderr.close()
+        return 0
     except OSError as err:  # an --out that is a file, not writable, ...: one line, no traceback
         path = err.filename if err.filename is not None else ""
         why = err.strerror or str(err)
