@@ -90,3 +90,17 @@ def test_partner_state_round_trips_and_bad_options_are_named():
         LaggedFollower(0)
     with pytest.raises(ValueError, match="per must be 'episode' or 'pass'"):
         Alternator("step")
+
+
+@pytest.mark.parametrize("name", sorted(PARTNERS))
+def test_a_robot_trains_against_each_by_name(name, tmp_path):
+    from betrans.cli import main
+    from betrans.training import RunPolicy
+
+    argv = ["train", "--method", "sac", "--partner", name, "--preset", "changing"]
+    argv += ["--steps", "300", "--learning-starts", "100", "--eval-every", "150"]
+    argv += ["--eval-envs", "2", "--eval-episodes", "2", "--travel-steps", "2"]
+    argv += ["--n-targets", "9", "--sac.hidden", "16", "--no-progress", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    run = tmp_path / "changing-sac-s0"
+    assert RunPolicy(run).cfg.env_config().partner == name  # it reloads with its partner

@@ -84,7 +84,26 @@ REPLAY = PartnerKind(
     "betrans.datasets:ReplayPartner",
     summary="a recorded human (a dataset of betrans record or play) played back",
 )
-BUILTINS = (BIASED, REPLAY)
+#: partners whose next target depends on history otherwise than the paper's human does
+#: (``betrans.humans.scripted``): to check that what a method learns is not specific to it
+SCRIPTED = (
+    PartnerKind(
+        "lagged-follower",
+        "betrans.humans.scripted:LaggedFollower",
+        summary="passes where the robot was `lag` arrivals ago, plus its own offset",
+    ),
+    PartnerKind(
+        "alternator",
+        "betrans.humans.scripted:Alternator",
+        summary="two rows of its own, in turn, one per episode (or per pass)",
+    ),
+    PartnerKind(
+        "miss-seeker",
+        "betrans.humans.scripted:MissSeeker",
+        summary="passes again where the robot last missed, else to its preferred row",
+    ),
+)
+BUILTINS = (BIASED, REPLAY, *SCRIPTED)
 
 _REGISTRY: Registry[PartnerKind] = Registry(
     "partner", PartnerKind, GROUP, BUILTINS, on_change=lambda: _table.cache_clear()
