@@ -4,6 +4,7 @@ docstrings and docs/methods.md quote).
 
     python benchmarks/bench_learning.py [--config sac|lili|betrans|all] [--seeds 0 1 2]
         [--humans drifting first-wave] [--workers 2] [--latent-opt history=2]
+        [--partners biased lagged-follower alternator miss-seeker]
 
 Configurations (from the tests, so they cannot drift apart):
 
@@ -33,9 +34,10 @@ METHODS = {
     "lili": ("sac", "lili", "rnn-lili"),
     "betrans": ("sac", "betrans"),
 }
+HUMANS = ["drifting", "first-wave"]
 
 
-def config(name: str, method: str, seed: int, drift: bool, latent: dict):
+def config(name: str, method: str, seed: int, drift: bool, latent: dict, partner: str):
     sys.path.insert(0, TESTS)
     import test_betrans
     import test_learning
@@ -50,7 +52,10 @@ def config(name: str, method: str, seed: int, drift: bool, latent: dict):
     else:
         cfg = test_betrans.learn_config(method, seed)
     d = cfg.to_dict()
-    d["env"] = {**d["env"], "drift": drift}
+    if partner == "biased":
+        d["partner_options"] = {**d["partner_options"], "drift": drift}
+    else:  # another partner: the biased human's options do not apply
+        d["partner"], d["partner_options"] = partner, {}
     if method not in ("sac", "oracle") and latent:
         d["latent"] = {**d["latent"], **latent}
     return TrainConfig.from_dict(d)
@@ -62,18 +67,17 @@ def run(args: tuple) -> tuple:
     torch.set_num_threads(1)
     from betrans.training import Trainer
 
-    name, method, seed, drift, latent = args
-    cfg = config(name, method, seed, drift, latent)
+    cfg = config(*args)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         hit = Trainer(cfg, Path(tmp)).run(progress=False)["eval_hit_rate"]
     return args, hit, time.perf_counter() - t0
 
 
-def scripted(name: str, drift: bool) -> str:
+def scripted(name: str, drift: bool, partner: str) -> str:
     from betrans.robots import hit_rate
 
-    env = config(name, "sac", 0, drift, {}).env_config(humans="eval")
+    env = config(name, "sac", 0, drift, {}, partner).env_config(humans="eval")
     rates = {r: hit_rate(env, r, 50) for r in ("oracle", "stay", "reactive", "random")}
     return "  ".join(f"{r} {v:.2f}" for r, v in rates.items())
 
@@ -82,15 +86,14 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--config", choices=[*METHODS, "all"], default="all")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument(
-        "--humans",
-        nargs="+",
-        choices=["drifting", "first-wave"],
-        default=["drifting", "first-wave"],
-    )
+    p.add_argument("--humans", nargs="+", choices=HUMANS, default=HUMANS)
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--latent-opt", action="append", default=[], help="KEY=VALUE, latent methods")
     p.add_argument(
-        "--latent-opt", action="append", default=[], help="KEY=VALUE for the latent methods"
+        "--partners",
+        nargs="+",
+        default=["biased"],
+        help="who plays the human (betrans partners); --humans applies to biased only",
     )
     args = p.parse_args()
     latent = {}
@@ -98,10 +101,13 @@ def main() -> None:
         k, _, v = kv.partition("=")
         latent[k] = int(v) if v.lstrip("-").isdigit() else v
     names = list(METHODS) if args.config == "all" else [args.config]
+    cases = [
+        (pa, h) for pa in args.partners for h in (args.humans if pa == "biased" else HUMANS[:1])
+    ]
     jobs = [
-        (name, m, s, h == "drifting", latent)
+        (name, m, s, h == "drifting", latent, pa)
         for name in names
-        for h in args.humans
+        for pa, h in cases
         for m in METHODS[name]
         for s in args.seeds
     ]
@@ -110,14 +116,12 @@ def main() -> None:
         results = list(ex.map(run, jobs))
     print(f"{len(jobs)} runs in {time.perf_counter() - t0:.0f} s with {args.workers} workers")
     for name in names:
-        for h in args.humans:
-            print(f"[{name} test config, {h} human] scripted: {scripted(name, h == 'drifting')}")
+        for pa, h in cases:
+            who = f"{h} human" if pa == "biased" else f"partner {pa}"
+            print(f"[{name} test config, {who}] scripted: {scripted(name, h == 'drifting', pa)}")
             for m in METHODS[name]:
-                hits = [
-                    hit
-                    for (n, mm, _, d, _), hit, _ in results
-                    if (n, mm, d) == (name, m, h == "drifting")
-                ]
+                key = (name, m, h == "drifting", pa)
+                hits = [hit for (n, mm, _, d, _, q), hit, _ in results if (n, mm, d, q) == key]
                 per = " ".join(f"{x:.3f}" for x in hits)
                 print(f"  {m:>9}: {per}   mean {sum(hits) / len(hits):.3f}")
 
