@@ -81,6 +81,7 @@ def test_presets_expand_quick_and_full(tmp_path):
         assert kinds == {"latent=continuous": "continuous", "latent=discrete": "discrete"}
     assert len(quick) == 76 and len(full) == 750
     assert {s.config.steps for s in full} == {200_000}
+    assert {s.config.update_schedule() for s in full} == {(8, 1)}  # the measured budget
     assert {s.config.steps for s in quick} == {QUICK.train["steps"]}
     f = next(s.config for s in full if s.experiment == "fixed")
     assert (f.travel_steps, f.n_targets, f.env) == (5, 15, {})

@@ -23,7 +23,7 @@ Experiments (``EXPERIMENTS``):
 Profiles (``PROFILES``):
 
 * ``full``: the paper's protocol -- 10 seeds, default co-pass (N=5, K=15, 5 passes), 200k env
-  steps, default method settings.
+  steps, default method settings, one SAC update per 8 env steps (the measured budget).
 * ``quick``: a smoke-scale grid that finishes on a 2-core machine in ~15 minutes with 2
   workers: 2 seeds, a tiny co-pass, short runs and small BeTrans/LILI networks. Every quick
   override lives in ``QUICK`` below and nowhere else.
@@ -78,7 +78,10 @@ class Profile:
 FULL = Profile(
     name="full",
     seeds=10,
-    train={"steps": 200_000},
+    # one SAC update per 8 env steps: measured to reach the final hit rates of one per 4
+    # within 0.02 (Oracle and SAC, fixed and changing, default co-pass, 3 seeds; the table in
+    # docs/training.md, benchmarks/bench_update_budget.py) at half the updates
+    train={"steps": 200_000, "update_every": 8},
     travel_steps=(1, 2, 5, 10, 15, 19),
     travel_targets=40,  # K/N = 40 .. 2.1
     n_targets=(3, 5, 8, 10, 15, 25, 40),  # at N = 5: difficulty 0.6 .. 8
