@@ -110,7 +110,7 @@ OPT = ["--partner", SPEC, "--partner-opt"]
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--partner", "nobody"], "partner must be one of ['biased', 'replay'"),
+        (["--partner", "nobody"], "partner must be one of ['biased', 'alternator', "),
         (["--partner", "no_such_module:X"], "partner 'no_such_module:X' cannot be imported"),
         ([*OPT, "speed=2"], "unknown partner option(s) of 'Strider' ['speed']; valid: stride"),
         ([*OPT, "stride=fast"], "partner Strider.stride='fast' is invalid: expected int"),
