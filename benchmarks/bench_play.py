@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import tempfile
 import threading
 import time
@@ -29,26 +30,15 @@ from pathlib import Path
 import numpy as np
 from websockets.sync.client import connect
 
-from betrans.agents.sac import SACConfig
-from betrans.play.server import PlayServer, bind, make_uvicorn, url_of
-from betrans.training import TrainConfig, train
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from tiny_runs import tiny  # noqa: E402
+
+from betrans.play.server import PlayServer, bind, make_uvicorn, url_of  # noqa: E402
+from betrans.training import train  # noqa: E402
 
 
 def tiny_run(out: Path) -> Path:
-    cfg = TrainConfig(
-        method="oracle",
-        preset="fixed",
-        steps=400,
-        travel_steps=2,
-        n_targets=9,
-        env={"passes": 3},
-        learning_starts=100,
-        eval_every=200,
-        eval_envs=2,
-        eval_episodes=2,
-        sac=SACConfig(hidden=16, batch_size=16),
-    )
-    return train(cfg, out, progress=False)
+    return train(tiny(), out, progress=False)  # the tests' tiny Oracle run
 
 
 def figures(name: str, ms: list[float]) -> str:

@@ -352,16 +352,16 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
         latent={"hidden": 16, "update_every": 100},
     )
     costs = {"collect_step": 1.0, "sac_update": 0.5, "source_round": 2.0, "pretrain": 7.0}
-    costs["evaluation"] = 3.0
+    costs |= {"evaluation": 3.0, "source_every": 100.0}
     # 250 collection steps, (1000 - 200) / 4 = 200 SAC updates, 10 LILI rounds, 3 evaluations
     assert run_seconds(cfg, costs) == 250 * 1.0 + 200 * 0.5 + 10 * 2.0 + 7.0 + 3 * 3.0
     paper = TrainConfig(steps=3000, learning_starts=0, eval_every=3000, schedule="paper")
-    assert run_seconds(paper, {**costs, "source_round": 0.0, "pretrain": 0.0}) == (
-        750 * 1.0 + 15 * 0.5 + 2 * 3.0
-    )
+    no_source = {"source_round": 0.0, "source_every": 0.0, "pretrain": 0.0}
+    assert run_seconds(paper, {**costs, **no_source}) == (750 * 1.0 + 15 * 0.5 + 2 * 3.0)
     measured = unit_costs(cfg)
     assert set(measured) == set(costs) and all(v >= 0 for v in measured.values())
     assert measured["sac_update"] > 0 and measured["source_round"] > 0
+    assert measured["source_every"] == 100  # the run's LILI update_every
     est = estimate([cfg, TrainConfig.from_dict({**cfg.to_dict(), "seed": 1})])
     assert (est.runs, est.configs) == (2, 1)  # seeds share their unit costs
     assert est.wall_seconds(2) == pytest.approx(est.cpu_seconds / 2)

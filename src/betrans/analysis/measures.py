@@ -99,10 +99,6 @@ class Measures:
         were too short to tell whether anything reaches the optimum."""
         return self.oracle_final(g) >= (1 - TOL) * OPTIMUM
 
-    def group_target(self, g: Group) -> float:
-        """The level a group must reach and converge to: the optimum band's reference."""
-        return OPTIMUM
-
     def final(self, g: Group) -> Interval:
         """IQM of the seeds' final hit rates with its bootstrap interval."""
         dist = self.final_distribution(g)
@@ -126,9 +122,7 @@ class Measures:
 
     def time(self, g: Group) -> Interval:
         """Time to converge (env steps) with its bootstrap interval; inf = not reached."""
-        point = stats.time_to_converge(
-            g.steps, g.curves.mean(axis=0), self.group_target(g), TOL, WINDOW
-        )
+        point = stats.time_to_converge(g.steps, g.curves.mean(axis=0), OPTIMUM, TOL, WINDOW)
         return Interval(point, *stats.percentile_interval(self.time_distribution(g)))
 
     def _group_seed(self, g: Group) -> int:
@@ -137,7 +131,7 @@ class Measures:
 
     def time_distribution(self, g: Group) -> np.ndarray:
         """Bootstrap distribution of the time to converge (inf where a resample never does)."""
-        stat = stats.mean_curve_time(g.steps, self.group_target(g), TOL, WINDOW)
+        stat = stats.mean_curve_time(g.steps, OPTIMUM, TOL, WINDOW)
         return self._cached(
             ("time_dist", id(g)),
             lambda: stats.bootstrap_distribution(

@@ -34,8 +34,9 @@ def _median_time(fn: Callable[[], Any], reps: int) -> float:
 
 def unit_costs(cfg: Any) -> dict[str, float]:
     """Seconds per collection step, SAC update, source round, pre-training (all of it) and
-    evaluation of one run of ``cfg`` (a ``TrainConfig``), measured now."""
-    from betrans.training import Trainer, evaluate, pretrain
+    evaluation of one run of ``cfg`` (a ``TrainConfig``), measured now; ``source_every``:
+    the env steps between the source's rounds (0: it has none)."""
+    from betrans.training import Trainer, build_robot, evaluate, pretrain
 
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, Path(tmp))
@@ -53,7 +54,7 @@ def unit_costs(cfg: Any) -> dict[str, float]:
         if probe is not None:
             probe_cfg, probe_updates, real_updates = probe
             t0 = time.perf_counter()
-            pretrain(Trainer(probe_cfg, Path(tmp) / "p").source, probe_cfg.env_config())
+            pretrain(build_robot(probe_cfg)[0], probe_cfg.env_config())
             pre = (time.perf_counter() - t0) / probe_updates * real_updates
         one = dataclasses.replace(cfg, eval_episodes=1)
         per_episode = _median_time(lambda: evaluate(one, tr.agent, tr.source), 1)
@@ -62,6 +63,7 @@ def unit_costs(cfg: Any) -> dict[str, float]:
         "collect_step": collect,
         "sac_update": sac,
         "source_round": source_round,
+        "source_every": float(tr.source.update_every or 0),
         "pretrain": pre,
         "evaluation": per_episode * episodes,
     }
@@ -87,14 +89,9 @@ def run_seconds(cfg: Any, costs: dict[str, float]) -> float:
     learning = max(0, cfg.steps - cfg.learning_starts)
     sac_updates = learning // every * per_round
     collect = cfg.steps / cfg.num_envs * costs["collect_step"]
-    rounds = 0
-    if costs["source_round"]:
-        from betrans import methods
-
-        table = methods.get(cfg.method).option_table()
-        opt = table.get("update_every")
-        update_every = cfg.latent.get("update_every", opt.default if opt else 0)
-        rounds = cfg.steps // update_every if update_every else 0
+    # the source's own rounds, every ``source_every`` env steps (as the source reported it)
+    every_src = int(costs.get("source_every", 0))
+    rounds = cfg.steps // every_src if every_src else 0
     evaluations = cfg.steps // cfg.eval_every + 1
     return (
         collect
