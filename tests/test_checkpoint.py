@@ -10,7 +10,7 @@ import uuid
 import numpy as np
 import pytest
 import torch
-from tiny_runs import ARGV, crash_at_checkpoint, tiny
+from tiny_runs import ARGV, METHOD_RUNS, crash_at_checkpoint, tiny
 
 import betrans
 from betrans import plain
@@ -127,27 +127,7 @@ def test_a_user_partner_without_state_dict_is_checkpointed_by_its_attributes():
 
 
 # ---------------------------------------------------------------------------- resume
-RESUME = {
-    "oracle-stochastic-noisy": dict(
-        method="oracle", preset="changing", env={"passes": 3, "stochastic": True, "obs_noise": 1.0}
-    ),
-    "lili": dict(method="lili", env={"passes": 3, "session_episodes": 3}, latent={"hidden": 16}),
-    "rnn-lili": dict(method="rnn-lili", env={"passes": 3}, latent={"hidden": 16}),
-    "betrans": dict(
-        method="betrans",
-        preset="changing",
-        latent=dict(
-            n_layer=1,
-            n_embd=16,
-            n_head=2,
-            pretrain_steps=400,
-            pretrain_updates=5,
-            update_every=100,
-            updates_per_round=2,
-            refresh_fraction=0.1,
-        ),
-    ),
-}
+RESUME = METHOD_RUNS
 
 
 @pytest.mark.parametrize("kw", RESUME.values(), ids=RESUME.keys())

@@ -31,6 +31,30 @@ ARGV = (
 ).split()
 
 
+# tiny runs of each kind of latent source (resume and population tests)
+METHOD_RUNS = {
+    "oracle-stochastic-noisy": dict(
+        method="oracle", preset="changing", env={"passes": 3, "stochastic": True, "obs_noise": 1.0}
+    ),
+    "lili": dict(method="lili", env={"passes": 3, "session_episodes": 3}, latent={"hidden": 16}),
+    "rnn-lili": dict(method="rnn-lili", env={"passes": 3}, latent={"hidden": 16}),
+    "betrans": dict(
+        method="betrans",
+        preset="changing",
+        latent=dict(
+            n_layer=1,
+            n_embd=16,
+            n_head=2,
+            pretrain_steps=400,
+            pretrain_updates=5,
+            update_every=100,
+            updates_per_round=2,
+            refresh_fraction=0.1,
+        ),
+    ),
+}
+
+
 def crash_at_checkpoint(monkeypatch, n):
     """Make the n-th checkpoint of the next train() the last thing it does."""
     original = Trainer.save_checkpoint

@@ -152,6 +152,22 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
         help="SAC option as KEY=VALUE, the same as --sac.KEY VALUE (repeatable)",
     )
     p.add_argument("--out", default="runs", help="folder that receives the run folder")
+    p.add_argument(
+        "--seeds",
+        default=None,
+        metavar="SEEDS",
+        help="train these seeds (e.g. 0-9, 0,3,5) as one population: the runs of every seed "
+        "in one process, their SAC updates stacked (betrans.populations); each seed writes "
+        "its own run folder, the same as its solo run's (default: one run, --seed)",
+    )
+    p.add_argument(
+        "--population",
+        type=int,
+        default=None,
+        metavar="M",
+        help="with --seeds: train at most M seeds together (default: all of them; 1: one "
+        "after another, each on its own)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
         "--restart",
@@ -182,12 +198,26 @@ def _train(args: argparse.Namespace) -> int:
     from betrans.training import train
 
     cfg = _train_config(args)
-    run_dir = train(cfg, args.out, progress=not args.no_progress, restart=args.restart)
-    final = json.loads((run_dir / "DONE").read_text())
-    print(
-        f"{run_dir}: held-out return {final['eval_return']:.3f} "
-        f"(hit rate {final['eval_hit_rate']:.3f}) after {final['env_step']} env steps"
-    )
+    progress = not args.no_progress
+    if args.seeds is None:
+        if args.population is not None:
+            raise ValueError("--population is for --seeds (a population of several seeds)")
+        run_dirs = [train(cfg, args.out, progress=progress, restart=args.restart)]
+    else:
+        from betrans.populations import parse_seeds, train_population
+
+        if getattr(args, "seed", None) is not None:
+            raise ValueError("give --seed or --seeds, not both")
+        cfgs = [dataclasses.replace(cfg, seed=s) for s in parse_seeds(args.seeds)]
+        run_dirs = train_population(
+            cfgs, args.out, progress=progress, restart=args.restart, population=args.population
+        )
+    for run_dir in run_dirs:
+        final = json.loads((run_dir / "DONE").read_text())
+        print(
+            f"{run_dir}: held-out return {final['eval_return']:.3f} "
+            f"(hit rate {final['eval_hit_rate']:.3f}) after {final['env_step']} env steps"
+        )
     return 0
 
 
@@ -554,7 +584,16 @@ def _add_grid_options(p: argparse.ArgumentParser) -> None:
         "--workers",
         type=int,
         default=None,
-        help="runs at the same time (default: the number of CPUs; each run uses one thread)",
+        help="tasks at the same time (default: the number of CPUs; each uses one thread)",
+    )
+    p.add_argument(
+        "--population",
+        type=int,
+        default=None,
+        metavar="M",
+        help="train up to M seeds of a cell together as one task, their SAC updates stacked "
+        "(betrans.populations; the same numbers as solo runs, less time; default 10; 1: "
+        "every run on its own)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -595,7 +634,7 @@ def _partner_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def _run_specs(specs: list, args: argparse.Namespace) -> int:
     """Run a grid (or list it with --dry-run); 0 if every run is complete, 1 otherwise."""
-    from betrans.experiments.grid import run_grid
+    from betrans.experiments.grid import POPULATION, run_grid
 
     if args.dry_run:
         for s in specs:
@@ -609,6 +648,7 @@ def _run_specs(specs: list, args: argparse.Namespace) -> int:
         workers=args.workers,
         address=args.address,
         progress=not args.no_progress,
+        population=POPULATION if args.population is None else args.population,
     )
     counts = ", ".join(f"{n} {k}" for k, n in sorted(result.counts().items()))
     print(f"grid: {counts} in {result.wall_s:.0f} s; summary {result.summary_path}")

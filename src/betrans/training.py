@@ -510,7 +510,9 @@ class Trainer:
         atomic_write_bytes(self.run_dir / CHECKPOINT, buf.getvalue())
 
     # -- one SAC update on a sampled batch
-    def sac_update(self) -> dict[str, float]:
+    def sample_batch(self) -> tuple[torch.Tensor, ...]:
+        """The next SAC batch (x, a, r, x_next, terminated), sampled with the run's rng and
+        its latents from the source; counts the update it is for."""
         g, env = self.buffer.sample(self.rng, self.cfg.sac.batch_size)
         z, z_next = self.source.sac_latents(self.buffer, g, env)
         s = self.buffer.slot(g)
@@ -521,7 +523,35 @@ class Trainer:
         r = torch.from_numpy(b.reward[s, env])
         terminated = torch.zeros_like(r)  # co-pass episodes end by time limit only
         self.updates += 1
-        return self.agent.update(x, a, r, x_next, terminated)
+        return x, a, r, x_next, terminated
+
+    def sac_update(self) -> dict[str, float]:
+        return self.agent.update(*self.sample_batch())
+
+    def pretrain_once(self, writer: Any, progress: bool) -> None:
+        """Pre-train the source (once per run: a resumed run has done it)."""
+        if self.pretrained:
+            return
+        t0 = time.perf_counter()
+        data = self.cfg.pretrain_data
+        for k, v in pretrain(self.source, self.cfg.env_config(), progress, data).items():
+            writer.add_scalar(f"pretrain/{k}", v, 0)
+        self.wall += time.perf_counter() - t0
+        self.pretrained = True
+
+    def rounds_due(self) -> tuple[int, int]:
+        """(SAC updates, source update rounds) due after the collect step just taken."""
+        cfg = self.cfg
+        if self.step < cfg.learning_starts:
+            return 0, 0
+        every, per_round = cfg.update_schedule()
+        self.update_credit += cfg.num_envs
+        sac, self.update_credit = divmod(self.update_credit, every)
+        rounds = 0
+        if self.source.update_every:
+            self.source_credit += cfg.num_envs
+            rounds, self.source_credit = divmod(self.source_credit, self.source.update_every)
+        return sac * per_round, rounds
 
     def run(self, progress: bool = True) -> dict[str, Any]:
         from torch.utils.tensorboard import SummaryWriter
@@ -529,14 +559,7 @@ class Trainer:
 
         cfg = self.cfg
         writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
-        if not self.pretrained:
-            t0 = time.perf_counter()
-            data = cfg.pretrain_data
-            for k, v in pretrain(self.source, cfg.env_config(), progress, data).items():
-                writer.add_scalar(f"pretrain/{k}", v, 0)
-            self.wall += time.perf_counter() - t0
-            self.pretrained = True
-        every, per_round = cfg.update_schedule()
+        self.pretrain_once(writer, progress)
         bar = tqdm(
             total=cfg.steps,
             initial=self.step,
@@ -555,30 +578,35 @@ class Trainer:
             if self.step >= cfg.steps:
                 break
             self.collect_step()
-            if self.step >= cfg.learning_starts:
-                self.update_credit += cfg.num_envs
-                while self.update_credit >= every:
-                    self.update_credit -= every
-                    for _ in range(per_round):
-                        self.last_losses.update(self.sac_update())
-                if self.source.update_every:
-                    self.source_credit += cfg.num_envs
-                    while self.source_credit >= self.source.update_every:
-                        self.source_credit -= self.source.update_every
-                        self.last_losses.update(self.source.update(self.buffer, self.rng))
+            sac, rounds = self.rounds_due()
+            for _ in range(sac):
+                self.last_losses.update(self.sac_update())
+            self.update_source(rounds)
             bar.update(cfg.num_envs)
         bar.close()
         writer.close()
         return self.rows[-1]
 
+    def update_source(self, rounds: int) -> None:
+        for _ in range(rounds):
+            self.last_losses.update(self.source.update(self.buffer, self.rng))
+
     def collect_step(self) -> None:
-        cfg = self.cfg
         x = self.rollout.policy_input()
-        if self.step < cfg.learning_starts:
-            action = self.rng.integers(0, N_ACTIONS, size=cfg.num_envs)
-        else:
+        action = self.random_action()
+        if action is None:
             with torch.no_grad():
                 action = self.agent.act(torch.from_numpy(x), generator=self.gen).numpy()
+        self.take_step(action)
+
+    def random_action(self) -> np.ndarray | None:
+        """The random actions of a step before ``learning_starts``; None after it."""
+        if self.step < self.cfg.learning_starts:
+            return self.rng.integers(0, N_ACTIONS, size=self.cfg.num_envs)
+        return None
+
+    def take_step(self, action: np.ndarray) -> None:
+        cfg = self.cfg
         reward, done = self.rollout.step(action)
         self.episode_return += reward
         if done:
@@ -758,37 +786,57 @@ def train(cfg: TrainConfig, out: Path | str, progress: bool = True, restart: boo
     training in it, and ``CheckpointError`` if its checkpoint.pt cannot be loaded; with
     ``restart=True`` such a checkpoint is moved aside instead (``checkpoint.pt.corrupt-<time>``,
     its metrics.csv, returns.npz and tb/ deleted) and the run starts over."""
-    import betrans
-
     run_dir = run_dir_for(cfg, out)
-    config = {"betrans_version": betrans.__version__, "train": cfg.to_dict()}
-    if check_run(run_dir, config["train"]):
+    if check_run(run_dir, config_of(cfg)["train"]):
         return run_dir  # finished, with this config
     # the latent source checks its own ranges when built: build the trainer (it writes
     # nothing; no pre-training yet) before anything is written, so a bad option leaves no
     # folder behind
-    trainer = Trainer(cfg, run_dir)
+    trainer: Trainer | None = Trainer(cfg, run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     with locked(run_dir):
-        if check_run(run_dir, config["train"]):  # another process finished it meanwhile
-            return run_dir
-        remove_stale_temps(run_dir)
-        atomic_write_text(run_dir / CONFIG, json.dumps(config, indent=2, default=str))
-        ckpt = run_dir / CHECKPOINT
-        if ckpt.exists():
-            try:
-                trainer.load_checkpoint(ckpt)
-            except CheckpointError:
-                if not restart:
-                    raise
-                aside = set_aside_checkpoint(run_dir)
-                print(
-                    f"betrans: moved the unusable {ckpt} to {aside.name}; training from the start",
-                    file=sys.stderr,
-                )
-                trainer = Trainer(cfg, run_dir)  # a failed load may have changed the old one
-            else:
-                trainer.write_results()  # a kill may have left them behind the checkpoint
-        final = trainer.run(progress=progress)
-        atomic_write_text(run_dir / DONE, json.dumps(final, indent=2))
+        trainer = open_run(trainer, restart)
+        if trainer is not None:
+            finish_run(trainer, trainer.run(progress=progress))
     return run_dir
+
+
+def config_of(cfg: TrainConfig) -> dict[str, Any]:
+    """What a run folder's config.json holds."""
+    import betrans
+
+    return {"betrans_version": betrans.__version__, "train": cfg.to_dict()}
+
+
+def open_run(trainer: Trainer, restart: bool = False) -> Trainer | None:
+    """Make ``trainer`` continue its run folder (call with the folder's lock held): None if
+    another process finished the run meanwhile; else config.json written and the checkpoint,
+    if any, loaded (or, with ``restart``, an unusable one moved aside and a fresh trainer
+    returned)."""
+    cfg, run_dir = trainer.cfg, trainer.run_dir
+    config = config_of(cfg)
+    if check_run(run_dir, config["train"]):  # another process finished it meanwhile
+        return None
+    remove_stale_temps(run_dir)
+    atomic_write_text(run_dir / CONFIG, json.dumps(config, indent=2, default=str))
+    ckpt = run_dir / CHECKPOINT
+    if ckpt.exists():
+        try:
+            trainer.load_checkpoint(ckpt)
+        except CheckpointError:
+            if not restart:
+                raise
+            aside = set_aside_checkpoint(run_dir)
+            print(
+                f"betrans: moved the unusable {ckpt} to {aside.name}; training from the start",
+                file=sys.stderr,
+            )
+            trainer = Trainer(cfg, run_dir)  # a failed load may have changed the old one
+        else:
+            trainer.write_results()  # a kill may have left them behind the checkpoint
+    return trainer
+
+
+def finish_run(trainer: Trainer, final: dict[str, Any]) -> None:
+    """Mark the run finished: DONE holds its last evaluation."""
+    atomic_write_text(trainer.run_dir / DONE, json.dumps(final, indent=2))

@@ -123,33 +123,73 @@ class GridResult:
         return out
 
 
-# ---------------------------------------------------------------------------- one run
+# ---------------------------------------------------------------------------- one task
+#: a grid's seeds of one cell trained together by default (``--population``)
+POPULATION = 10
+
+
 def run_one(config: Any, out: str) -> tuple[str, float, str | None]:
     """Train one run in this process; never raises an ``Exception`` (status, wall, error)."""
+    return run_task([config], out)[0]
+
+
+def run_task(configs: list[Any], out: str) -> list[tuple[str, float, str | None]]:
+    """Train one task in this process: one run, or a population (configs differing only in
+    seed, ``betrans.populations``); never raises an ``Exception``. Returns (status, wall,
+    error) per run; a population's wall is shared out equally among its members."""
     import torch
 
     from betrans.training import train
 
-    torch.set_num_threads(max(1, int(getattr(config, "threads", 1))))
-    run_dir = Path(out) / config.run_name()
+    torch.set_num_threads(max(1, int(getattr(configs[0], "threads", 1))))
+    run_dirs = [Path(out) / c.run_name() for c in configs]
     t0 = time.perf_counter()
     try:
-        train(config, out, progress=False)
+        if len(configs) == 1:
+            train(configs[0], out, progress=False)
+        else:
+            from betrans.populations import train_population
+
+            train_population(configs, out, progress=False)
     except Exception as err:
-        msg = f"{type(err).__name__}: {err}".strip().splitlines()
-        short = msg[-1] if msg else type(err).__name__
-        if isinstance(err, RunLockedError):  # another process owns the folder: leave it be
-            return "failed", time.perf_counter() - t0, short
-        try:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            (run_dir / ERROR).write_text(traceback.format_exc())
-        except OSError as write_err:  # an unwritable --out: report it, still never raise
-            short += f" (and cannot write {run_dir / ERROR}: {write_err.strerror or write_err})"
-        return "failed", time.perf_counter() - t0, short
-    err_file = run_dir / ERROR
-    if err_file.exists():
-        err_file.unlink()
-    return "done", time.perf_counter() - t0, None
+        wall = (time.perf_counter() - t0) / len(configs)
+        return [
+            ("done", wall, None) if is_complete(d) else ("failed", wall, _failed(err, d))
+            for d in run_dirs
+        ]
+    wall = (time.perf_counter() - t0) / len(configs)
+    for d in run_dirs:
+        (d / ERROR).unlink(missing_ok=True)
+    return [("done", wall, None)] * len(configs)
+
+
+def _failed(err: Exception, run_dir: Path) -> str:
+    """The error's last line; its traceback written to ``run_dir/error.txt`` (not into a
+    folder another process holds: that run is left to it)."""
+    msg = f"{type(err).__name__}: {err}".strip().splitlines()
+    short = msg[-1] if msg else type(err).__name__
+    if isinstance(err, RunLockedError):  # another process owns the folder: leave it be
+        return short
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / ERROR).write_text(traceback.format_exc())
+    except OSError as write_err:  # an unwritable --out: report it, still never raise
+        short += f" (and cannot write {run_dir / ERROR}: {write_err.strerror or write_err})"
+    return short
+
+
+def tasks_of(results: Sequence[RunResult], population: int) -> list[list[RunResult]]:
+    """The runs to do, grouped into tasks: the seeds of one cell (same output folder, same
+    config but for the seed) together, at most ``population`` per task, in grid order."""
+    from betrans.populations import cell_key
+
+    cells: dict[tuple[str, str], list[RunResult]] = {}
+    for r in results:
+        assert r.spec is not None
+        cells.setdefault((str(r.spec.out), cell_key(r.spec.config)), []).append(r)
+    return [
+        runs[i : i + population] for runs in cells.values() for i in range(0, len(runs), population)
+    ]
 
 
 def _worker_init(parent_pid: int | None = None) -> None:
@@ -373,12 +413,16 @@ def run_grid(
     address: str | None = None,
     progress: bool = True,
     summary: str | Path | None = None,
+    population: int = POPULATION,
 ) -> GridResult:
-    """Run every run of the grid (see the module docstring); returns each run's outcome."""
+    """Run every run of the grid (see the module docstring); returns each run's outcome.
+    The seeds of a cell train together, ``population`` at most per task (1: each alone)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if workers is not None and (not isinstance(workers, int) or workers < 1):
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if not isinstance(population, int) or isinstance(population, bool) or population < 1:
+        raise ValueError(f"population must be an integer >= 1, got {population!r}")
     if address is not None and backend != "ray":
         raise ValueError("--address is for the ray backend only")
     if backend == "ray":
@@ -392,10 +436,11 @@ def run_grid(
     previous = _sigterm_as_interrupt()
     try:
         if tracker.todo:
+            tasks = tasks_of(tracker.todo, population)
             if backend == "local":
-                _run_local(tracker, workers)
+                _run_local(tracker, tasks, workers)
             else:
-                _run_ray(tracker, workers, address)
+                _run_ray(tracker, tasks, workers, address)
     except BaseException:
         tracker.interrupt()
         raise
@@ -407,12 +452,12 @@ def run_grid(
     return GridResult(tracker.results, path, time.perf_counter() - tracker.t0)
 
 
-def _run_local(tracker: _Tracker, workers: int) -> None:
+def _run_local(tracker: _Tracker, tasks: list[list[RunResult]], workers: int) -> None:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
-    queue = list(tracker.todo)
+    queue = list(tasks)
     retried: set[str] = set()
     while queue:
         pool = ProcessPoolExecutor(
@@ -422,25 +467,27 @@ def _run_local(tracker: _Tracker, workers: int) -> None:
             initargs=(os.getpid(),),
         )
         broken = False
-        inflight: dict[Any, RunResult] = {}
+        inflight: dict[Any, list[RunResult]] = {}
         try:
             while queue or inflight:
                 while queue and len(inflight) < workers:
-                    r = queue.pop(0)
-                    assert r.spec is not None
-                    fut = pool.submit(run_one, r.spec.config, str(r.spec.out))
-                    inflight[fut] = r
-                    tracker.set(r, "running")
+                    task = queue.pop(0)
+                    configs = [r.spec.config for r in task if r.spec is not None]
+                    fut = pool.submit(run_task, configs, str(task[0].spec.out))  # type: ignore[union-attr]
+                    inflight[fut] = task
+                    for r in task:
+                        tracker.set(r, "running")
                 finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
                 for fut in finished:
-                    r = inflight.pop(fut)
+                    task = inflight.pop(fut)
                     try:
-                        status, wall, error = fut.result()
+                        outcomes = fut.result()
                     except BrokenProcessPool:
                         broken = True
-                        inflight[fut] = r
+                        inflight[fut] = task
                         continue
-                    tracker.set(r, status, wall, error)
+                    for r, (status, wall, error) in zip(task, outcomes, strict=True):
+                        tracker.set(r, status, wall, error)
                 if broken:
                     break
         except BaseException:
@@ -452,18 +499,23 @@ def _run_local(tracker: _Tracker, workers: int) -> None:
             raise
         pool.shutdown(wait=not broken, cancel_futures=True)
         if broken:
-            # a worker died (killed, out of memory, segfault): the pool cannot tell which run
-            # did it, so every run in flight gets one more try in a fresh pool
-            for r in inflight.values():
-                if r.key in retried:
+            # a worker died (killed, out of memory, segfault): the pool cannot tell which task
+            # did it, so every task in flight gets one more try in a fresh pool
+            for task in inflight.values():
+                if task[0].key in retried:
                     msg = "worker process died (killed, out of memory or crashed)"
-                    r.run_dir.mkdir(parents=True, exist_ok=True)
-                    (r.run_dir / ERROR).write_text(msg + "\n")
-                    tracker.set(r, "failed", None, msg)
+                    for r in task:
+                        if is_complete(r.run_dir):
+                            tracker.set(r, "done")
+                            continue
+                        r.run_dir.mkdir(parents=True, exist_ok=True)
+                        (r.run_dir / ERROR).write_text(msg + "\n")
+                        tracker.set(r, "failed", None, msg)
                 else:
-                    retried.add(r.key)
-                    tracker.set(r, "pending")
-                    queue.insert(0, r)
+                    retried.add(task[0].key)
+                    for r in task:
+                        tracker.set(r, "pending")
+                    queue.insert(0, task)
 
 
 def _import_ray() -> Any:
@@ -477,7 +529,9 @@ def _import_ray() -> Any:
     return ray
 
 
-def _run_ray(tracker: _Tracker, workers: int, address: str | None) -> None:
+def _run_ray(
+    tracker: _Tracker, tasks: list[list[RunResult]], workers: int, address: str | None
+) -> None:
     ray = _import_ray()
     started = False
     if not ray.is_initialized():
@@ -492,34 +546,37 @@ def _run_ray(tracker: _Tracker, workers: int, address: str | None) -> None:
         else:
             ray.init(address=address, log_to_driver=False)
         started = True
-    refs: dict[Any, RunResult] = {}
+    refs: dict[Any, list[RunResult]] = {}
     try:
-        task = ray.remote(num_cpus=1, max_retries=1)(run_one)
-        for r in tracker.todo:
-            assert r.spec is not None
-            refs[task.remote(r.spec.config, str(r.spec.out))] = r
+        remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
+        for task in tasks:
+            configs = [r.spec.config for r in task if r.spec is not None]
+            refs[remote.remote(configs, str(task[0].spec.out))] = task  # type: ignore[union-attr]
         cpus = int(ray.cluster_resources().get("CPU", workers))
-        for r in list(refs.values())[:cpus]:
-            tracker.set(r, "running")
         order = list(refs.values())
+        for task in order[:cpus]:
+            for r in task:
+                tracker.set(r, "running")
         nxt = cpus
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1)
             for ref in ready:
-                r = refs.pop(ref)
+                task = refs.pop(ref)
                 try:
-                    status, wall, error = ray.get(ref)
+                    outcomes = ray.get(ref)
                 except Exception as err:  # the task's worker died, or a Ray error
-                    status, wall, error = "failed", None, f"{type(err).__name__}: {err}"
-                    error = error.strip().splitlines()[0]
-                if r.status != "running":
-                    tracker.set(r, "running")
-                tracker.set(r, status, wall, error)
-                # Ray schedules freely: show the next submitted run as running
-                while nxt < len(order) and order[nxt].status != "pending":
+                    error = f"{type(err).__name__}: {err}".strip().splitlines()[0]
+                    outcomes = [("failed", None, error)] * len(task)
+                for r, (status, wall, error) in zip(task, outcomes, strict=True):
+                    if r.status != "running":
+                        tracker.set(r, "running")
+                    tracker.set(r, status, wall, error)
+                # Ray schedules freely: show the next submitted task as running
+                while nxt < len(order) and order[nxt][0].status != "pending":
                     nxt += 1
                 if nxt < len(order):
-                    tracker.set(order[nxt], "running")
+                    for r in order[nxt]:
+                        tracker.set(r, "running")
                     nxt += 1
     except BaseException:
         for ref in list(refs):
