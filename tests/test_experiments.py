@@ -169,6 +169,28 @@ def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
     assert report.exists()
 
 
+def test_the_grid_trains_the_seeds_of_a_cell_as_one_population(tmp_path):
+    from betrans.experiments.grid import RunResult, as_specs, tasks_of
+
+    runs = tiny_grid(tmp_path) + [(tiny("oracle", 2), tmp_path / "tiny" / "default")]
+    results = [RunResult(s.key, s.run_dir, "pending", spec=s) for s in as_specs(runs)]
+    seeds = [[(r.spec.config.method, r.spec.config.seed) for r in t] for t in tasks_of(results, 2)]
+    assert seeds == [[("oracle", 0), ("oracle", 1)], [("oracle", 2)], [("sac", 0), ("sac", 1)]]
+    together = run_grid(tiny_grid(tmp_path / "pop"), workers=2, progress=False)
+    alone = run_grid(tiny_grid(tmp_path / "solo"), workers=2, progress=False, population=1)
+    assert together.ok and alone.ok
+    for a, b in zip(together.runs, alone.runs, strict=True):
+        ra = (a.run_dir / "metrics.csv").read_text().splitlines()
+        rb = (b.run_dir / "metrics.csv").read_text().splitlines()
+        head = ra[0].split(",")
+        for x, y in zip(ra[1:], rb[1:], strict=True):
+            for k, u, v in zip(head, x.split(","), y.split(","), strict=True):
+                if k != "wall_s" and u != v:
+                    assert float(u) == pytest.approx(float(v), rel=1e-5, abs=1e-5), k
+    with pytest.raises(ValueError, match="population must be an integer >= 1"):
+        run_grid(tiny_grid(tmp_path), population=0)
+
+
 def test_ray_grid(tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)

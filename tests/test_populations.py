@@ -104,7 +104,9 @@ def test_bad_populations_are_clear_errors(tmp_path):
         parse_seeds("a-b")
     with pytest.raises(ValueError, match=r"--seeds: a seed is given twice"):
         parse_seeds("0-2,1")
-    with pytest.raises(ValueError, match=r"differ only in their seed; seed 1 differs .* \['steps'\]"):
+    with pytest.raises(
+        ValueError, match=r"differ only in their seed; seed 1 differs .* \['steps'\]"
+    ):
         check_population([tiny(seed=0), tiny(seed=1, steps=800)])
     with pytest.raises(ValueError, match=r"distinct seeds"):
         check_population([tiny(seed=0), tiny(seed=0)])
