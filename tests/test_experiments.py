@@ -388,6 +388,9 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     assert (est.runs, est.configs) == (2, 1)  # seeds share their unit costs
     assert est.wall_seconds(2) == pytest.approx(est.cpu_seconds / 2)
     assert "2 runs (1 distinct configurations)" in est.describe(2)
+    # in a population of 2 a run's SAC update is its share of one stacked update
+    shared = unit_costs(cfg, members=2)
+    assert 0 < shared["sac_update"] < 2 * measured["sac_update"]
 
 
 def test_reproduce_prints_its_estimate_before_it_starts(tmp_path, capsys):
@@ -399,11 +402,11 @@ def test_reproduce_prints_its_estimate_before_it_starts(tmp_path, capsys):
 
     cfg = TrainConfig(steps=200, learning_starts=100, eval_every=200, eval_envs=1)
     specs = [RunSpec(cfg, tmp_path, "fixed", "default")]
-    _print_estimate(specs, argparse.Namespace(workers=1))
+    _print_estimate(specs, argparse.Namespace(workers=1, population=None))
     err = capsys.readouterr().err
     assert "1 runs, 0 already done" in err and "estimated" in err and "h of one worker" in err
     assert "GPU" in err
     train(cfg, tmp_path, progress=False)
-    _print_estimate(specs, argparse.Namespace(workers=1))  # nothing to do, nothing measured
+    _print_estimate(specs, argparse.Namespace(workers=1, population=None))  # nothing to do, nothing measured
     err = capsys.readouterr().err
     assert "1 runs, 1 already done" in err and "measuring" not in err

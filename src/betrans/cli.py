@@ -736,7 +736,10 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> None:
     print(
         "betrans: measuring unit costs to estimate the time (--no-estimate skips)", file=sys.stderr
     )
-    est = estimate([s.config for s in todo])
+    from betrans.experiments.grid import POPULATION
+
+    population = POPULATION if args.population is None else args.population
+    est = estimate([s.config for s in todo], population=population)
     print(f"betrans: to do: {est.describe(workers)}", file=sys.stderr)
     gpu = torch.cuda.is_available()
     print(

@@ -32,10 +32,12 @@ def _median_time(fn: Callable[[], Any], reps: int) -> float:
     return sorted(times)[len(times) // 2]
 
 
-def unit_costs(cfg: Any) -> dict[str, float]:
+def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
     """Seconds per collection step, SAC update, source round, pre-training (all of it) and
     evaluation of one run of ``cfg`` (a ``TrainConfig``), measured now; ``source_every``:
-    the env steps between the source's rounds (0: it has none)."""
+    the env steps between the source's rounds (0: it has none). With ``members`` > 1 the SAC
+    update is a member's share of one stacked update of a population that size
+    (``betrans.populations``)."""
     from betrans.training import Trainer, build_robot, evaluate, pretrain
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -45,7 +47,7 @@ def unit_costs(cfg: Any) -> dict[str, float]:
         for _ in range(fill):
             tr.collect_step()
         collect = (time.perf_counter() - t0) / fill
-        sac = _median_time(tr.sac_update, 5)
+        sac = _median_time(tr.sac_update, 5) if members == 1 else _population_update(tr, members)
         source_round = 0.0
         if tr.source.update_every:
             source_round = _median_time(lambda: tr.source.update(tr.buffer, tr.rng), 2)
@@ -67,6 +69,20 @@ def unit_costs(cfg: Any) -> dict[str, float]:
         "pretrain": pre,
         "evaluation": per_episode * episodes,
     }
+
+
+def _population_update(trainer: Any, members: int) -> float:
+    """Seconds of one member's share of a stacked SAC update of ``members`` copies."""
+    import copy
+
+    import torch
+
+    from betrans.agents.population import PopulationSAC
+
+    pop = PopulationSAC([copy.deepcopy(trainer.agent) for _ in range(members)])
+    batches = [trainer.sample_batch() for _ in range(members)]
+    stacked = [torch.stack(part) for part in zip(*batches, strict=True)]
+    return _median_time(lambda: pop.update(*stacked), 3) / members
 
 
 def _pretrain_probe(cfg: Any) -> tuple[Any, int, int] | None:
@@ -122,17 +138,21 @@ class Estimate:
         )
 
 
-def estimate(configs: Iterable[Any], progress: Callable[[str], None] | None = None) -> Estimate:
-    """The cost of running every config (``TrainConfig``s; seeds share their unit costs)."""
+def estimate(
+    configs: Iterable[Any], progress: Callable[[str], None] | None = None, population: int = 1
+) -> Estimate:
+    """The cost of running every config (``TrainConfig``s; seeds share their unit costs),
+    the seeds of a cell trained in populations of up to ``population`` members."""
     configs = list(configs)
     t0 = time.perf_counter()
+    keys = [config_key({**cfg.to_dict(), "seed": 0}) for cfg in configs]
+    seeds = {k: keys.count(k) for k in keys}
     measured: dict[str, dict[str, float]] = {}
     total = 0.0
-    for cfg in configs:
-        key = config_key({**cfg.to_dict(), "seed": 0})
+    for cfg, key in zip(configs, keys, strict=True):
         if key not in measured:
             if progress:
                 progress(f"measuring {cfg.method} ({len(measured) + 1})")
-            measured[key] = unit_costs(cfg)
+            measured[key] = unit_costs(cfg, members=min(population, seeds[key]))
         total += run_seconds(cfg, measured[key])
     return Estimate(len(configs), len(measured), total, time.perf_counter() - t0)
