@@ -8,15 +8,20 @@ For each method it trains, in this process and one after the other,
   (``--update-every``, default 8, the full profile's; docs/training.md has the measurement
   that chose it);
 
-and prints the wall time of each, their ratio, and both mean final held-out hit rates (so
-that "less time" is read beside "the same outcome"). ``--same-budget`` runs the population at
-the solo budget too, isolating what stacking alone buys.
+- ``bf16`` (with ``--bf16``): that population again with its SAC matmuls in bfloat16
+  (``--sac.bf16``; AMX CPUs);
 
-The default co-pass and the full profile's run settings, but ``--steps`` (default 20k) and
-``--seeds`` (default 10) set the size: 10 seeds x 50k steps of four methods both ways is
-hours on 2 cores. The figures need an otherwise idle machine; say which one gave them.
+and prints the wall time of each, the ratios, and each one's mean final held-out hit rate (so
+that "less time" is read beside "the same outcome"). ``--same-budget`` runs the populations
+at the solo budget too, isolating what stacking alone buys.
 
-    python benchmarks/bench_population_runs.py --methods oracle,sac --steps 20000
+The default co-pass and the full profile's run settings, but ``--steps`` (default 50k: the
+budgets differ before the runs have converged, e.g. the Oracle at 20k steps has 0.58 with one
+update per 4 steps and 0.12 with one per 8) and ``--seeds`` (default 10) set the size: 10 seeds
+of four methods both ways is hours on 2 cores. The figures need an otherwise idle machine;
+say which one gave them.
+
+    python benchmarks/bench_population_runs.py --methods oracle,sac --seeds 3 --bf16
 """
 
 from __future__ import annotations
@@ -50,43 +55,48 @@ def main() -> None:
     ap.add_argument("--methods", default="oracle,sac,lili,betrans")
     ap.add_argument("--preset", default="fixed")
     ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--steps", type=int, default=20_000)
+    ap.add_argument("--steps", type=int, default=50_000)
     ap.add_argument("--solo-update-every", type=int, default=4)
     ap.add_argument("--update-every", type=int, default=8)
     ap.add_argument("--same-budget", action="store_true")
+    ap.add_argument("--bf16", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(1)
     print(f"load average before: {os.getloadavg()[0]:.2f}; torch threads 1")
-    print(f"{'method':<9} {'solo s':>8} {'pop s':>8} {'ratio':>6}  {'solo hit':>8} {'pop hit':>8}")
+    ways = ["solo", "pop"] + (["bf16"] if args.bf16 else [])
+    print(f"{'method':<9}" + "".join(f"{w + ' s':>9}" for w in ways), end="")
+    print("".join(f"{'solo/' + w:>10}" for w in ways[1:]), end="")
+    print("".join(f"{w + ' hit':>10}" for w in ways))
     for method in args.methods.split(","):
         base = make_config(PROFILES["full"], method, 0, {"preset": args.preset}, "bench")
         base = dataclasses.replace(
             base,
             steps=args.steps,
             latent={**base.latent, **LATENT.get(method, {})},
-            eval_every=max(args.steps // 4, 1),
+            eval_every=max(args.steps // 5, 1),
         )
-        solo_cfg = dataclasses.replace(base, update_every=args.solo_update_every)
         pop_every = args.solo_update_every if args.same_budget else args.update_every
-        pop_cfg = dataclasses.replace(base, update_every=pop_every)
-        seeds = range(args.seeds)
+        cfgs = {
+            "solo": dataclasses.replace(base, update_every=args.solo_update_every),
+            "pop": dataclasses.replace(base, update_every=pop_every),
+            "bf16": dataclasses.replace(
+                base, update_every=pop_every, sac=dataclasses.replace(base.sac, bf16=True)
+            ),
+        }
+        walls, hits = {}, {}
         with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            solo = [
-                train(dataclasses.replace(solo_cfg, seed=s), f"{tmp}/solo", False) for s in seeds
-            ]
-            t_solo = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            cfgs = [dataclasses.replace(pop_cfg, seed=s) for s in seeds]
-            pop = train_population(cfgs, f"{tmp}/pop", progress=False)
-            t_pop = time.perf_counter() - t0
-            h_solo = sum(map(final_hit, solo)) / len(solo)
-            h_pop = sum(map(final_hit, pop)) / len(pop)
-        print(
-            f"{method:<9} {t_solo:8.1f} {t_pop:8.1f} {t_solo / t_pop:5.2f}x  "
-            f"{h_solo:8.3f} {h_pop:8.3f}",
-            flush=True,
-        )
+            for way in ways:
+                runs = [dataclasses.replace(cfgs[way], seed=s) for s in range(args.seeds)]
+                t0 = time.perf_counter()
+                if way == "solo":
+                    dirs = [train(c, f"{tmp}/{way}", progress=False) for c in runs]
+                else:
+                    dirs = train_population(runs, f"{tmp}/{way}", progress=False)
+                walls[way] = time.perf_counter() - t0
+                hits[way] = sum(map(final_hit, dirs)) / len(dirs)
+        print(f"{method:<9}" + "".join(f"{walls[w]:9.1f}" for w in ways), end="")
+        print("".join(f"{walls['solo'] / walls[w]:9.2f}x" for w in ways[1:]), end="")
+        print("".join(f"{hits[w]:10.3f}" for w in ways), flush=True)
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 

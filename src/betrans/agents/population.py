@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from betrans.agents.sac import DiscreteSAC, _adam
+from betrans.agents.sac import DiscreteSAC, _adam, autocast, mlp_bmm
 
 #: what ``update`` returns, one array over the members for each (DiscreteSAC.update's keys)
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
@@ -175,15 +175,8 @@ class PopulationSAC(nn.Module):
 
     def _actor_forward(self, x: torch.Tensor) -> torch.Tensor:
         """x (M, B, in) -> logits (M, B, A)."""
-        h = x
         p = self.actor_params
-        last = self._n_layers - 1
-        for k in range(self._n_layers):
-            w, b = p[2 * k], p[2 * k + 1]  # (M, in, out), (M, out)
-            h = torch.bmm(h, w).add_(b.unsqueeze(1))
-            if k < last:
-                h = h.relu_()  # in place: bmm's backward needs its inputs, not its output
-        return h
+        return mlp_bmm(x, [(p[2 * k], p[2 * k + 1].unsqueeze(1)) for k in range(self._n_layers)])
 
     def _q_forward(self, params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
         """Twin critics (online or target `params`) of every member: x (M, B, in) -> (M, 2, B, A).
@@ -192,12 +185,8 @@ class PopulationSAC(nn.Module):
         m, b, d = x.shape
         h = x.unsqueeze(1).expand(m, 2, b, d).reshape(2 * m, b, d)
         n = self._n_layers
-        for k in range(n):
-            w, bias = params[k], params[n + k]  # (M, 2, in, out), (M, 2, 1, out)
-            h = torch.bmm(h, w.flatten(0, 1)).add_(bias.flatten(0, 1))
-            if k < n - 1:
-                h = h.relu_()
-        return h.view(m, 2, b, -1)
+        layers = [(params[k].flatten(0, 1), params[n + k].flatten(0, 1)) for k in range(n)]
+        return mlp_bmm(h, layers).view(m, 2, b, -1)
 
     # ------------------------------------------------------------------ acting
 
@@ -227,7 +216,8 @@ class PopulationSAC(nn.Module):
         (``generators=None``: torch's global generator, one draw for all members)."""
         x = x.float()
         self._check_x("x", x)
-        logits = self._actor_forward(x)  # (M, B, A)
+        with autocast(self.cfg, x):
+            logits = self._actor_forward(x)  # (M, B, A)
         if greedy:
             return logits.argmax(dim=-1)
         probs = F.softmax(logits, dim=-1)
@@ -248,7 +238,8 @@ class PopulationSAC(nn.Module):
     @torch.no_grad()
     def action_probs(self, x: torch.Tensor) -> torch.Tensor:
         """Policy probabilities (M, B, A)."""
-        return F.softmax(self._actor_forward(x.float()), dim=-1)
+        with autocast(self.cfg, x):
+            return F.softmax(self._actor_forward(x.float()), dim=-1)
 
     # ------------------------------------------------------------------ losses
 
@@ -319,8 +310,9 @@ class PopulationSAC(nn.Module):
         """Every member's losses at the current parameters (no step), each (M,)."""
         x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
         self._check_batch(x, a, r, x_next, terminated)
-        critic, q_mean = self._critic_losses(x, a.long(), r, x_next, terminated)
-        actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
+        with autocast(self.cfg, x):
+            critic, q_mean = self._critic_losses(x, a.long(), r, x_next, terminated)
+            actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
         vals = (critic, actor, alpha_loss, q_mean, entropy, alpha)
         return dict(zip(LOSS_KEYS, vals, strict=True))
 
@@ -353,14 +345,16 @@ class PopulationSAC(nn.Module):
         x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
         self._check_batch(x, a, r, x_next, terminated)
 
-        critic, q_mean = self._critic_losses(x, a.long(), r, x_next, terminated)
+        with autocast(cfg, x):
+            critic, q_mean = self._critic_losses(x, a.long(), r, x_next, terminated)
         self.q_optimizer.zero_grad(set_to_none=True)
         critic.sum().backward()  # the members' graphs are disjoint: each gets its own gradient
         if cfg.grad_clip is not None:
             self._clip_per_member(self._q_list, cfg.grad_clip)
         self.q_optimizer.step()
 
-        actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
+        with autocast(cfg, x):
+            actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
         self.actor_optimizer.zero_grad(set_to_none=True)
         if self.alpha_optimizer is not None:
             self.alpha_optimizer.zero_grad(set_to_none=True)

@@ -60,6 +60,9 @@ class SACConfig:
     grad_clip: float | None = None
     # Adam epsilon for all optimizers (CleanRL sac_atari uses 1e-4)
     adam_eps: float = 1e-4
+    # matmuls in bfloat16 (torch.autocast; fast on CPUs with AMX and on GPUs), everything
+    # else in float32. Off by default: it changes the numbers (docs/training.md measures it)
+    bf16: bool = False
 
     def validate(self) -> None:
         """Raise ValueError naming the first field of the wrong type or outside its range."""
@@ -117,13 +120,30 @@ class StackedMLP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """x (B, in) shared by all members -> (E, B, out)."""
         h = x.unsqueeze(0).expand(self.n_members, -1, -1)  # (E, B, in), no copy
-        last = len(self.weights) - 1
-        for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-            # bmm + in-place bias add measured ~10% faster than baddbmm(b, h, w) on CPU
-            h = torch.bmm(h, w).add_(b)  # (E, B, out_k)
+        return mlp_bmm(h, list(zip(self.weights, self.biases, strict=True)))
+
+
+def mlp_bmm(h: torch.Tensor, layers: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+    """A ReLU MLP of batched matmuls: h (E, B, in), layers [(weight (E, in, out), bias
+    broadcastable to (E, B, out))] -> (E, B, out) in float32. Under a bfloat16 autocast the
+    layers run fused (baddbmm: bias, matmul and output in bfloat16, no cast between layers)."""
+    fused = torch.is_autocast_enabled(h.device.type)
+    last = len(layers) - 1
+    for k, (w, b) in enumerate(layers):
+        if fused:
+            h = torch.baddbmm(b, h, w)
+            h = torch.relu(h) if k < last else h
+        else:
+            # bmm + in-place bias add measured ~10% faster than baddbmm(b, h, w) in float32
+            h = torch.bmm(h, w).add_(b)
             if k < last:
                 h = h.relu_()  # in place: bmm's backward needs its inputs, not its output
-        return h
+    return h.float()
+
+
+def autocast(cfg: SACConfig, x: torch.Tensor) -> Any:
+    """The bfloat16 autocast of ``cfg.bf16`` on ``x``'s device (a no-op context if off)."""
+    return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
 
 
 def _actor_mlp(input_dim: int, hidden: int, n_hidden_layers: int, n_actions: int) -> nn.Sequential:
@@ -199,7 +219,8 @@ class DiscreteSAC(nn.Module):
         greedy=True takes the argmax of the logits (evaluation); otherwise samples the categorical
         policy with `generator` (deterministic for a seeded generator).
         """
-        logits = self.actor(x.float())  # (B, A) or (A,)
+        with autocast(self.cfg, x):
+            logits = self.actor(x.float()).float()  # (B, A) or (A,)
         if greedy:
             return logits.argmax(dim=-1)
         probs = F.softmax(logits, dim=-1)
@@ -210,7 +231,8 @@ class DiscreteSAC(nn.Module):
     @torch.no_grad()
     def action_probs(self, x: torch.Tensor) -> torch.Tensor:
         """Policy probabilities (B, A)."""
-        return F.softmax(self.actor(x.float()), dim=-1)
+        with autocast(self.cfg, x):
+            return F.softmax(self.actor(x.float()).float(), dim=-1)
 
     # ------------------------------------------------------------------ losses
 
@@ -225,13 +247,13 @@ class DiscreteSAC(nn.Module):
         """Sum over the two critics of the MSE to the soft Bellman target; also mean Q(x, a)."""
         alpha = self.alpha
         with torch.no_grad():
-            logits_n = self.actor(x_next)  # (B, A)
+            logits_n = self.actor(x_next).float()  # (B, A)
             pi_n = F.softmax(logits_n, dim=-1)  # (B, A)
             logpi_n = F.log_softmax(logits_n, dim=-1)  # (B, A)
-            q_targ_n = self.q_target(x_next).amin(dim=0)  # (B, A) min over the twin targets
+            q_targ_n = self.q_target(x_next).float().amin(dim=0)  # (B, A) min over the twin targets
             v_n = (pi_n * (q_targ_n - alpha * logpi_n)).sum(dim=-1)  # (B,)
             y = self.cfg.reward_scale * r + self.cfg.gamma * (1.0 - terminated) * v_n  # (B,)
-        q = self.q(x)  # (2, B, A)
+        q = self.q(x).float()  # (2, B, A)
         q_a = q.gather(2, a.view(1, -1, 1).expand(2, -1, 1)).squeeze(2)  # (2, B)
         loss = (q_a - y).square().mean(dim=1).sum()  # qf1_loss + qf2_loss
         return loss, q_a.detach().mean()
@@ -241,11 +263,11 @@ class DiscreteSAC(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Actor loss (Q detached), temperature loss, mean policy entropy, alpha used."""
         alpha = self.alpha
-        logits = self.actor(x)  # (B, A)
+        logits = self.actor(x).float()  # (B, A)
         pi = F.softmax(logits, dim=-1)  # (B, A)
         logpi = F.log_softmax(logits, dim=-1)  # (B, A)
         with torch.no_grad():
-            min_q = self.q(x).amin(dim=0)  # (B, A)
+            min_q = self.q(x).float().amin(dim=0)  # (B, A)
         actor_loss = (pi * (alpha * logpi - min_q)).sum(dim=-1).mean()
         pi_d, logpi_d = pi.detach(), logpi.detach()
         entropy = -(pi_d * logpi_d).sum(dim=-1).mean()
@@ -268,8 +290,9 @@ class DiscreteSAC(nn.Module):
         """All losses at the current parameters (no step). Keys: critic_loss, actor_loss,
         alpha_loss, q_mean, entropy, alpha."""
         x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
-        critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
-        actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
+        with autocast(self.cfg, x):
+            critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
+            actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
         return {
             "critic_loss": critic_loss,
             "actor_loss": actor_loss,
@@ -295,7 +318,8 @@ class DiscreteSAC(nn.Module):
         cfg = self.cfg
         x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
 
-        critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
+        with autocast(cfg, x):
+            critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
         self.q_optimizer.zero_grad(set_to_none=True)
         critic_loss.backward()
         if cfg.grad_clip is not None:
@@ -303,7 +327,8 @@ class DiscreteSAC(nn.Module):
         self.q_optimizer.step()
 
         # actor and alpha losses touch disjoint parameters, so one backward serves both
-        actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
+        with autocast(cfg, x):
+            actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
         self.actor_optimizer.zero_grad(set_to_none=True)
         if self.alpha_optimizer is not None:
             self.alpha_optimizer.zero_grad(set_to_none=True)
