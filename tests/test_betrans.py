@@ -197,6 +197,32 @@ def test_fine_tuning_losses_fall_and_kl_only_continuous(kind):
         torch.testing.assert_close(losses["total"], losses["sr"])
 
 
+@pytest.mark.parametrize("tau", [0.0, 0.5, 1.0])
+def test_latent_tau_reads_sacs_latents_from_a_polyak_copy(tau):
+    src = tiny(latent_tau=tau, updates_per_round=5, refresh_fraction=0.0)
+    pretrain(src, ENV)
+    pretrained = {k: v.clone() for k, v in src.model.state_dict().items()}
+    assert (src.reader is src.model) == (tau == 1.0)
+    buf, _, _ = play(src, 4, 100, seed=6)
+    src.update(buf, np.random.default_rng(0))
+    tuned = src.model.state_dict()
+    assert any(not torch.equal(tuned[k], pretrained[k]) for k in tuned)  # J_DN trained it
+    for k, v in src.reader.state_dict().items():
+        expect = torch.lerp(pretrained[k], tuned[k], tau) if v.is_floating_point() else tuned[k]
+        torch.testing.assert_close(v, expect, msg=k)
+    # acting and SAC's batches read the reader: the fast paths still equal its full forward
+    buf2, seen, _ = play(src, 2, 30, seed=3)
+    check_act(src, buf2, seen)
+    check_sac(src, buf2)
+    # a checkpoint holds the reader
+    other = tiny(latent_tau=tau, updates_per_round=5, refresh_fraction=0.0, seed=9)
+    other.load_state_dict(plain.decode(plain.encode(src.state_dict())))
+    for k, v in src.reader.state_dict().items():
+        torch.testing.assert_close(other.reader.state_dict()[k], v)
+    with pytest.raises(ValueError, match=r"latent_tau must be a number in \[0, 1\]"):
+        tiny(latent_tau=1.5)
+
+
 def test_state_dict_round_trip():
     src = tiny(kind="discrete")
     buf, _, _ = play(src, 2, 40, seed=2)

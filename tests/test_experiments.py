@@ -407,6 +407,7 @@ def test_reproduce_prints_its_estimate_before_it_starts(tmp_path, capsys):
     assert "1 runs, 0 already done" in err and "estimated" in err and "h of one worker" in err
     assert "GPU" in err
     train(cfg, tmp_path, progress=False)
-    _print_estimate(specs, argparse.Namespace(workers=1, population=None))  # nothing to do, nothing measured
+    args = argparse.Namespace(workers=1, population=None)
+    _print_estimate(specs, args)  # nothing to do, nothing measured
     err = capsys.readouterr().err
     assert "1 runs, 1 already done" in err and "measuring" not in err

@@ -80,6 +80,12 @@ class BeTransConfig:
     refresh_fraction: float = 0.1
     """Share of the stored steps whose SAC latents are re-encoded after each round, round
     robin (1.0: all, every round; 0: latents stay as computed at acting time)."""
+    latent_tau: float = 1.0
+    """Which transformer SAC's latents are read from. 1.0: the fine-tuned one itself (the
+    paper's). Below 1: a Polyak-averaged copy, made after pre-training, that moves this share
+    of the way to the fine-tuned transformer after each round (as SAC's target critics
+    follow its critics), so that SAC's input changes slowly; 0: the pre-trained one, frozen,
+    while J_DN still trains the transformer (docs/betrans.md measures it)."""
 
     def validate(
         self, n_targets: int, travel_steps: int, lf_episodes: int = 1, episode_steps: int = 0
@@ -129,6 +135,8 @@ class BeTransConfig:
             0 <= self.refresh_fraction <= 1
         ):
             bad("refresh_fraction", "a number in [0, 1]")
+        if not is_real(self.latent_tau) or not 0 <= self.latent_tau <= 1:
+            bad("latent_tau", "a number in [0, 1]")
         if self.horizon is None:
             self.horizon = 2 * travel_steps
         if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:

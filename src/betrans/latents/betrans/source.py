@@ -8,6 +8,7 @@ store refresh). ``encode`` is the plain full-window forward every fast path must
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -101,6 +102,9 @@ class BeTransLatent(LatentSource):
             latent_kind=c.kind,
         )
         self.model = BehaviourTransformer(self.gpt_config)
+        # the transformer SAC's latents are read from: the fine-tuned one itself (latent_tau
+        # 1, the paper's) or a Polyak-averaged copy of it (below 1), made after pre-training
+        self.reader = self.model
         self.dn = DynamicsNetwork(obs_dim, n_actions, c.latent_dim, c.horizon, c.dn_hidden)
         self._fine_params = [
             p
@@ -144,7 +148,7 @@ class BeTransLatent(LatentSource):
     def _latent_value(self, h: Tensor) -> Tensor:
         """The latent SAC sees, from hidden states at s_t tokens: the Gaussian mean, or the
         one-hot of the argmax (the straight-through sample's value as tau -> 0)."""
-        params = self.model.latent_params(h)
+        params = self.reader.latent_params(h)
         if self.cfg.kind == "continuous":
             return params["mean"]
         return F.one_hot(params["logits"].argmax(-1), self.cfg.latent_dim).float()
@@ -174,8 +178,8 @@ class BeTransLatent(LatentSource):
             states[rows, n_full] = state
         tok = tokens(w, T, self.n_actions)
         tok["states"] = torch.from_numpy(states)
-        self.model.eval()
-        h = self.model(**tok)  # (n, 5T+1, H)
+        self.reader.eval()
+        h = self.reader(**tok)  # (n, 5T+1, H)
         return self._latent_value(h[torch.from_numpy(rows), torch.from_numpy(n_full * P)])
 
     def next_latent(self, buffer: SequenceBuffer, g: np.ndarray, env: np.ndarray) -> Tensor:
@@ -231,7 +235,7 @@ class BeTransLatent(LatentSource):
             return z.numpy()
         o = int(origin[0])
         ws = int(window_start(np.array(G), np.array(o), self.cfg.chunk))
-        self.model.eval()
+        self.reader.eval()
         incremental = (
             ctx.cache is not None
             and ctx.cache.batch_size == B
@@ -243,15 +247,15 @@ class BeTransLatent(LatentSource):
         if incremental:
             tok = tokens(steps(buffer, prevs, envs, 1, origin), 1, self.n_actions)
             del tok["states"]
-            self.model.step(ctx.cache, **tok)  # a, r, s', d of step G-1
+            self.reader.step(ctx.cache, **tok)  # a, r, s', d of step G-1
         else:
             if ctx.cache is None or ctx.cache.batch_size != B:
-                ctx.cache = self.model.init_cache(B)
+                ctx.cache = self.reader.init_cache(B)
             ctx.cache.reset()
             T = G - ws
             if T > 0:
                 w = steps(buffer, np.full(B, ws), envs, T, origin)
-                self.model.step(ctx.cache, **tokens(w, T, self.n_actions))
+                self.reader.step(ctx.cache, **tokens(w, T, self.n_actions))
         in_window = G - 1 >= ws  # step G-1 is in this window (same session)
         apart = np.zeros(B, dtype=bool)
         if in_window:
@@ -259,10 +263,10 @@ class BeTransLatent(LatentSource):
         z_next = None
         if apart.any():  # z_next of G-1 reads the final observation at this position
             s_fin = torch.from_numpy(buffer.next_obs[buffer.slot(prev), envs])
-            h = self.model.step(ctx.cache, states=s_fin[:, None])
+            h = self.reader.step(ctx.cache, states=s_fin[:, None])
             z_next = self._latent_value(h[:, 0])
             ctx.cache.length -= 1
-        h = self.model.step(ctx.cache, states=obs_t[:, None])
+        h = self.reader.step(ctx.cache, states=obs_t[:, None])
         z = self._latent_value(h[:, 0])
         ctx.window_start, ctx.last, ctx.version = ws, G, self.version
         if store is not None:
@@ -356,7 +360,24 @@ class BeTransLatent(LatentSource):
             opt.step()
         self.model.eval()
         self.version += 1
+        self._copy_reader()
         return {f"bt_pre_{k}": v.item() for k, v in out.items()}
+
+    def _copy_reader(self) -> None:
+        """With latent_tau < 1: the reader becomes a copy of the transformer as it is now."""
+        if self.cfg.latent_tau < 1.0:
+            self.reader = copy.deepcopy(self.model).eval()
+            self.reader.requires_grad_(False)
+
+    @torch.no_grad()
+    def _follow(self) -> None:
+        """Move the reader latent_tau of the way to the fine-tuned transformer."""
+        if self.reader is not self.model:
+            src = list(self.model.parameters()) + list(self.model.buffers())
+            dst = list(self.reader.parameters()) + list(self.reader.buffers())
+            pairs = [(d, t) for d, t in zip(dst, src, strict=True) if d.is_floating_point()]
+            to, frm = [d for d, _ in pairs], [t for _, t in pairs]
+            torch._foreach_lerp_(to, frm, self.cfg.latent_tau)
 
     def update(self, buffer: SequenceBuffer, rng: np.random.Generator) -> dict[str, float]:
         """One fine-tuning round (``updates_per_round`` steps of J_DN), then a refresh."""
@@ -370,6 +391,7 @@ class BeTransLatent(LatentSource):
                 j["total"].backward()
                 self.opt.step()
             self.model.eval()
+            self._follow()
             self.version += 1
             out = {f"bt_{k}": v.item() for k, v in j.items()}
         self.rounds += 1
@@ -390,12 +412,12 @@ class BeTransLatent(LatentSource):
         es = np.tile(np.arange(B), len(todo))
         origin = buffer.session_origin[buffer.slot(gs), es]
         blocks = np.unique(np.stack([block_start(gs, origin, C), es, origin], 1), axis=0)
-        self.model.eval()
+        self.reader.eval()
         for i in range(0, len(blocks), chunk_windows):
             bb, ee, oo = blocks[i : i + chunk_windows].T
             ws = window_start(bb, oo, C)
             w = steps(buffer, ws, ee, 2 * C, oo)
-            h = self.model(**tokens(w, 2 * C, self.n_actions))
+            h = self.reader(**tokens(w, 2 * C, self.n_actions))
             idx = torch.from_numpy(bb - ws)[:, None] + torch.arange(C)[None]
             rows = torch.arange(len(bb))[:, None]
             z = self._latent_value(h[rows, idx * P]).numpy()  # (n, C, dim)
@@ -413,6 +435,7 @@ class BeTransLatent(LatentSource):
         return {
             "config": asdict(self.cfg),
             "model": self.model.state_dict(),
+            "reader": None if self.reader is self.model else self.reader.state_dict(),
             "dn": self.dn.state_dict(),
             "opt": self.opt.state_dict(),
             "gen": self.gen.get_state(),
@@ -429,6 +452,9 @@ class BeTransLatent(LatentSource):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
+        if state.get("reader") is not None:  # a Polyak-averaged reader (latent_tau < 1)
+            self._copy_reader()
+            self.reader.load_state_dict(state["reader"])
         self.dn.load_state_dict(state["dn"])
         self.opt.load_state_dict(state["opt"])
         self.gen.set_state(state["gen"])
