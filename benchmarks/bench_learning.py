@@ -5,6 +5,7 @@ docstrings and docs/methods.md quote).
     python benchmarks/bench_learning.py [--config sac|lili|betrans|all] [--seeds 0 1 2]
         [--humans drifting first-wave] [--workers 2] [--latent-opt history=2]
         [--partners biased lagged-follower alternator miss-seeker]
+        [--sac-opt latent_init=zero] [--methods betrans]
 
 Configurations (from the tests, so they cannot drift apart):
 
@@ -37,7 +38,7 @@ METHODS = {
 HUMANS = ["drifting", "first-wave"]
 
 
-def config(name: str, method: str, seed: int, drift: bool, latent: dict, partner: str):
+def config(name: str, method: str, seed: int, drift: bool, latent: dict, partner: str, sac: dict):
     sys.path.insert(0, TESTS)
     import test_betrans
     import test_learning
@@ -58,6 +59,7 @@ def config(name: str, method: str, seed: int, drift: bool, latent: dict, partner
         d["partner"], d["partner_options"] = partner, {}
     if method not in ("sac", "oracle") and latent:
         d["latent"] = {**d["latent"], **latent}
+    d["sac"] = {**d["sac"], **sac}
     return TrainConfig.from_dict(d)
 
 
@@ -77,7 +79,7 @@ def run(args: tuple) -> tuple:
 def scripted(name: str, drift: bool, partner: str) -> str:
     from betrans.robots import hit_rate
 
-    env = config(name, "sac", 0, drift, {}, partner).env_config(humans="eval")
+    env = config(name, "sac", 0, drift, {}, partner, {}).env_config(humans="eval")
     rates = {r: hit_rate(env, r, 50) for r in ("oracle", "stay", "reactive", "random")}
     return "  ".join(f"{r} {v:.2f}" for r, v in rates.items())
 
@@ -89,6 +91,8 @@ def main() -> None:
     p.add_argument("--humans", nargs="+", choices=HUMANS, default=HUMANS)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--latent-opt", action="append", default=[], help="KEY=VALUE, latent methods")
+    p.add_argument("--sac-opt", action="append", default=[], help="KEY=VALUE, SAC of every method")
+    p.add_argument("--methods", nargs="+", default=None, help="only these of each configuration")
     p.add_argument(
         "--partners",
         nargs="+",
@@ -96,19 +100,23 @@ def main() -> None:
         help="who plays the human (betrans partners); --humans applies to biased only",
     )
     args = p.parse_args()
-    latent = {}
-    for kv in args.latent_opt:
-        k, _, v = kv.partition("=")
-        latent[k] = int(v) if v.lstrip("-").isdigit() else v
+    latent, sac = {}, {}
+    for opts, given in ((latent, args.latent_opt), (sac, args.sac_opt)):
+        for kv in given:
+            k, _, v = kv.partition("=")
+            opts[k] = int(v) if v.lstrip("-").isdigit() else v
+    chosen = {
+        n: [m for m in ms if args.methods is None or m in args.methods] for n, ms in METHODS.items()
+    }
     names = list(METHODS) if args.config == "all" else [args.config]
     cases = [
         (pa, h) for pa in args.partners for h in (args.humans if pa == "biased" else HUMANS[:1])
     ]
     jobs = [
-        (name, m, s, h == "drifting", latent, pa)
+        (name, m, s, h == "drifting", latent, pa, sac)
         for name in names
         for pa, h in cases
-        for m in METHODS[name]
+        for m in chosen[name]
         for s in args.seeds
     ]
     t0 = time.perf_counter()
@@ -119,9 +127,9 @@ def main() -> None:
         for pa, h in cases:
             who = f"{h} human" if pa == "biased" else f"partner {pa}"
             print(f"[{name} test config, {who}] scripted: {scripted(name, h == 'drifting', pa)}")
-            for m in METHODS[name]:
+            for m in chosen[name]:
                 key = (name, m, h == "drifting", pa)
-                hits = [hit for (n, mm, _, d, _, q), hit, _ in results if (n, mm, d, q) == key]
+                hits = [hit for (n, mm, _, d, _, q, _), hit, _ in results if (n, mm, d, q) == key]
                 per = " ".join(f"{x:.3f}" for x in hits)
                 print(f"  {m:>9}: {per}   mean {sum(hits) / len(hits):.3f}")
 

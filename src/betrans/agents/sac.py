@@ -63,6 +63,10 @@ class SACConfig:
     # matmuls in bfloat16 (torch.autocast; fast on CPUs with AMX and on GPUs), everything
     # else in float32. Off by default: it changes the numbers (docs/training.md measures it)
     bf16: bool = False
+    # how the first-layer weights from the latent's inputs start: "default" (nn.Linear's
+    # init, like every other weight) or "zero" (SAC starts as plain SAC and uses a latent
+    # only as far as its gradients find it useful; docs/methods.md measures it)
+    latent_init: str = "default"
 
     def validate(self) -> None:
         """Raise ValueError naming the first field of the wrong type or outside its range."""
@@ -94,6 +98,12 @@ class SACConfig:
             raise bad("grad_clip", "must be None or > 0")
         if not self.adam_eps > 0.0:
             raise bad("adam_eps", "must be > 0")
+        if self.latent_init not in LATENT_INITS:
+            raise bad("latent_init", f"must be one of {LATENT_INITS}")
+
+
+#: the values of SACConfig.latent_init
+LATENT_INITS = ("default", "zero")
 
 
 class StackedMLP(nn.Module):
@@ -171,7 +181,11 @@ class DiscreteSAC(nn.Module):
     truncation so that it still bootstraps.
     """
 
-    def __init__(self, input_dim: int, n_actions: int, cfg: SACConfig) -> None:
+    def __init__(
+        self, input_dim: int, n_actions: int, cfg: SACConfig, latent_from: int | None = None
+    ) -> None:
+        """``latent_from``: the index of the input where the latent begins (after the
+        observation), for ``cfg.latent_init``; None: the input holds no latent."""
         super().__init__()
         cfg.validate()
         if input_dim < 1:
@@ -185,6 +199,10 @@ class DiscreteSAC(nn.Module):
         self.actor = _actor_mlp(input_dim, cfg.hidden, cfg.n_hidden_layers, n_actions)
         sizes = [input_dim] + [cfg.hidden] * cfg.n_hidden_layers + [n_actions]
         self.q = StackedMLP(2, sizes)  # both critics: (2, B, A)
+        if cfg.latent_init == "zero" and latent_from is not None:
+            with torch.no_grad():
+                self.actor[0].weight[:, latent_from:] = 0.0  # nn.Linear: (out, in)
+                self.q.weights[0][:, latent_from:, :] = 0.0  # (2, in, out)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         # temperature; a Parameter even when fixed so that it lives in state_dict
         self.log_alpha = nn.Parameter(
