@@ -9,10 +9,12 @@ For M = 1, 4, 10 members at batch 64 and 256 (hidden 256, 2 hidden layers, input
   ``torch.func.functional_call`` of the solo modules (same stacked parameters, losses,
   optimizers and target update, so only the batching mechanism differs);
 - ``solo``: M DiscreteSAC agents each doing its own update in turn;
+- ``bf16``: the ``bmm`` population with ``SACConfig(bf16=True)`` (bfloat16 autocast: fused
+  ``baddbmm`` layers; AMX CPUs run them several times faster than fp32);
 
 the ratio solo / bmm, and the share of a bmm update that is matmul arithmetic: the update's
 matmul FLOPs divided by the fp32 matmul FLOP/s of ``timing.matmul_peak_flops`` measured in the
-same run, over the measured time.
+same run, over the measured time. The bf16 matmul peak is printed beside the fp32 one.
 
 The figures need an idle machine (nothing else on its cores): on a loaded one every time is
 inflated, unevenly. ``uptime`` before the run tells the load; docs/training.md quotes the run.
@@ -23,6 +25,7 @@ inflated, unevenly. ``uptime`` before the run tells the load; docs/training.md q
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import sys
 
@@ -82,8 +85,9 @@ def make_members(m: int, cfg: SACConfig) -> list[DiscreteSAC]:
     return out
 
 
-def time_update(m: int, batch: int, cfg: SACConfig) -> tuple[float, float, float]:
-    """Seconds per update of M members: bmm population, vmap population, M solo agents."""
+def time_update(m: int, batch: int, cfg: SACConfig) -> tuple[float, float, float, float]:
+    """Seconds per update of M members: bmm population, vmap population, M solo agents, bmm
+    population in bf16."""
     g = torch.Generator().manual_seed(m * 1000 + batch)
     x = torch.randn(m, batch, INPUT_DIM, generator=g)
     a = torch.randint(N_ACTIONS, (m, batch), generator=g)
@@ -93,6 +97,7 @@ def time_update(m: int, batch: int, cfg: SACConfig) -> tuple[float, float, float
     pop = PopulationSAC(make_members(m, cfg))
     vpop = VmapPopulationSAC(make_members(m, cfg))
     solos = make_members(m, cfg)
+    bf16 = PopulationSAC(make_members(m, dataclasses.replace(cfg, bf16=True)))
     # the two implementations compute the same update
     lb, lv = pop.update(x, a, r, xn, te), vpop.update(x, a, r, xn, te)
     for k in lb:
@@ -105,7 +110,8 @@ def time_update(m: int, batch: int, cfg: SACConfig) -> tuple[float, float, float
     t_bmm = timeit(lambda: pop.update(x, a, r, xn, te), REPS, warmup=3)
     t_vmap = timeit(lambda: vpop.update(x, a, r, xn, te), REPS, warmup=3)
     t_solo = timeit(solo_round, REPS, warmup=3)
-    return t_bmm, t_vmap, t_solo
+    t_bf16 = timeit(lambda: bf16.update(x, a, r, xn, te), REPS, warmup=3)
+    return t_bmm, t_vmap, t_solo, t_bf16
 
 
 def main() -> None:
@@ -114,16 +120,19 @@ def main() -> None:
     sizes = [INPUT_DIM] + [HIDDEN] * cfg.n_hidden_layers + [N_ACTIONS]
     peak = matmul_peak_flops()
     print(f"fp32 matmul peak (2048^2 torch.mm, 1 thread): {peak / 1e9:.1f} GFLOP/s")
+    bf_peak = matmul_peak_flops(dtype=torch.bfloat16)
+    print(f"bf16 matmul peak (the same in bfloat16): {bf_peak / 1e9:.1f} GFLOP/s")
     print(f"hidden {HIDDEN}x{cfg.n_hidden_layers}, median of {REPS} updates, ms per update")
     head = f"{'M':>3} {'B':>4} {'bmm':>8} {'vmap':>8} {'solo':>8} {'solo/bmm':>9} {'matmul':>7}"
+    head += f" {'bf16':>8} {'bmm/bf16':>9}"
     print(head)
     for batch in BATCHES:
         for m in MEMBERS:
-            t_bmm, t_vmap, t_solo = time_update(m, batch, cfg)
+            t_bmm, t_vmap, t_solo, t_bf16 = time_update(m, batch, cfg)
             share = m * update_flops(batch, sizes) / peak / t_bmm
             print(
                 f"{m:>3} {batch:>4} {t_bmm * 1e3:>8.2f} {t_vmap * 1e3:>8.2f} {t_solo * 1e3:>8.2f}"
-                f" {t_solo / t_bmm:>9.2f} {share:>6.0%}"
+                f" {t_solo / t_bmm:>9.2f} {share:>6.0%} {t_bf16 * 1e3:>8.2f} {t_bmm / t_bf16:>9.2f}"
             )
 
 

@@ -20,7 +20,8 @@ def timeit(fn: Callable[[], object], reps: int, warmup: int = 2) -> float:
     return sorted(times)[len(times) // 2]
 
 
-def matmul_peak_flops(n: int = 2048) -> float:
-    """FLOP/s of a large fp32 ``torch.mm`` (n x n), this machine's practical matmul peak."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
+def matmul_peak_flops(n: int = 2048, dtype: torch.dtype = torch.float32) -> float:
+    """FLOP/s of a large ``torch.mm`` (n x n, fp32 unless ``dtype``), this machine's practical
+    matmul peak."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
     return 2 * n**3 / timeit(lambda: torch.mm(a, b), reps=10)

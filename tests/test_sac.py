@@ -259,24 +259,28 @@ def test_default_config_is_valid() -> None:
 
 
 def test_zero_latent_init_starts_as_plain_sac() -> None:
-    """latent_init="zero": the first-layer weights from the latent's inputs start at 0 (actor,
-    both critics, their targets), so the latent changes nothing until SAC learns to use it;
-    the other weights are the default init's, drawn as without it."""
+    """latent_init="zero": the networks are drawn as a plain SAC agent's (observation only,
+    the same draws) and the weights from the latent's inputs are appended as zeros, so the
+    latent changes nothing until SAC learns to use it."""
     torch.manual_seed(0)
-    default = DiscreteSAC(7, 3, SACConfig(hidden=8), latent_from=5)
+    plain = DiscreteSAC(5, 3, SACConfig(hidden=8))
     torch.manual_seed(0)
     zero = DiscreteSAC(7, 3, SACConfig(hidden=8, latent_init="zero"), latent_from=5)
+    assert zero.actor[0].weight.shape == (8, 7) and zero.q.weights[0].shape == (2, 7, 8)
     assert torch.all(zero.actor[0].weight[:, 5:] == 0)
     for q in (zero.q, zero.q_target):
         assert torch.all(q.weights[0][:, 5:, :] == 0)
-    torch.testing.assert_close(zero.actor[0].weight[:, :5], default.actor[0].weight[:, :5])
-    torch.testing.assert_close(zero.q.weights[1], default.q.weights[1])
-    assert default.actor[0].weight[:, 5:].abs().sum() > 0
+    torch.testing.assert_close(zero.actor[0].weight[:, :5], plain.actor[0].weight)
+    torch.testing.assert_close(zero.q.weights[0][:, :5], plain.q.weights[0])
+    for (n, a), b in zip(zero.named_parameters(), plain.parameters(), strict=True):
+        if a.shape == b.shape:
+            torch.testing.assert_close(a, b, msg=n)
     x = torch.randn(4, 7)
     y = x.clone()
-    y[:, 5:] = torch.randn(4, 2)  # another latent: the same policy and values at the start
+    y[:, 5:] = torch.randn(4, 2)  # another latent: the plain agent's policy and values
     torch.testing.assert_close(zero.action_probs(x), zero.action_probs(y))
-    torch.testing.assert_close(zero.q(x), zero.q(y))
+    torch.testing.assert_close(zero.action_probs(x), plain.action_probs(x[:, :5]))
+    torch.testing.assert_close(zero.q(x), plain.q(x[:, :5]))
     # the latent's weights learn (their gradient is not zero)
     a, r = torch.randint(0, 3, (4,)), torch.ones(4)
     zero.update(x, a, r, y, torch.zeros(4))

@@ -201,3 +201,19 @@ def test_update_budget_is_one_flag_away(tmp_path):
     assert tiny(schedule="paper", updates_per_round=3).update_schedule() == (1000, 3)
     with pytest.raises(ValueError, match="update_every must be an integer in 1..1000000"):
         tiny(update_every=0)
+
+
+def test_zero_latent_init_starts_every_method_as_the_plain_sac_of_its_seed():
+    from betrans.agents.sac import SACConfig
+    from betrans.envs.core import OBS_DIM
+    from betrans.training import build_robot
+
+    sac = SACConfig(hidden=16, latent_init="zero")
+    _, plain = build_robot(TrainConfig(method="sac", seed=3, sac=sac))
+    for method in ("oracle", "lili", "betrans"):
+        latent = {"n_layer": 1, "n_embd": 16, "n_head": 2} if method == "betrans" else {}
+        source, agent = build_robot(TrainConfig(method=method, seed=3, sac=sac, latent=latent))
+        assert agent.input_dim == OBS_DIM + source.dim > OBS_DIM
+        torch.testing.assert_close(agent.actor[0].weight[:, :OBS_DIM], plain.actor[0].weight)
+        assert torch.all(agent.actor[0].weight[:, OBS_DIM:] == 0)
+        torch.testing.assert_close(agent.q.weights[1], plain.q.weights[1])

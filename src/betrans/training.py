@@ -353,7 +353,12 @@ def build_robot(cfg: TrainConfig) -> tuple[Any, DiscreteSAC]:
     """The run's latent source and SAC agent, initialised from its seed (torch is seeded)."""
     torch.manual_seed(cfg.seed)
     source = make_source(cfg.method, OBS_DIM, N_ACTIONS, cfg.env_config(), cfg.latent, cfg.seed)
-    return source, DiscreteSAC(OBS_DIM + source.dim, N_ACTIONS, cfg.sac, latent_from=OBS_DIM)
+    if cfg.sac.latent_init != "zero":
+        return source, DiscreteSAC(OBS_DIM + source.dim, N_ACTIONS, cfg.sac, latent_from=OBS_DIM)
+    with torch.random.fork_rng(devices=[]):  # drawn as the plain SAC run of this seed
+        torch.manual_seed(cfg.seed)
+        agent = DiscreteSAC(OBS_DIM + source.dim, N_ACTIONS, cfg.sac, latent_from=OBS_DIM)
+    return source, agent
 
 
 class Rollout:

@@ -63,9 +63,10 @@ class SACConfig:
     # matmuls in bfloat16 (torch.autocast; fast on CPUs with AMX and on GPUs), everything
     # else in float32. Off by default: it changes the numbers (docs/training.md measures it)
     bf16: bool = False
-    # how the first-layer weights from the latent's inputs start: "default" (nn.Linear's
-    # init, like every other weight) or "zero" (SAC starts as plain SAC and uses a latent
-    # only as far as its gradients find it useful; docs/methods.md measures it)
+    # how SAC's networks start on a latent: "default" (nn.Linear's init over the whole input)
+    # or "zero" (drawn as for the observation alone, the latent's input weights zero: built
+    # from the run's seed (training.build_robot), every method's SAC then starts as the plain
+    # SAC of that seed and uses a latent only as far as its gradients find it useful)
     latent_init: str = "default"
 
     def validate(self) -> None:
@@ -196,13 +197,23 @@ class DiscreteSAC(nn.Module):
         self.input_dim = input_dim
         self.n_actions = n_actions
 
-        self.actor = _actor_mlp(input_dim, cfg.hidden, cfg.n_hidden_layers, n_actions)
-        sizes = [input_dim] + [cfg.hidden] * cfg.n_hidden_layers + [n_actions]
+        zero = cfg.latent_init == "zero" and latent_from is not None and latent_from < input_dim
+        # with latent_init="zero" the networks are drawn for the observation alone (the draws
+        # of a plain SAC agent), then the latent's input weights are appended as zeros
+        built_dim = latent_from if zero else input_dim
+        self.actor = _actor_mlp(built_dim, cfg.hidden, cfg.n_hidden_layers, n_actions)
+        sizes = [built_dim] + [cfg.hidden] * cfg.n_hidden_layers + [n_actions]
         self.q = StackedMLP(2, sizes)  # both critics: (2, B, A)
-        if cfg.latent_init == "zero" and latent_from is not None:
+        if zero:
+            extra = input_dim - built_dim
+            first = self.actor[0]
+            wide = nn.Linear(input_dim, cfg.hidden)
             with torch.no_grad():
-                self.actor[0].weight[:, latent_from:] = 0.0  # nn.Linear: (out, in)
-                self.q.weights[0][:, latent_from:, :] = 0.0  # (2, in, out)
+                wide.weight.copy_(F.pad(first.weight, (0, extra)))  # (out, in): zero columns
+                wide.bias.copy_(first.bias)
+            self.actor[0] = wide
+            w0 = self.q.weights[0]  # (2, in, out): zero rows
+            self.q.weights[0] = nn.Parameter(F.pad(w0.detach(), (0, 0, 0, extra)))
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
         # temperature; a Parameter even when fixed so that it lives in state_dict
         self.log_alpha = nn.Parameter(
