@@ -272,37 +272,48 @@ def learn_config(method: str, seed: int = 0, **latent):
         eval_envs=16,
         eval_episodes=4,
         buffer_size=20_000,
+        # batch 128 (the quick profile's) halves SAC's share of the test's time
+        sac={"batch_size": 128},
         latent={**LEARN_LATENT, **latent} if method == "betrans" else {},
     )
 
 
-def learn(method: str, tmp_path, seed: int = 0) -> float:
+def learn(method: str, tmp_path, seed: int = 0, **latent) -> float:
     from betrans.training import Trainer
 
-    cfg = learn_config(method, seed)
-    (tmp_path / method).mkdir()
-    return Trainer(cfg, tmp_path / method).run(progress=False)["eval_hit_rate"]
+    cfg = learn_config(method, seed, **latent)
+    run = tmp_path / f"{method}-s{seed}-{len(latent)}"
+    run.mkdir()
+    return Trainer(cfg, run).run(progress=False)["eval_hit_rate"]
 
 
-def test_betrans_beats_plain_sac_on_held_out_humans(tmp_path):
-    """Changing preset, N=2, K=9, 5 passes, 8000 env steps, seed 0, 64 held-out episodes,
-    on the first-wave human (``drift=False``).
+UNTRAINED = {"updates_per_round": 0, "pretrain_updates": 0}
 
-    Measured while writing it, seed 0: SAC 0.553, BeTrans 0.769 hit rate, Oracle 0.85
-    (seed 1, earlier code: SAC 0.50, BeTrans 0.59); with the window derived from the game
-    (chunk 21 here, 12 before) BeTrans 0.625. Margin required: 0.05 hit rate. Takes ~1-2 min
-    on the 2-core machine.
 
-    Re-checked on the drifting human (the default since 0.2.0) it does not hold: hit rates,
-    seeds 0/1/2, SAC 0.92/0.93/0.68 against BeTrans 0.35/0.35/0.94 (derived window) and
-    0.49/0.33/0.78 (the paper's 25-step window). A memoryless robot that stays on the last
-    hit's row already wins 0.875 of the passes here, SAC learns that, and BeTrans's latent
-    costs more than it brings on two seeds of three. Making BeTrans reliable is issue 11,
-    item 3; until then this pins the machinery on the human it was shown to learn on.
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_betrans_beats_plain_sac_and_its_untrained_encoder(seed, tmp_path):
+    """Changing preset, N=2, K=9, 5 passes, 8000 env steps, SAC batch 128, seeds 0-2, 64
+    held-out episodes each, on the first-wave human (``drift=False``); every method's SAC
+    starts as the plain SAC of its seed (``latent_init="zero"``, the default since 0.4.0).
+
+    Measured (``benchmarks/bench_learning.py --config betrans``, this machine), seeds 0/1/2:
+    SAC 0.403 / 0.478 / 0.594 (mean 0.492), BeTrans 0.762 / 0.713 / 0.781 (mean 0.752), its
+    untrained encoder (no pre-training, no fine-tuning) 0.403 / 0.438 / 0.716 (mean 0.519).
+    Required on every seed (one test each, so that they run in parallel): BeTrans ahead of
+    SAC by 0.1 (so on the mean by 0.1 too) and ahead of its untrained encoder.
+
+    It does not hold on the drifting human (the default since 0.2.0), same settings: SAC
+    0.753 / 0.694 / 0.916, BeTrans 0.181 / 0.762 / 0.403, untrained 0.931 / 0.787 / 0.469.
+    There BeTrans's greedy policy is still swinging at 8k steps (held-out hit rate 0.37,
+    0.08, 0.43, 0.23, 0.18 at steps 4k-8k of seed 0 while its training return keeps rising;
+    trained on to 24k steps it reaches 0.88 at 12k and 0.956 at 24k), so this budget cannot
+    tell the methods apart on that human (docs/betrans.md).
     """
-    sac = learn("sac", tmp_path)
-    bt = learn("betrans", tmp_path)
-    assert bt > sac + 0.05, (sac, bt)
+    sac = learn("sac", tmp_path, seed)
+    bt = learn("betrans", tmp_path, seed)
+    untrained = learn("betrans", tmp_path, seed, **UNTRAINED)
+    assert bt > sac + 0.1, (sac, bt)
+    assert bt > untrained, (untrained, bt)
 
 
 @pytest.mark.parametrize("preset", ["fixed", "changing", "long-history"])

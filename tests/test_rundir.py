@@ -230,7 +230,25 @@ def _old_layout(cfg: TrainConfig, **env) -> dict:
     for k in ("partner", "partner_options", "pretrain_data"):
         train.pop(k)
     train["env"] = {**train["env"], **env}
+    train["sac"] = {k: v for k, v in train["sac"].items() if k not in ("bf16", "latent_init")}
     return train
+
+
+def test_a_config_of_before_0_4_keeps_the_sac_it_ran():
+    """Before 0.4.0 SAC had no bf16 and latent_init: such a config reads back with what it
+    ran (float32, networks drawn over the whole input) and matches today's config of that."""
+    from betrans.agents.sac import SACConfig
+    from betrans.rundir import upgrade_config
+
+    cfg = TrainConfig(steps=40, learning_starts=20, eval_every=40)
+    old = cfg.to_dict()
+    old["sac"] = {k: v for k, v in old["sac"].items() if k not in ("bf16", "latent_init")}
+    train = upgrade_config({"betrans_version": "0.3.0", "train": old})["train"]
+    assert train["sac"]["bf16"] is False and train["sac"]["latent_init"] == "default"
+    ran = TrainConfig(
+        steps=40, learning_starts=20, eval_every=40, sac=SACConfig(latent_init="default")
+    )
+    assert train == ran.to_dict()
 
 
 def test_configs_of_older_versions_keep_the_human_they_ran(tmp_path):
@@ -264,7 +282,7 @@ def test_configs_of_older_versions_keep_the_human_they_ran(tmp_path):
     # the same run as the config of today that sets them, given either way
     today = TrainConfig(
         steps=40, learning_starts=20, eval_every=40, env={"drift": True, "stochastic": True},
-        partner_options={"population": {"lam_c": 0.3}},
+        partner_options={"population": {"lam_c": 0.3}}, sac={"latent_init": "default"},
     )  # fmt: skip
     assert today.env == {} and today.partner_options == train["partner_options"]
     assert check_run(tmp_path / "0.1.0", today.to_dict()) is False  # no DONE, but no conflict

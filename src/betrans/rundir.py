@@ -156,6 +156,8 @@ def _version(text: Any) -> tuple[int, ...]:
 _HUMAN_KEYS = ("population", "lf_episodes", "stochastic", "drift")
 #: TrainConfig fields added in 0.3.0 and what a config without them ran with
 _ADDED_0_3 = {"partner": "biased", "partner_options": {}, "pretrain_data": ""}
+#: SACConfig fields added in 0.4.0 and what a config without them ran with
+_ADDED_SAC_0_4 = {"bf16": False, "latent_init": "default"}
 
 
 def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
@@ -163,8 +165,16 @@ def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
     under made explicit: before 0.2.0 the simulated human did not drift (``env.drift``
     false); before 0.3.0 the human's settings (population, lf_episodes, stochastic, drift)
     were in ``env`` and the partner was always the simulated human: they move to
-    ``partner_options`` of partner ``biased``."""
+    ``partner_options`` of partner ``biased``; before 0.4.0 SAC's matmuls were float32 and
+    its networks drawn over the whole input (``sac.bf16`` false, ``sac.latent_init``
+    "default")."""
     train = doc["train"]
+    sac = train.get("sac")
+    if _version(doc.get("betrans_version")) < (0, 4, 0) and isinstance(sac, dict):
+        added = {k: v for k, v in _ADDED_SAC_0_4.items() if k not in sac}
+        if added:
+            train = {**train, "sac": {**sac, **added}}
+            doc = {**doc, "train": train}
     env = train.get("env")
     if _version(doc.get("betrans_version")) < (0, 2, 0) and isinstance(env, dict):
         if "drift" not in env:

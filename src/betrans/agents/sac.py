@@ -67,7 +67,7 @@ class SACConfig:
     # or "zero" (drawn as for the observation alone, the latent's input weights zero: built
     # from the run's seed (training.build_robot), every method's SAC then starts as the plain
     # SAC of that seed and uses a latent only as far as its gradients find it useful)
-    latent_init: str = "default"
+    latent_init: str = "zero"
 
     def validate(self) -> None:
         """Raise ValueError naming the first field of the wrong type or outside its range."""
