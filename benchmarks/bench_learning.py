@@ -5,7 +5,7 @@ docstrings and docs/methods.md quote).
     python benchmarks/bench_learning.py [--config sac|lili|betrans|all] [--seeds 0 1 2]
         [--humans drifting first-wave] [--workers 2] [--latent-opt history=2]
         [--partners biased lagged-follower alternator miss-seeker]
-        [--sac-opt latent_init=zero] [--methods betrans]
+        [--sac-opt latent_init=zero] [--methods betrans] [--steps 24000]
 
 Configurations (from the tests, so they cannot drift apart):
 
@@ -38,7 +38,16 @@ METHODS = {
 HUMANS = ["drifting", "first-wave"]
 
 
-def config(name: str, method: str, seed: int, drift: bool, latent: dict, partner: str, sac: dict):
+def config(
+    name: str,
+    method: str,
+    seed: int,
+    drift: bool,
+    latent: dict,
+    partner: str,
+    sac: dict,
+    steps: int | None = None,
+):
     sys.path.insert(0, TESTS)
     import test_betrans
     import test_learning
@@ -60,6 +69,8 @@ def config(name: str, method: str, seed: int, drift: bool, latent: dict, partner
     if method not in ("sac", "oracle") and latent:
         d["latent"] = {**d["latent"], **latent}
     d["sac"] = {**d["sac"], **sac}
+    if steps is not None:  # a longer (or shorter) run, evaluated at its end
+        d["steps"] = d["eval_every"] = steps
     return TrainConfig.from_dict(d)
 
 
@@ -93,6 +104,7 @@ def main() -> None:
     p.add_argument("--latent-opt", action="append", default=[], help="KEY=VALUE, latent methods")
     p.add_argument("--sac-opt", action="append", default=[], help="KEY=VALUE, SAC of every method")
     p.add_argument("--methods", nargs="+", default=None, help="only these of each configuration")
+    p.add_argument("--steps", type=int, default=None, help="env steps (default: the test's)")
     p.add_argument(
         "--partners",
         nargs="+",
@@ -113,7 +125,7 @@ def main() -> None:
         (pa, h) for pa in args.partners for h in (args.humans if pa == "biased" else HUMANS[:1])
     ]
     jobs = [
-        (name, m, s, h == "drifting", latent, pa, sac)
+        (name, m, s, h == "drifting", latent, pa, sac, args.steps)
         for name in names
         for pa, h in cases
         for m in chosen[name]
@@ -129,7 +141,7 @@ def main() -> None:
             print(f"[{name} test config, {who}] scripted: {scripted(name, h == 'drifting', pa)}")
             for m in chosen[name]:
                 key = (name, m, h == "drifting", pa)
-                hits = [hit for (n, mm, _, d, _, q, _), hit, _ in results if (n, mm, d, q) == key]
+                hits = [hit for (n, mm, _, d, _, q, *_), hit, _ in results if (n, mm, d, q) == key]
                 per = " ".join(f"{x:.3f}" for x in hits)
                 print(f"  {m:>9}: {per}   mean {sum(hits) / len(hits):.3f}")
 
