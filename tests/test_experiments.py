@@ -386,8 +386,17 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     assert measured["source_every"] == 100  # the run's LILI update_every
     est = estimate([cfg, TrainConfig.from_dict({**cfg.to_dict(), "seed": 1})])
     assert (est.runs, est.configs) == (2, 1)  # seeds share their unit costs
-    assert est.wall_seconds(2) == pytest.approx(est.cpu_seconds / 2)
-    assert "2 runs (1 distinct configurations)" in est.describe(2)
+    assert len(est.tasks) == 2 and est.wall_seconds(2) == pytest.approx(max(est.tasks))
+    assert "2 runs (1 distinct configurations, 2 tasks)" in est.describe(2)
+    # a population is one task: it is not split between workers
+    together = estimate([cfg, TrainConfig.from_dict({**cfg.to_dict(), "seed": 1})], population=2)
+    assert len(together.tasks) == 1
+    assert together.wall_seconds(2) == pytest.approx(together.cpu_seconds)
+    # longest first, to the worker free first
+    from betrans.experiments.estimate import Estimate
+
+    assert Estimate(4, 1, 10.0, 0.0, [5.0, 3.0, 1.0, 1.0]).wall_seconds(2) == 5.0
+    assert Estimate(3, 1, 9.0, 0.0, [3.0, 3.0, 3.0]).wall_seconds(2) == 6.0
     # in a population of 2 a run's SAC update is its share of one stacked update
     shared = unit_costs(cfg, members=2)
     assert 0 < shared["sac_update"] < 2 * measured["sac_update"]

@@ -124,17 +124,27 @@ class Estimate:
     configs: int
     cpu_seconds: float  # one worker, everything in a row
     measured_s: float  # what measuring took
+    #: seconds of each task (a run, or a population of a cell's seeds), in grid order
+    tasks: list[float] = dataclasses.field(default_factory=list)
 
     def wall_seconds(self, workers: int) -> float:
-        return self.cpu_seconds / max(1, workers)
+        """The grid's span with ``workers`` workers: its tasks, longest first, each handed
+        to the worker free first (a task is not split, so a long one can set the span)."""
+        workers = max(1, workers)
+        if not self.tasks:
+            return self.cpu_seconds / workers
+        free = [0.0] * workers
+        for t in sorted(self.tasks, reverse=True):
+            free[free.index(min(free))] += t
+        return max(free)
 
     def describe(self, workers: int) -> str:
         h = self.wall_seconds(workers) / 3600
         return (
-            f"{self.runs} runs ({self.configs} distinct configurations); estimated "
-            f"{self.cpu_seconds / 3600:.2f} h of one worker, about {h:.2f} h with {workers} "
-            f"workers on this machine (unit costs measured in {self.measured_s:.0f} s under "
-            "its current load)"
+            f"{self.runs} runs ({self.configs} distinct configurations, {len(self.tasks)} "
+            f"tasks); estimated {self.cpu_seconds / 3600:.2f} h of one worker, about {h:.2f} h "
+            f"with {workers} workers on this machine (unit costs measured in "
+            f"{self.measured_s:.0f} s under its current load)"
         )
 
 
@@ -142,17 +152,24 @@ def estimate(
     configs: Iterable[Any], progress: Callable[[str], None] | None = None, population: int = 1
 ) -> Estimate:
     """The cost of running every config (``TrainConfig``s; seeds share their unit costs),
-    the seeds of a cell trained in populations of up to ``population`` members."""
+    the seeds of a cell trained in populations of up to ``population`` members (one task
+    each, as the grid hands them out)."""
     configs = list(configs)
     t0 = time.perf_counter()
     keys = [config_key({**cfg.to_dict(), "seed": 0}) for cfg in configs]
     seeds = {k: keys.count(k) for k in keys}
     measured: dict[str, dict[str, float]] = {}
-    total = 0.0
+    cells: dict[str, list[float]] = {}
     for cfg, key in zip(configs, keys, strict=True):
         if key not in measured:
             if progress:
                 progress(f"measuring {cfg.method} ({len(measured) + 1})")
             measured[key] = unit_costs(cfg, members=min(population, seeds[key]))
-        total += run_seconds(cfg, measured[key])
-    return Estimate(len(configs), len(measured), total, time.perf_counter() - t0)
+        cells.setdefault(key, []).append(run_seconds(cfg, measured[key]))
+    tasks = [
+        sum(runs[i : i + population])
+        for runs in cells.values()
+        for i in range(0, len(runs), population)
+    ]
+    total = sum(tasks)
+    return Estimate(len(configs), len(measured), total, time.perf_counter() - t0, tasks)
