@@ -33,10 +33,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from betrans.agents.sac import DiscreteSAC, _adam, autocast, mlp_bmm
+from betrans.agents.sac import LOSS_KEYS, DiscreteSAC, _adam, autocast, mlp_bmm, sac_step
 
-#: what ``update`` returns, one array over the members for each (DiscreteSAC.update's keys)
-LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
 _OPTIMIZERS = ("q_optimizer", "actor_optimizer", "alpha_optimizer")
 
 
@@ -122,17 +120,17 @@ class PopulationSAC(nn.Module):
         )
 
         cfg = self.cfg
-        self._q_list = list(self.q_params)
-        self._q_target_list = list(self.q_target_params)
-        self._actor_list = list(self.actor_params)
-        self.q_optimizer = _adam(self._q_list, cfg.q_lr, cfg.adam_eps)
-        self.actor_optimizer = _adam(self._actor_list, cfg.policy_lr, cfg.adam_eps)
+        self._q_params = list(self.q_params)
+        self._q_target_params = list(self.q_target_params)
+        self._actor_params = list(self.actor_params)
+        self.q_optimizer = _adam(self._q_params, cfg.q_lr, cfg.adam_eps)
+        self.actor_optimizer = _adam(self._actor_params, cfg.policy_lr, cfg.adam_eps)
         self.alpha_optimizer = (
             _adam([self.log_alpha], cfg.q_lr, cfg.adam_eps) if cfg.alpha_autotune else None
         )
         # per optimizer, which of its parameters are stored transposed
         self._transposed = {
-            "q_optimizer": [False] * len(self._q_list),
+            "q_optimizer": [False] * len(self._q_params),
             "actor_optimizer": self._actor_t,
             "alpha_optimizer": [False],
         }
@@ -243,7 +241,7 @@ class PopulationSAC(nn.Module):
 
     # ------------------------------------------------------------------ losses
 
-    def _critic_losses(
+    def _critic_loss(
         self,
         x: torch.Tensor,
         a: torch.Tensor,
@@ -259,10 +257,10 @@ class PopulationSAC(nn.Module):
             logits_n = self._actor_forward(x_next)  # (M, B, A)
             pi_n = F.softmax(logits_n, dim=-1)
             logpi_n = F.log_softmax(logits_n, dim=-1)
-            q_targ_n = self._q_forward(self._q_target_list, x_next).amin(dim=1)  # (M, B, A)
+            q_targ_n = self._q_forward(self._q_target_params, x_next).amin(dim=1)  # (M, B, A)
             v_n = (pi_n * (q_targ_n - alpha * logpi_n)).sum(dim=-1)  # (M, B)
             y = self.cfg.reward_scale * r + self.cfg.gamma * (1.0 - terminated) * v_n
-        q = self._q_forward(self._q_list, x)  # (M, 2, B, A)
+        q = self._q_forward(self._q_params, x)  # (M, 2, B, A)
         q_a = q.gather(3, a.view(m, 1, b, 1).expand(m, 2, b, 1)).squeeze(3)  # (M, 2, B)
         losses = (q_a - y.unsqueeze(1)).square().mean(dim=2).sum(dim=1)  # (M,)
         return losses, q_a.detach().mean(dim=(1, 2))
@@ -277,7 +275,7 @@ class PopulationSAC(nn.Module):
         pi = F.softmax(logits, dim=-1)
         logpi = F.log_softmax(logits, dim=-1)
         with torch.no_grad():
-            min_q = self._q_forward(self._q_list, x).amin(dim=1)  # (M, B, A)
+            min_q = self._q_forward(self._q_params, x).amin(dim=1)  # (M, B, A)
         actor = (pi * (alpha.view(m, 1, 1) * logpi - min_q)).sum(dim=-1).mean(dim=-1)
         pi_d, logpi_d = pi.detach(), logpi.detach()
         entropy = -(pi_d * logpi_d).sum(dim=-1).mean(dim=-1)
@@ -311,7 +309,7 @@ class PopulationSAC(nn.Module):
         x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
         self._check_batch(x, a, r, x_next, terminated)
         with autocast(self.cfg, x):
-            critic, q_mean = self._critic_losses(x, a.long(), r, x_next, terminated)
+            critic, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
             actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
         vals = (critic, actor, alpha_loss, q_mean, entropy, alpha)
         return dict(zip(LOSS_KEYS, vals, strict=True))
@@ -338,41 +336,12 @@ class PopulationSAC(nn.Module):
         x_next: torch.Tensor,
         terminated: torch.Tensor,
     ) -> dict[str, np.ndarray]:
-        """One SAC step of every member on its own batch (DiscreteSAC.update's order: critics,
-        then actor and temperature, then the soft target update). Returns each loss and
-        diagnostic as a float64 array over the members (one host sync)."""
-        cfg = self.cfg
+        """One SAC step of every member on its own batch (``sac_step``, as DiscreteSAC.update;
+        gradient clipping by each member's own norm). Returns each loss and diagnostic as a
+        float64 array over the members (one host sync)."""
         x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
         self._check_batch(x, a, r, x_next, terminated)
-
-        with autocast(cfg, x):
-            critic, q_mean = self._critic_losses(x, a.long(), r, x_next, terminated)
-        self.q_optimizer.zero_grad(set_to_none=True)
-        critic.sum().backward()  # the members' graphs are disjoint: each gets its own gradient
-        if cfg.grad_clip is not None:
-            self._clip_per_member(self._q_list, cfg.grad_clip)
-        self.q_optimizer.step()
-
-        with autocast(cfg, x):
-            actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        if self.alpha_optimizer is not None:
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            (actor.sum() + alpha_loss.sum()).backward()
-        else:
-            actor.sum().backward()
-        if cfg.grad_clip is not None:
-            self._clip_per_member(self._actor_list, cfg.grad_clip)
-        self.actor_optimizer.step()
-        if self.alpha_optimizer is not None:
-            self.alpha_optimizer.step()
-
-        with torch.no_grad():
-            torch._foreach_lerp_(self._q_target_list, self._q_list, cfg.tau)
-
-        vals = torch.stack(
-            [critic.detach(), actor.detach(), alpha_loss.detach(), q_mean, entropy, alpha]
-        )
+        vals = sac_step(self, x, a, r, x_next, terminated, self._clip_per_member)
         rows = vals.to(torch.float64).numpy()
         return {k: rows[j].copy() for j, k in enumerate(LOSS_KEYS)}
 

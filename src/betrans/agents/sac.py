@@ -152,6 +152,56 @@ def mlp_bmm(h: torch.Tensor, layers: list[tuple[torch.Tensor, torch.Tensor]]) ->
     return h.float()
 
 
+#: what an update returns, in this order (DiscreteSAC: floats; PopulationSAC: arrays)
+LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
+
+
+def sac_step(
+    agent: Any,
+    x: torch.Tensor,
+    a: torch.Tensor,
+    r: torch.Tensor,
+    x_next: torch.Tensor,
+    terminated: torch.Tensor,
+    clip: Any,
+) -> torch.Tensor:
+    """One SAC step of ``agent`` (a DiscreteSAC or a PopulationSAC): critic step, then actor
+    and temperature steps (the actor sees the updated critics, as CleanRL), then the soft
+    target update. The losses are summed before backward (a scalar for one agent; a
+    population's members have disjoint graphs, so each gets its own gradient);
+    ``clip(params, max_norm)`` clips gradients when ``grad_clip`` is set. Returns the
+    ``LOSS_KEYS`` values stacked along a first axis, detached."""
+    cfg = agent.cfg
+    with autocast(cfg, x):
+        critic, q_mean = agent._critic_loss(x, a.long(), r, x_next, terminated)
+    agent.q_optimizer.zero_grad(set_to_none=True)
+    critic.sum().backward()
+    if cfg.grad_clip is not None:
+        clip(agent._q_params, cfg.grad_clip)
+    agent.q_optimizer.step()
+
+    # actor and alpha losses touch disjoint parameters, so one backward serves both
+    with autocast(cfg, x):
+        actor, alpha_loss, entropy, alpha = agent._actor_alpha_losses(x)
+    agent.actor_optimizer.zero_grad(set_to_none=True)
+    if agent.alpha_optimizer is not None:
+        agent.alpha_optimizer.zero_grad(set_to_none=True)
+        (actor.sum() + alpha_loss.sum()).backward()
+    else:
+        actor.sum().backward()
+    if cfg.grad_clip is not None:
+        clip(agent._actor_params, cfg.grad_clip)
+    agent.actor_optimizer.step()
+    if agent.alpha_optimizer is not None:
+        agent.alpha_optimizer.step()
+
+    with torch.no_grad():
+        torch._foreach_lerp_(agent._q_target_params, agent._q_params, cfg.tau)
+    return torch.stack(
+        [critic.detach(), actor.detach(), alpha_loss.detach(), q_mean, entropy, alpha]
+    )
+
+
 def autocast(cfg: SACConfig, x: torch.Tensor) -> Any:
     """The bfloat16 autocast of ``cfg.bf16`` on ``x``'s device (a no-op context if off)."""
     return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
@@ -165,6 +215,10 @@ def _actor_mlp(input_dim: int, hidden: int, n_hidden_layers: int, n_actions: int
         d = hidden
     layers.append(nn.Linear(d, n_actions))
     return nn.Sequential(*layers)
+
+
+def _clip_global(params: list[nn.Parameter], max_norm: float) -> None:
+    nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
 
 
 def _adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.Adam:
@@ -341,43 +395,11 @@ class DiscreteSAC(nn.Module):
         x_next: torch.Tensor,
         terminated: torch.Tensor,
     ) -> dict[str, float]:
-        """One SAC step: critic step, then actor and temperature steps (the actor sees the
-        updated critics, as CleanRL), then soft target update. Returns the losses and
-        diagnostics of compute_losses as floats (one host sync)."""
-        cfg = self.cfg
+        """One SAC step (``sac_step``). Returns the losses and diagnostics of compute_losses
+        as floats (one host sync)."""
         x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
-
-        with autocast(cfg, x):
-            critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
-        self.q_optimizer.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        if cfg.grad_clip is not None:
-            nn.utils.clip_grad_norm_(self._q_params, cfg.grad_clip, foreach=True)
-        self.q_optimizer.step()
-
-        # actor and alpha losses touch disjoint parameters, so one backward serves both
-        with autocast(cfg, x):
-            actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        if self.alpha_optimizer is not None:
-            self.alpha_optimizer.zero_grad(set_to_none=True)
-            (actor_loss + alpha_loss).backward()
-        else:
-            actor_loss.backward()
-        if cfg.grad_clip is not None:
-            nn.utils.clip_grad_norm_(self._actor_params, cfg.grad_clip, foreach=True)
-        self.actor_optimizer.step()
-        if self.alpha_optimizer is not None:
-            self.alpha_optimizer.step()
-
-        with torch.no_grad():
-            torch._foreach_lerp_(self._q_target_params, self._q_params, cfg.tau)
-
-        keys = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
-        vals = torch.stack(
-            [critic_loss.detach(), actor_loss.detach(), alpha_loss.detach(), q_mean, entropy, alpha]
-        ).tolist()
-        return dict(zip(keys, vals, strict=True))
+        vals = sac_step(self, x, a, r, x_next, terminated, _clip_global).tolist()
+        return dict(zip(LOSS_KEYS, vals, strict=True))
 
     # ------------------------------------------------------------------ checkpointing
 
