@@ -2,22 +2,17 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 import torch
 
+from betrans.experiments.estimate import median_time
+
 
 def timeit(fn: Callable[[], object], reps: int, warmup: int = 2) -> float:
-    """Median seconds per call of ``fn`` after ``warmup`` untimed calls."""
-    for _ in range(warmup):
-        fn()
-    times = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return sorted(times)[len(times) // 2]
+    """Median seconds per call of ``fn`` after ``warmup`` untimed calls (the estimate's
+    ``median_time``)."""
+    return median_time(fn, reps, warmup)
 
 
 def matmul_peak_flops(n: int = 2048, dtype: torch.dtype = torch.float32) -> float:

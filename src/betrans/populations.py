@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from betrans.agents.population import PopulationSAC
-from betrans.rundir import CHECKPOINT, check_run, locked, run_dir_for
+from betrans.rundir import CHECKPOINT, cell_key, check_run, locked, run_dir_for
 from betrans.training import TrainConfig, Trainer, config_of, finish_run, open_run
 
 #: the most members a population may have (``--population``)
@@ -66,25 +66,16 @@ def parse_seeds(text: str, name: str = "--seeds") -> list[int]:
     return seeds
 
 
-def cell_key(cfg: TrainConfig) -> str:
-    """What a population's members share: the config without its seed."""
-    import json
-
-    d = cfg.to_dict()
-    d.pop("seed")
-    return json.dumps(d, sort_keys=True, default=str)
-
-
 def check_population(cfgs: Sequence[TrainConfig]) -> None:
     """ValueError unless ``cfgs`` are one or more configs differing only in distinct seeds."""
     if not cfgs:
         raise ValueError("a population needs at least one run, got none")
-    key = cell_key(cfgs[0])
+    key = cell_key(cfgs[0].to_dict())
     seeds = [c.seed for c in cfgs]
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"the members of a population need distinct seeds, got {seeds}")
     for c in cfgs[1:]:
-        if cell_key(c) != key:
+        if cell_key(c.to_dict()) != key:
             a, b = cfgs[0].to_dict(), c.to_dict()
             diff = sorted(k for k in a if k != "seed" and a[k] != b[k])
             raise ValueError(

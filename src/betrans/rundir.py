@@ -206,6 +206,11 @@ def config_key(train: dict[str, Any]) -> str:
     return json.dumps(train, sort_keys=True, default=str)
 
 
+def cell_key(train: dict[str, Any]) -> str:
+    """``config_key`` of a config dict without its seed: the seeds of one cell share it."""
+    return config_key({k: v for k, v in train.items() if k != "seed"})
+
+
 def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     out = []
     for k in sorted(set(old) | set(new)):

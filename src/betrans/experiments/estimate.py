@@ -12,6 +12,7 @@ evaluations) and sums over the grid. It is an estimate: update costs at the star
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import tempfile
 import time
@@ -19,11 +20,14 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from betrans.rundir import config_key
+from betrans.experiments.grid import in_tasks
+from betrans.rundir import cell_key
 
 
-def _median_time(fn: Callable[[], Any], reps: int) -> float:
-    fn()  # warm-up
+def median_time(fn: Callable[[], Any], reps: int, warmup: int = 1) -> float:
+    """Median seconds per call of ``fn`` over ``reps`` calls after ``warmup`` untimed ones."""
+    for _ in range(warmup):
+        fn()
     times = []
     for _ in range(reps):
         t0 = time.perf_counter()
@@ -47,10 +51,10 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
         for _ in range(fill):
             tr.collect_step()
         collect = (time.perf_counter() - t0) / fill
-        sac = _median_time(tr.sac_update, 5) if members == 1 else _population_update(tr, members)
+        sac = median_time(tr.sac_update, 5) if members == 1 else _population_update(tr, members)
         source_round = 0.0
         if tr.source.update_every:
-            source_round = _median_time(lambda: tr.source.update(tr.buffer, tr.rng), 2)
+            source_round = median_time(lambda: tr.source.update(tr.buffer, tr.rng), 2)
         pre = 0.0
         probe = _pretrain_probe(cfg)
         if probe is not None:
@@ -59,7 +63,7 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
             pretrain(build_robot(probe_cfg)[0], probe_cfg.env_config())
             pre = (time.perf_counter() - t0) / probe_updates * real_updates
         one = dataclasses.replace(cfg, eval_episodes=1)
-        per_episode = _median_time(lambda: evaluate(one, tr.agent, tr.source), 1)
+        per_episode = median_time(lambda: evaluate(one, tr.agent, tr.source), 1)
         episodes = cfg.eval_episodes or cfg.env_config().session_episodes
     return {
         "collect_step": collect,
@@ -82,7 +86,7 @@ def _population_update(trainer: Any, members: int) -> float:
     pop = PopulationSAC([copy.deepcopy(trainer.agent) for _ in range(members)])
     batches = [trainer.sample_batch() for _ in range(members)]
     stacked = [torch.stack(part) for part in zip(*batches, strict=True)]
-    return _median_time(lambda: pop.update(*stacked), 3) / members
+    return median_time(lambda: pop.update(*stacked), 3) / members
 
 
 def _pretrain_probe(cfg: Any) -> tuple[Any, int, int] | None:
@@ -156,20 +160,16 @@ def estimate(
     each, as the grid hands them out)."""
     configs = list(configs)
     t0 = time.perf_counter()
-    keys = [config_key({**cfg.to_dict(), "seed": 0}) for cfg in configs]
-    seeds = {k: keys.count(k) for k in keys}
+    keys = [cell_key(cfg.to_dict()) for cfg in configs]
+    seeds = collections.Counter(keys)
     measured: dict[str, dict[str, float]] = {}
-    cells: dict[str, list[float]] = {}
+    runs: list[tuple[str, float]] = []  # (cell, seconds) of every run
     for cfg, key in zip(configs, keys, strict=True):
         if key not in measured:
             if progress:
                 progress(f"measuring {cfg.method} ({len(measured) + 1})")
             measured[key] = unit_costs(cfg, members=min(population, seeds[key]))
-        cells.setdefault(key, []).append(run_seconds(cfg, measured[key]))
-    tasks = [
-        sum(runs[i : i + population])
-        for runs in cells.values()
-        for i in range(0, len(runs), population)
-    ]
+        runs.append((key, run_seconds(cfg, measured[key])))
+    tasks = [sum(t for _, t in task) for task in in_tasks(runs, lambda run: run[0], population)]
     total = sum(tasks)
     return Estimate(len(configs), len(measured), total, time.perf_counter() - t0, tasks)

@@ -47,6 +47,7 @@ from betrans.rundir import (
     RunFolderError,
     RunLockedError,
     atomic_write_text,
+    cell_key,
     check_run,
     is_complete,
     read_done,
@@ -178,18 +179,25 @@ def _failed(err: Exception, run_dir: Path) -> str:
     return short
 
 
+def in_tasks(items: Sequence[Any], key: Any, size: int) -> list[list[Any]]:
+    """``items`` grouped by ``key(item)`` (in order of first appearance, each group in grid
+    order), each group cut into tasks of at most ``size``: how the seeds of a cell become
+    populations (the grid's tasks and the estimate's)."""
+    groups: dict[Any, list[Any]] = {}
+    for item in items:
+        groups.setdefault(key(item), []).append(item)
+    return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
+
+
 def tasks_of(results: Sequence[RunResult], population: int) -> list[list[RunResult]]:
     """The runs to do, grouped into tasks: the seeds of one cell (same output folder, same
     config but for the seed) together, at most ``population`` per task, in grid order."""
-    from betrans.populations import cell_key
 
-    cells: dict[tuple[str, str], list[RunResult]] = {}
-    for r in results:
+    def cell(r: RunResult) -> tuple[str, str]:
         assert r.spec is not None
-        cells.setdefault((str(r.spec.out), cell_key(r.spec.config)), []).append(r)
-    return [
-        runs[i : i + population] for runs in cells.values() for i in range(0, len(runs), population)
-    ]
+        return str(r.spec.out), cell_key(r.spec.config.to_dict())
+
+    return in_tasks(results, cell, population)
 
 
 def _worker_init(parent_pid: int | None = None) -> None:
