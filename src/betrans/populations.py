@@ -118,12 +118,13 @@ def check_memory(trainer: Trainer, members: int, available: int | None = None) -
     available = _available_bytes() if available is None else available
     if available is None:
         return
-    need = members * member_bytes(trainer)
+    each = member_bytes(trainer)
+    need = members * each
     if need > available:
         gib = 2**30
         raise ValueError(
             f"--seeds/--population: a population of {members} members needs about "
-            f"{need / gib:.1f} GiB ({member_bytes(trainer) / gib:.2f} GiB each, mostly the "
+            f"{need / gib:.1f} GiB ({each / gib:.2f} GiB each, mostly the "
             f"replay buffer of buffer_size={trainer.cfg.buffer_size}), more than the "
             f"{available / gib:.1f} GiB available: train fewer seeds together (--population) "
             "or lower --buffer-size"
@@ -196,8 +197,7 @@ class PopulationTrainer:
                 self._sync_agents()
                 for i, t in enumerate(self.members):
                     t.wall = walls[i] + share
-                rows = self._each(lambda i, t: (t.evaluate_now(writers[i]), t.save_checkpoint()))
-                hits = [row[0]["eval_hit_rate"] for row in rows]
+                hits = self._each(lambda i, t: _evaluate_and_save(t, writers[i]))
                 bar.set_postfix(hit=f"{np.mean(hits):.2f}")
             if lead.step >= cfg.steps:
                 break
@@ -223,6 +223,13 @@ class PopulationTrainer:
         for w in writers:
             w.close()
         return [t.rows[-1] for t in self.members]
+
+
+def _evaluate_and_save(trainer: Trainer, writer: Any) -> float:
+    """A member's evaluation and checkpoint, as its solo run makes them; its hit rate."""
+    row = trainer.evaluate_now(writer)
+    trainer.save_checkpoint()
+    return row["eval_hit_rate"]
 
 
 def train_population(
