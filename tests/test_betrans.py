@@ -223,6 +223,17 @@ def test_latent_tau_reads_sacs_latents_from_a_polyak_copy(tau):
         tiny(latent_tau=1.5)
 
 
+def test_latent_tau_without_pre_training_follows_the_initial_transformer():
+    src = tiny(latent_tau=0.0, pretrain_updates=0, updates_per_round=5, refresh_fraction=0.0)
+    assert src.pretrain_data() is None and src.reader is not src.model
+    initial = {k: v.clone() for k, v in src.model.state_dict().items()}
+    buf, _, _ = play(src, 4, 100, seed=6)
+    src.update(buf, np.random.default_rng(0))
+    assert any(not torch.equal(v, initial[k]) for k, v in src.model.state_dict().items())
+    for k, v in src.reader.state_dict().items():
+        torch.testing.assert_close(v, initial[k], msg=k)
+
+
 def test_state_dict_round_trip():
     src = tiny(kind="discrete")
     buf, _, _ = play(src, 2, 40, seed=2)

@@ -82,10 +82,11 @@ class BeTransConfig:
     robin (1.0: all, every round; 0: latents stay as computed at acting time)."""
     latent_tau: float = 1.0
     """Which transformer SAC's latents are read from. 1.0: the fine-tuned one itself (the
-    paper's). Below 1: a Polyak-averaged copy, made after pre-training, that moves this share
-    of the way to the fine-tuned transformer after each round (as SAC's target critics
-    follow its critics), so that SAC's input changes slowly; 0: the pre-trained one, frozen,
-    while J_DN still trains the transformer (docs/betrans.md measures it)."""
+    paper's). Below 1: a Polyak-averaged copy (of the pre-trained transformer, where it
+    pre-trains) that moves this share of the way to the fine-tuned transformer after each
+    round (as SAC's target critics follow its critics), so that SAC's input changes slowly;
+    0: the pre-trained one, frozen, while J_DN still trains the transformer
+    (docs/betrans.md measures it)."""
 
     def validate(
         self, n_targets: int, travel_steps: int, lf_episodes: int = 1, episode_steps: int = 0

@@ -103,8 +103,10 @@ class BeTransLatent(LatentSource):
         )
         self.model = BehaviourTransformer(self.gpt_config)
         # the transformer SAC's latents are read from: the fine-tuned one itself (latent_tau
-        # 1, the paper's) or a Polyak-averaged copy of it (below 1), made after pre-training
+        # 1, the paper's) or a Polyak-averaged copy of it (below 1), made again after
+        # pre-training
         self.reader = self.model
+        self._copy_reader()
         self.dn = DynamicsNetwork(obs_dim, n_actions, c.latent_dim, c.horizon, c.dn_hidden)
         self._fine_params = [
             p
@@ -453,7 +455,6 @@ class BeTransLatent(LatentSource):
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
         if state.get("reader") is not None:  # a Polyak-averaged reader (latent_tau < 1)
-            self._copy_reader()
             self.reader.load_state_dict(state["reader"])
         self.dn.load_state_dict(state["dn"])
         self.opt.load_state_dict(state["opt"])
