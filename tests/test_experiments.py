@@ -18,7 +18,7 @@ from betrans.agents.sac import SACConfig
 from betrans.cli import main
 from betrans.experiments import expand, run_grid
 from betrans.experiments.grid import ERROR, SUMMARY
-from betrans.experiments.presets import FULL, QUICK, check_difficulty, paper_methods
+from betrans.experiments.presets import FULL, PAPER, QUICK, check_difficulty, paper_methods
 from betrans.latents.base import LatentSource
 from betrans.methods import Method
 from betrans.training import DONE, TrainConfig
@@ -90,6 +90,26 @@ def test_presets_expand_quick_and_full(tmp_path):
     # the long-history preset keeps its own passes=1 over the quick profile's passes=3
     lh = next(s.config for s in quick if s.experiment == "long-history")
     assert "passes" not in lh.env and lh.env_config().passes == 1
+
+
+def test_paper_profile_is_the_papers_game_at_a_budget_that_runs_here(tmp_path):
+    paper = expand(None, "paper", root=tmp_path)
+    full = {s.key: s.config for s in expand(None, "full", root=tmp_path)}
+    assert {s.config.seed for s in paper} == set(range(10))
+    main = [s for s in paper if s.experiment in ("fixed", "noisy", "changing", "long-history")]
+    assert len(main) == 4 * 5 * 10
+    for s in main:  # the same game, SAC and methods as the full profile's run of that name
+        f = full[s.key]
+        assert (s.config.travel_steps, s.config.n_targets, s.config.env) == (5, 15, {})
+        assert (s.config.env, s.config.sac, s.config.partner) == (f.env, f.sac, f.partner)
+        assert s.config.update_schedule() == f.update_schedule() == (8, 1)
+        assert s.config.steps == PAPER.train["steps"] == 50_000
+        if s.config.method == "betrans":  # the one departure: a narrower BeTrans
+            assert s.config.latent == {"n_embd": 64, "n_head": 4, "pretrain_updates": 110}
+        else:
+            assert s.config.latent == f.latent
+    travel = {s.config.travel_steps for s in paper if s.experiment == "sweep-travel-steps"}
+    assert travel == {5, 10}  # the pair of the claim "31% longer when N doubled from 5 to 10"
 
 
 def test_presets_options_and_errors(tmp_path):
@@ -170,12 +190,17 @@ def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
 
 
 def test_the_grid_trains_the_seeds_of_a_cell_as_one_population(tmp_path):
-    from betrans.experiments.grid import RunResult, as_specs, tasks_of
+    from betrans.experiments.grid import RunResult, as_specs, longest_first, tasks_of
 
     runs = tiny_grid(tmp_path) + [(tiny("oracle", 2), tmp_path / "tiny" / "default")]
     results = [RunResult(s.key, s.run_dir, "pending", spec=s) for s in as_specs(runs)]
     seeds = [[(r.spec.config.method, r.spec.config.seed) for r in t] for t in tasks_of(results, 2)]
     assert seeds == [[("oracle", 0), ("oracle", 1)], [("oracle", 2)], [("sac", 0), ("sac", 1)]]
+    # with a cost per run, the longest task goes first (ties keep grid order)
+    cost = {"oracle": 1.0, "sac": 3.0}
+    ordered = longest_first(tasks_of(results, 2), lambda cfg: cost[cfg.method])
+    firsts = [(t[0].spec.config.method, len(t)) for t in ordered]
+    assert firsts == [("sac", 2), ("oracle", 2), ("oracle", 1)]
     together = run_grid(tiny_grid(tmp_path / "pop"), workers=2, progress=False)
     alone = run_grid(tiny_grid(tmp_path / "solo"), workers=2, progress=False, population=1)
     assert together.ok and alone.ok
@@ -306,6 +331,11 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
     argv = ["reproduce", "--quick", "--dry-run", "--experiments", "fixed,noisy", "--seeds", "3"]
     assert main([*argv, "--out", str(tmp_path)]) == 0
     assert capsys.readouterr().out.strip().endswith(f"{2 * 5 * 3} runs")
+    argv = ["reproduce", "--profile", "paper", "--dry-run", "--experiments", "changing"]
+    assert main([*argv, "--out", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.strip().endswith(f"{5 * 10} runs")
+    assert main(["reproduce", "--profile", "quick", "--dry-run", "--out", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.strip().endswith("76 runs")
     sweep = ["sweep", "--param", "travel_steps=5,10", "--param", "obs_noise=0,1"]
     sweep += ["--method", "betrans,sac", "--seeds", "2", "--dry-run", "--out", str(tmp_path)]
     assert main(sweep) == 0
@@ -314,6 +344,7 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
     assert f"{tmp_path}/sweep/travel_steps=10,obs_noise=1/fixed-sac-s1" in out
     for argv, msg in [
         (["reproduce", "--experiments", "fixd", "--dry-run"], "unknown experiment"),
+        (["reproduce", "--quick", "--profile", "paper", "--dry-run"], "--quick and --profile"),
         (["sweep", "--param", "bogus=1", "--dry-run"], "unknown sweep parameter"),
         (["sweep", "--param", "sac.nope=1", "--dry-run"], "unknown SAC option"),
         (["sweep", "--param", "travel_steps=99", "--dry-run"], "travel_steps"),
@@ -392,6 +423,8 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     together = estimate([cfg, TrainConfig.from_dict({**cfg.to_dict(), "seed": 1})], population=2)
     assert len(together.tasks) == 1
     assert together.wall_seconds(2) == pytest.approx(together.cpu_seconds)
+    assert together.run_cost(cfg) == pytest.approx(together.cpu_seconds / 2)  # the grid's cost
+    assert together.run_cost(TrainConfig(method="sac")) == 0.0  # a cell it did not measure
     # longest first, to the worker free first
     from betrans.experiments.estimate import Estimate
 

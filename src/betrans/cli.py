@@ -632,8 +632,9 @@ def _partner_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _run_specs(specs: list, args: argparse.Namespace) -> int:
-    """Run a grid (or list it with --dry-run); 0 if every run is complete, 1 otherwise."""
+def _run_specs(specs: list, args: argparse.Namespace, cost: Any = None) -> int:
+    """Run a grid (or list it with --dry-run); 0 if every run is complete, 1 otherwise.
+    ``cost``: a run's estimated seconds, to start the longest tasks first."""
     from betrans.experiments.grid import POPULATION, run_grid
 
     if args.dry_run:
@@ -649,6 +650,7 @@ def _run_specs(specs: list, args: argparse.Namespace) -> int:
         address=args.address,
         progress=not args.no_progress,
         population=POPULATION if args.population is None else args.population,
+        cost=cost,
     )
     counts = ", ".join(f"{n} {k}" for k, n in sorted(result.counts().items()))
     print(f"grid: {counts} in {result.wall_s:.0f} s; summary {result.summary_path}")
@@ -691,12 +693,14 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
             f"profiles: full = {PROFILES['full'].seeds} seeds, paper settings (N=5, K=15, "
             f"{PROFILES['full'].train['steps']:,} env steps); --quick = "
             f"{PROFILES['quick'].seeds} seeds, a tiny co-pass and short runs (~10-15 min on 2 "
-            "cores with 2 workers; see docs/reproduce.md).",
+            f"cores with 2 workers); --profile paper = {PROFILES['paper'].seeds} seeds, the "
+            f"paper's co-pass, {PROFILES['paper'].train['steps']:,} env steps and a narrower "
+            "BeTrans, sized for a 2-core machine (see docs/reproduce.md, docs/results.md).",
             79,
         ),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--quick", action="store_true", help="the quick profile instead of full")
+    _add_profile_options(p, "the profile to run")
     p.add_argument("--out", default="runs", help="root folder of the runs (default: runs)")
     p.add_argument(
         "--experiments",
@@ -718,8 +722,24 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_reproduce)
 
 
-def _print_estimate(specs: list, args: argparse.Namespace) -> None:
-    """The runs still to do and their estimated time, measured on this machine now."""
+def _add_profile_options(p: argparse.ArgumentParser, what: str) -> None:
+    from betrans.experiments.presets import PROFILES
+
+    p.add_argument(
+        "--profile", choices=sorted(PROFILES), default=None, help=f"{what} (default: full)"
+    )
+    p.add_argument("--quick", action="store_true", help="the same as --profile quick")
+
+
+def _profile_name(args: argparse.Namespace) -> str:
+    if args.quick and args.profile not in (None, "quick"):
+        raise ValueError(f"--quick and --profile {args.profile} contradict; give one")
+    return "quick" if args.quick else args.profile or "full"
+
+
+def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
+    """Print the runs still to do and their estimated time, measured on this machine now;
+    return the ``Estimate`` (None when nothing is left to do)."""
     import os
 
     import torch
@@ -732,7 +752,7 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> None:
     workers = args.workers or os.cpu_count() or 1
     print(f"betrans: {len(specs)} runs, {done} already done", file=sys.stderr)
     if not todo:
-        return
+        return None
     print(
         "betrans: measuring unit costs to estimate the time (--no-estimate skips)", file=sys.stderr
     )
@@ -748,6 +768,7 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> None:
         else "betrans: no GPU present",
         file=sys.stderr,
     )
+    return est
 
 
 def _split(text: str | None) -> list[str] | None:
@@ -762,15 +783,14 @@ def _reproduce(args: argparse.Namespace) -> int:
     out = Path(args.out)
     specs = expand(
         args.experiments,
-        "quick" if args.quick else "full",
+        _profile_name(args),
         seeds=args.seeds,
         root=out,
         methods=_split(args.methods),
         overrides=_partner_overrides(args),
     )
-    if not (args.no_estimate or args.dry_run):
-        _print_estimate(specs, args)
-    rc = _run_specs(specs, args)
+    est = None if args.no_estimate or args.dry_run else _print_estimate(specs, args)
+    rc = _run_specs(specs, args, cost=est.run_cost if est else None)
     if args.dry_run or args.no_report:
         return rc
     report = _build_report(out, out / "report")
@@ -846,7 +866,7 @@ def _sweep_specs(args: argparse.Namespace) -> list:
         if key in [k for k, _ in axes]:
             raise ValueError(f"--param {key} given twice")
         axes.append((key, parsed))
-    profile = PROFILES["quick" if args.quick else "full"]
+    profile = PROFILES[_profile_name(args)]
     base: dict[str, Any] = {"preset": args.preset, **_partner_overrides(args)}
     if args.steps is not None:
         base["steps"] = args.steps
@@ -907,7 +927,7 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--steps", type=int, default=None, help="env steps per run (None: the profile's)"
     )
-    p.add_argument("--quick", action="store_true", help="start from the quick profile's settings")
+    _add_profile_options(p, "start from this profile's settings")
     p.add_argument("--name", default="sweep", help="experiment name (folder under --out)")
     p.add_argument("--out", default="runs", help="root folder of the runs")
     _add_grid_options(p)
@@ -975,6 +995,32 @@ def _add_export_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder")
     p.add_argument("--out", required=True, help="folder to write the robot into")
     p.set_defaults(func=_export)
+
+
+def _add_export_results_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "export-results",
+        help="the results of every finished run below RUNS, without checkpoints, to keep",
+        description=(
+            "Copy config.json, metrics.csv, returns.npz, probe.json and DONE of every complete "
+            "run below RUNS to the same place below --out (a few KB a run: the results to "
+            "commit or archive, not the run folders). `betrans report OUT` builds the same "
+            "tables from them (the figures that replay a robot need the checkpoints), and a "
+            "grid run with --out OUT skips those runs."
+        ),
+    )
+    p.add_argument("runs", help="root folder of the runs, e.g. runs/paper")
+    p.add_argument("--out", required=True, help="folder to copy the results into")
+    p.set_defaults(func=_export_results)
+
+
+def _export_results(args: argparse.Namespace) -> int:
+    from betrans.rundir import export_results
+
+    written = export_results(args.runs, args.out)
+    size = sum(f.stat().st_size for d in written for f in d.iterdir())
+    print(f"{args.out}: {len(written)} runs, {size / 1e6:.2f} MB")
+    return 0
 
 
 def _export(args: argparse.Namespace) -> int:
@@ -1101,6 +1147,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_report_parser(sub)
     _add_probe_parser(sub)
     _add_export_parser(sub)
+    _add_export_results_parser(sub)
     _add_play_parser(sub)
     return parser
 

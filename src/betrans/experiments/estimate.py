@@ -130,6 +130,13 @@ class Estimate:
     measured_s: float  # what measuring took
     #: seconds of each task (a run, or a population of a cell's seeds), in grid order
     tasks: list[float] = dataclasses.field(default_factory=list)
+    #: seconds of one run of each cell (``rundir.cell_key`` of its config)
+    per_run: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def run_cost(self, cfg: Any) -> float:
+        """Estimated seconds of one run of ``cfg`` (a ``TrainConfig``; 0 for a cell not
+        measured): the grid's ``cost``, so that it starts the longest tasks first."""
+        return self.per_run.get(cell_key(cfg.to_dict()), 0.0)
 
     def wall_seconds(self, workers: int) -> float:
         """The grid's span with ``workers`` workers: its tasks, longest first, each handed
@@ -172,4 +179,5 @@ def estimate(
         runs.append((key, run_seconds(cfg, measured[key])))
     tasks = [sum(t for _, t in task) for task in in_tasks(runs, lambda run: run[0], population)]
     total = sum(tasks)
-    return Estimate(len(configs), len(measured), total, time.perf_counter() - t0, tasks)
+    per_run = dict(runs)
+    return Estimate(len(configs), len(measured), total, time.perf_counter() - t0, tasks, per_run)

@@ -35,7 +35,7 @@ import socket
 import threading
 import time
 import traceback
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -414,6 +414,14 @@ def _sigterm_as_interrupt() -> Any:
     return signal.signal(signal.SIGTERM, handler)
 
 
+def longest_first(tasks: list[list[RunResult]], cost: Callable[[Any], float]) -> list:
+    """``tasks`` ordered by their summed ``cost`` of each run's config, longest first (ties in
+    grid order): the order in which ``Estimate.wall_seconds`` schedules them."""
+    seconds = [sum(cost(r.spec.config) for r in task if r.spec is not None) for task in tasks]
+    order = sorted(range(len(tasks)), key=lambda i: -seconds[i])
+    return [tasks[i] for i in order]
+
+
 def run_grid(
     runs: Iterable[RunSpec | tuple[Any, str | Path]],
     backend: str = "local",
@@ -422,9 +430,13 @@ def run_grid(
     progress: bool = True,
     summary: str | Path | None = None,
     population: int = POPULATION,
+    cost: Callable[[Any], float] | None = None,
 ) -> GridResult:
     """Run every run of the grid (see the module docstring); returns each run's outcome.
-    The seeds of a cell train together, ``population`` at most per task (1: each alone)."""
+    The seeds of a cell train together, ``population`` at most per task (1: each alone).
+    ``cost(config)``, a run's expected seconds (e.g. ``Estimate.run_cost``), hands the tasks
+    out longest first, so that a long one does not start last and set the span alone; without
+    it they go in grid order."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if workers is not None and (not isinstance(workers, int) or workers < 1):
@@ -445,6 +457,8 @@ def run_grid(
     try:
         if tracker.todo:
             tasks = tasks_of(tracker.todo, population)
+            if cost is not None:
+                tasks = longest_first(tasks, cost)
             if backend == "local":
                 _run_local(tracker, tasks, workers)
             else:

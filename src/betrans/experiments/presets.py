@@ -132,7 +132,32 @@ QUICK = Profile(
     },
 )
 
-PROFILES = {"full": FULL, "quick": QUICK}
+#: The protocol that runs here: the paper's default co-pass and 10 seeds, at a step budget and
+#: a BeTrans width that fit a 2-core machine (docs/results.md has what it measured and why
+#: these numbers; ``full`` keeps the paper's sizes). Every departure from ``full`` is below.
+PAPER = Profile(
+    name="paper",
+    seeds=10,
+    # 50k env steps: the Oracle reaches 1.0 and SAC flattens by then on the default co-pass
+    # (benchmarks/bench_population_runs.py, 3 seeds; the 10-seed curves in docs/results.md)
+    train={"steps": 50_000, "update_every": 8},
+    # BeTrans at a third of the paper's width: ~3.3x less CPU time per run (pre-training
+    # ~217 s against ~810 s, docs/reproduce.md); the paper's n_embd=192 n_head=12 are the
+    # ``full`` profile's
+    # and 110 pre-training updates instead of 500: the default's 500 were sized for windows of
+    # 24 steps (~38 passes over the 10k pre-training steps); the window derived from the
+    # human's history is 2 x 51 steps on the default co-pass, and 110 updates keep ~36 passes
+    latent={"betrans": {"n_embd": 64, "n_head": 4, "pretrain_updates": 110}},
+    travel_steps=(5, 10),  # the claim's pair: "31% longer when N doubled from 5 to 10"
+    travel_targets=25,  # K/N = 5 and 2.5
+    n_targets=(5, 8, 15, 25),  # at N = 5: difficulty 1, 1.6, 3, 5
+    sweep_methods={
+        "sweep-travel-steps": ("oracle", "sac", "betrans"),
+        "sweep-targets": None,
+    },
+)
+
+PROFILES = {"full": FULL, "quick": QUICK, "paper": PAPER}
 
 
 @dataclass(frozen=True)
