@@ -174,6 +174,39 @@ def test_report_shows_the_probe(oracle_run, tmp_path):
     assert "cap of 0 new probes" in text and "No probed runs" in text
 
 
+def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, tmp_path):
+    import shutil
+
+    from betrans.analysis import build_report
+    from betrans.cli import main
+    from betrans.rundir import CHECKPOINT, DONE
+
+    root = tmp_path / "runs" / "changing" / "default"
+    shutil.copytree(oracle_run, root / oracle_run.name)
+    (root / "unfinished").mkdir()  # an incomplete run is not exported
+    (root / "unfinished" / "config.json").write_text("{}")
+    text = build_report(tmp_path / "runs", tmp_path / "r1", reps=50).read_text()
+    assert main(["export-results", str(tmp_path / "runs"), "--out", str(tmp_path / "kept")]) == 0
+    kept = tmp_path / "kept" / "changing" / "default" / oracle_run.name
+    assert (kept / DONE).exists() and (kept / PROBE).exists()
+    assert not (kept / CHECKPOINT).exists() and not (kept.parent / "unfinished").exists()
+    size = sum(f.stat().st_size for f in kept.iterdir())
+    assert size < 100_000  # the results, not the checkpoint
+    again = build_report(tmp_path / "kept", tmp_path / "r2", reps=50).read_text()
+
+    def tables(t: str) -> str:  # the report's measured part (its header names the folder)
+        return t[t.index("## Claims") : t.index("## Figures")]
+
+    assert tables(again) == tables(text)  # the probe read back, not dropped
+    assert probe.read_probe(kept) is not None
+    cfg = json.loads((kept / "config.json").read_text())  # another config: stale
+    cfg["train"]["steps"] += 1
+    (kept / "config.json").write_text(json.dumps(cfg))
+    assert probe.read_probe(kept) is None
+    inside = ["export-results", str(tmp_path / "runs"), "--out", str(tmp_path / "runs" / "x")]
+    assert main(inside) == 2  # one line naming the folder, not a copy into itself
+
+
 def test_cli_prints_the_table_and_refuses_a_run_without_latent(oracle_run, tmp_path, capsys):
     from betrans.cli import main
     from betrans.training import TrainConfig, train

@@ -15,6 +15,9 @@ One run (``betrans.training.train``) writes one folder ``<out>/<preset>-<method>
                     the report, ``betrans.analysis.probe``; recomputed when stale)
     .lock           held (``flock``) by the one process training the run; holds its pid
 
+``export_results`` copies what the analysis reads (config, metrics, returns, probe, DONE) of
+every complete run into another folder: the results to keep or commit, without checkpoints.
+
 Every file but ``tb/`` is written atomically (a temporary ``.<name>.tmp<pid>`` then a rename),
 so a reader sees the old or the new file, never half of one. This module imports no torch:
 the analysis and the grid's parent process read run folders through it.
@@ -90,6 +93,37 @@ def write_metrics_csv(path: Path, rows: list[dict[str, Any]]) -> None:
     writer.writeheader()
     writer.writerows(rows)
     atomic_write_text(path, buf.getvalue())
+
+
+#: what ``export_results`` keeps of a complete run: all the analysis reads, no checkpoint
+RESULTS = (CONFIG, METRICS, RETURNS, PROBE)
+
+
+def export_results(src: Path | str, dest: Path | str) -> list[Path]:
+    """Copy the results of every complete run below ``src`` into the same place below
+    ``dest``: its config, metrics, returns and probe (a few KB a run, against the tens of MB
+    of its checkpoint), DONE last. ``betrans report DEST`` reads them as it reads ``src``
+    (without the figures that replay a robot), and a grid whose ``--out`` holds them skips
+    those runs. Returns the run folders written; a run already there is rewritten."""
+    src, dest = Path(src), Path(dest)
+    if not src.is_dir():
+        raise ValueError(f"no such folder: {src}")
+    if dest.resolve() == src.resolve() or src.resolve() in dest.resolve().parents:
+        raise ValueError(f"the export folder {dest} must lie outside {src}")
+    written = []
+    for done in sorted(src.rglob(DONE)):
+        run = done.parent
+        if not (run / CONFIG).is_file():
+            continue
+        out = dest / run.relative_to(src)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / DONE).unlink(missing_ok=True)  # complete again only once every file is in
+        for name in RESULTS:
+            if (run / name).is_file():
+                atomic_write_bytes(out / name, (run / name).read_bytes())
+        atomic_write_bytes(out / DONE, done.read_bytes())
+        written.append(out)
+    return written
 
 
 def remove_stale_temps(run_dir: Path) -> list[Path]:

@@ -271,15 +271,21 @@ def score(data: ProbeData, n_classes: int, split_seed: int = 0) -> dict[str, dic
 
 
 # ---------------------------------------------------------------------------- per run
-def _key(run_dir: Path, train: dict[str, Any], humans: int, episodes: int, seed: int) -> str:
-    """What a probe.json was computed from: the config, the probe's settings and the very
-    checkpoint probed (its size and modification time: a later or restarted checkpoint is
-    probed anew)."""
+def _checkpoint_stamp(run_dir: Path) -> list[int] | None:
     try:
         st = (run_dir / CHECKPOINT).stat()
-        ckpt = [st.st_size, st.st_mtime_ns]
     except OSError:
-        ckpt = None
+        return None
+    return [st.st_size, st.st_mtime_ns]
+
+
+def _key(run_dir: Path, train: dict[str, Any], humans: int, episodes: int, seed: int,
+         ckpt: Any = "stat") -> str:  # fmt: skip
+    """What a probe.json was computed from: the config, the probe's settings and the very
+    checkpoint probed (its size and modification time: a later or restarted checkpoint is
+    probed anew; ``ckpt`` given: that stamp instead of the folder's)."""
+    if ckpt == "stat":
+        ckpt = _checkpoint_stamp(run_dir)
     text = json.dumps(
         {
             "train": train,
@@ -305,16 +311,19 @@ def latent_dim(run_dir: Path | str) -> int:
 
 def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
                seed: int = SEED) -> dict[str, Any] | None:  # fmt: skip
-    """The run's probe.json if it is there, readable and up to date, else None."""
+    """The run's probe.json if it is there, readable and up to date, else None. In a folder
+    without its checkpoint (results exported by ``rundir.export_results``) it is up to date
+    when it was made from the same config and probe settings, with the checkpoint it names."""
     run_dir = Path(run_dir)
     try:
         result = json.loads((run_dir / PROBE).read_text())
         train = read_config(run_dir)["train"]
     except (OSError, ValueError, KeyError):
         return None
-    if not isinstance(result, dict) or result.get("key") != _key(
-        run_dir, train, humans, episodes, seed
-    ):
+    if not isinstance(result, dict):
+        return None
+    ckpt = "stat" if (run_dir / CHECKPOINT).exists() else result.get("checkpoint")
+    if ckpt is None or result.get("key") != _key(run_dir, train, humans, episodes, seed, ckpt):
         return None
     return result
 
@@ -337,6 +346,7 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
     data = collect(run_dir, humans, episodes, seed)
     result = {
         "key": _key(run_dir, train, humans, episodes, seed),
+        "checkpoint": _checkpoint_stamp(run_dir),
         "method": train["method"],
         "experiment": train.get("experiment", ""),
         "seed": train["seed"],
@@ -385,11 +395,11 @@ def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict],
     notes: list[str] = []
     new = 0
     for run in runs.runs:
-        if not (run.path / CHECKPOINT).exists():
-            continue
         cached = read_probe(run.path)
         if cached is not None:
             results[run.path] = cached
+            continue
+        if not (run.path / CHECKPOINT).exists():
             continue
         try:
             if latent_dim(run.path) == 0:
