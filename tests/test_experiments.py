@@ -1,6 +1,7 @@
 """The experiment grids: presets expand to the paper's runs; the runner runs, skips, resumes,
 survives a crash, on local processes and on Ray; the reproduce/sweep/report commands."""
 
+import dataclasses
 import json
 import os
 import shutil
@@ -405,9 +406,18 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
         latent={"hidden": 16, "update_every": 100},
     )
     costs = {"collect_step": 1.0, "sac_update": 0.5, "source_round": 2.0, "pretrain": 7.0}
-    costs |= {"evaluation": 3.0, "source_every": 100.0}
+    costs |= {"evaluation": 3.0, "source_every": 100.0, "refresh_step": 0.0, "refresh_share": 0.0}
     # 250 collection steps, (1000 - 200) / 4 = 200 SAC updates, 10 LILI rounds, 3 evaluations
     assert run_seconds(cfg, costs) == 250 * 1.0 + 200 * 0.5 + 10 * 2.0 + 7.0 + 3 * 3.0
+    # a source that re-encodes half of what is stored after each round: after round k the
+    # buffer holds k * 100 / 4 steps of the 4 envs, capped at its capacity
+    refresh = {**costs, "refresh_step": 0.01, "refresh_share": 0.5}
+    stored = sum(25 * k for k in range(1, 11))
+    assert run_seconds(cfg, refresh) == pytest.approx(run_seconds(cfg, costs) + 0.5 * stored * 0.01)
+    small = dataclasses.replace(cfg, buffer_size=400)  # capacity 100 steps: full from round 4
+    stored = sum(min(100, 25 * k) for k in range(1, 11))
+    extra = run_seconds(small, refresh) - run_seconds(small, costs)
+    assert extra == pytest.approx(0.5 * stored * 0.01)
     paper = TrainConfig(steps=3000, learning_starts=0, eval_every=3000, schedule="paper")
     no_source = {"source_round": 0.0, "source_every": 0.0, "pretrain": 0.0}
     assert run_seconds(paper, {**costs, **no_source}) == (750 * 1.0 + 15 * 0.5 + 2 * 3.0)
@@ -415,6 +425,14 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     assert set(measured) == set(costs) and all(v >= 0 for v in measured.values())
     assert measured["sac_update"] > 0 and measured["source_round"] > 0
     assert measured["source_every"] == 100  # the run's LILI update_every
+    assert measured["refresh_share"] == 0 == measured["refresh_step"]  # LILI keeps no latents
+    from betrans.experiments.estimate import refresh_share
+    from betrans.training import build_robot
+
+    bt = TrainConfig(method="betrans", latent={"n_layer": 1, "n_embd": 16, "n_head": 2})
+    assert refresh_share(build_robot(bt)[0]) == 0.1  # BeTrans's refresh_fraction
+    no_refresh = dataclasses.replace(bt, latent={**bt.latent, "refresh_fraction": 0.0})
+    assert refresh_share(build_robot(no_refresh)[0]) == 0.0
     est = estimate([cfg, TrainConfig.from_dict({**cfg.to_dict(), "seed": 1})])
     assert (est.runs, est.configs) == (2, 1)  # seeds share their unit costs
     assert len(est.tasks) == 2 and est.wall_seconds(2) == pytest.approx(max(est.tasks))

@@ -52,9 +52,14 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
             tr.collect_step()
         collect = (time.perf_counter() - t0) / fill
         sac = median_time(tr.sac_update, 5) if members == 1 else _population_update(tr, members)
-        source_round = 0.0
+        source_round = refresh_step = 0.0
         if tr.source.update_every:
             source_round = median_time(lambda: tr.source.update(tr.buffer, tr.rng), 2)
+        share = refresh_share(tr.source)
+        if share and tr.buffer.size:  # a round also re-encodes a share of the whole buffer
+            t0 = time.perf_counter()
+            tr.source.refresh(tr.buffer, 1.0)
+            refresh_step = (time.perf_counter() - t0) / tr.buffer.size
         pre = 0.0
         probe = _pretrain_probe(cfg)
         if probe is not None:
@@ -70,9 +75,19 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
         "sac_update": sac,
         "source_round": source_round,
         "source_every": float(tr.source.update_every or 0),
+        "refresh_step": refresh_step,
+        "refresh_share": share,
         "pretrain": pre,
         "evaluation": per_episode * episodes,
     }
+
+
+def refresh_share(source: Any) -> float:
+    """The share of the stored steps a latent source re-encodes after each of its rounds
+    (``refresh_fraction``, BeTrans's; 0 for a source that keeps its latents). That work grows
+    with the buffer, which a few hundred stored steps do not show."""
+    share = getattr(getattr(source, "cfg", None), "refresh_fraction", 0.0)
+    return float(share) if callable(getattr(source, "refresh", None)) and share else 0.0
 
 
 def _population_update(trainer: Any, members: int) -> float:
@@ -113,10 +128,16 @@ def run_seconds(cfg: Any, costs: dict[str, float]) -> float:
     every_src = int(costs.get("source_every", 0))
     rounds = cfg.steps // every_src if every_src else 0
     evaluations = cfg.steps // cfg.eval_every + 1
+    # the refresh after each round re-encodes a share of what is stored by then (the buffer
+    # fills by every_src env steps a round, up to its capacity; in steps of all envs at once)
+    capacity = max(1, cfg.buffer_size // cfg.num_envs)
+    stored = sum(min(capacity, k * every_src // cfg.num_envs) for k in range(1, rounds + 1))
+    refresh = costs.get("refresh_share", 0.0) * stored * costs.get("refresh_step", 0.0)
     return (
         collect
         + sac_updates * costs["sac_update"]
         + rounds * costs["source_round"]
+        + refresh
         + costs["pretrain"]
         + evaluations * costs["evaluation"]
     )
