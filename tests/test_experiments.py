@@ -436,10 +436,11 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     est = estimate([cfg, TrainConfig.from_dict({**cfg.to_dict(), "seed": 1})])
     assert (est.runs, est.configs) == (2, 1)  # seeds share their unit costs
     assert len(est.tasks) == 2 and est.wall_seconds(2) == pytest.approx(max(est.tasks))
-    assert "2 runs (1 distinct configurations, 2 tasks)" in est.describe(2)
+    assert "2 runs (1 distinct configurations; 2 tasks, one run each)" in est.describe(2)
     # a population is one task: it is not split between workers
     together = estimate([cfg, TrainConfig.from_dict({**cfg.to_dict(), "seed": 1})], population=2)
     assert len(together.tasks) == 1
+    assert "1 tasks, each the seeds of a cell, up to 2" in together.describe(2)
     assert together.wall_seconds(2) == pytest.approx(together.cpu_seconds)
     assert together.run_cost(cfg) == pytest.approx(together.cpu_seconds / 2)  # the grid's cost
     assert together.run_cost(TrainConfig(method="sac")) == 0.0  # a cell it did not measure

@@ -153,6 +153,8 @@ class Estimate:
     tasks: list[float] = dataclasses.field(default_factory=list)
     #: seconds of one run of each cell (``rundir.cell_key`` of its config)
     per_run: dict[str, float] = dataclasses.field(default_factory=dict)
+    #: the most seeds of a cell one task trains together
+    population: int = 1
 
     def run_cost(self, cfg: Any) -> float:
         """Estimated seconds of one run of ``cfg`` (a ``TrainConfig``; 0 for a cell not
@@ -172,11 +174,16 @@ class Estimate:
 
     def describe(self, workers: int) -> str:
         h = self.wall_seconds(workers) / 3600
+        tasks = (
+            f"{len(self.tasks)} tasks, one run each"
+            if self.population == 1
+            else f"{len(self.tasks)} tasks, each the seeds of a cell, up to {self.population}"
+        )
         return (
-            f"{self.runs} runs ({self.configs} distinct configurations, {len(self.tasks)} "
-            f"tasks); estimated {self.cpu_seconds / 3600:.2f} h of one worker, about {h:.2f} h "
-            f"with {workers} workers on this machine (unit costs measured in "
-            f"{self.measured_s:.0f} s under its current load)"
+            f"{self.runs} runs ({self.configs} distinct configurations; {tasks}); estimated "
+            f"{self.cpu_seconds / 3600:.2f} h of one worker, about {h:.2f} h with {workers} "
+            f"workers on this machine (unit costs measured in {self.measured_s:.0f} s under its "
+            "current load)"
         )
 
 
@@ -200,5 +207,6 @@ def estimate(
         runs.append((key, run_seconds(cfg, measured[key])))
     tasks = [sum(t for _, t in task) for task in in_tasks(runs, lambda run: run[0], population)]
     total = sum(tasks)
-    per_run = dict(runs)
-    return Estimate(len(configs), len(measured), total, time.perf_counter() - t0, tasks, per_run)
+    return Estimate(
+        len(configs), len(measured), total, time.perf_counter() - t0, tasks, dict(runs), population
+    )
