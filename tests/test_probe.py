@@ -91,6 +91,23 @@ def test_constant_latent_scores_at_chance():
     s = probe.score(_data(labels, np.full(len(labels), -1), sessions, z=z), n_classes=3)
     assert s["all"]["chance"] == pytest.approx(0.5)
     assert abs(s["all"]["trained"] - s["all"]["chance"]) < 0.02
+    assert abs(s["all"]["trained_knn"] - s["all"]["chance"]) < 0.02  # every point tied
+
+
+def test_a_target_held_as_one_number_is_read_by_knn_and_only_partly_by_the_linear_probe():
+    """A latent that is the target row itself (one feature, 15 ordered classes): the
+    linear probe cannot cut a line into 15 intervals under its L2 penalty (0.50 here, chance
+    0.08; on a LILI run's held-out sessions such a code of the previous target probed at 0.26
+    against the rule's 0.78), the kNN probe reads it. A one-hot code both read."""
+    rng = np.random.default_rng(4)
+    labels = rng.integers(0, 15, size=1200)
+    sessions = np.repeat(np.arange(40), 30)
+    row = labels[:, None].astype(np.float32) + 0.1 * rng.standard_normal((1200, 1))
+    s = probe.score(_data(labels, np.full(1200, -1), sessions, z=row), n_classes=15)["all"]
+    assert s["trained"] < 0.7 and s["trained_knn"] > 0.95
+    one_hot = np.eye(15, dtype=np.float32)[labels]
+    s = probe.score(_data(labels, np.full(1200, -1), sessions, z=one_hot), n_classes=15)["all"]
+    assert s["trained"] > 0.95 and s["trained_knn"] > 0.95
 
 
 def test_probe_decodes_a_one_hot_latent():

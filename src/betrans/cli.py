@@ -966,10 +966,10 @@ def _add_report_parser(sub: argparse._SubParsersAction) -> None:
 def _add_probe_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "probe",
-        help="what each run's latent knows: a linear probe of the human's next target",
+        help="what each run's latent knows: probes (linear, kNN) of the human's next target",
         description=(
             "Play each run's trained robot on held-out humans and decode the human's next "
-            "target from its latent (linear probe, fit on half of the sessions, scored on "
+            "target from its latent (linear and kNN probes, fit on half of the sessions, scored on "
             "the other half), beside its untrained encoder, the previous-target rule and "
             "chance; writes RUN_DIR/probe.json (reused while fresh) and prints the table."
         ),

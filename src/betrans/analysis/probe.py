@@ -7,7 +7,10 @@ source gives and the latent the same source *as initialised* (``build_robot`` wi
 config: same seed, no training) gives on the identical observation/action history. A
 multinomial logistic regression on the latent alone is fit on half of the sessions and
 scored on the other half, beside two baselines: the untrained encoder (same probe) and the
-rule "the previous pass's target". The result is written to ``probe.json`` in the run folder
+rule "the previous pass's target". A k-nearest-neighbour probe on the same split (trained and
+untrained) reads what is there but not linearly separable: a latent that holds the target
+row as one number is at chance for the linear probe and near the rule's level for kNN.
+The result is written to ``probe.json`` in the run folder
 (and reused while its config, the probe's settings and the checkpoint probed are unchanged).
 
 Label (``next target``) of the step whose observation is at time t of an episode: the
@@ -56,8 +59,9 @@ SEED = 2_000_029  # held-out humans of the probe (not the eval seed 1_000_003)
 HUMANS = 32
 EPISODES = 5  # episodes per human
 ITERS = 200  # LBFGS iterations of the probe
+KNN = 15  # neighbours of the nonlinear probe
 L2 = 1e-3  # weight decay of the probe (on standardised features)
-VERSION = 1  # bump when the definition changes: older probe.json files are recomputed
+VERSION = 2  # bump when the definition changes: older probe.json files are recomputed
 PHASES = ("start", "return", "hit", "miss")  # the scored phases ("incoming" never is)
 _CODES = {"incoming": 0, "start": 1, "return": 2, "hit": 3, "miss": 4, "unset": 5}
 
@@ -239,6 +243,32 @@ def fit_probe(x: np.ndarray, y: np.ndarray, n_classes: int, iters: int = ITERS,
     return predict
 
 
+def fit_knn(x: np.ndarray, y: np.ndarray, n_classes: int, k: int = KNN) -> Any:
+    """The k-nearest-neighbour probe on standardised ``x`` (Euclidean; the k nearest fit
+    points and every one tied with the k-th vote, so a constant latent predicts the fit
+    half's majority); returns ``predict(x) -> labels``. Unlike the linear probe it also reads
+    a code that is not linearly separable, e.g. the target row as one number."""
+    x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
+    mean, std = x.mean(axis=0), x.std(axis=0)
+    std = np.where(std > 1e-8, std, 1.0)
+    ref = (x - mean) / std
+    labels = np.asarray(y, dtype=np.int64)
+    k = max(1, min(k, len(ref)))
+
+    def predict(z: np.ndarray) -> np.ndarray:
+        z = (np.asarray(z, dtype=np.float64).reshape(len(z), -1) - mean) / std
+        out = np.empty(len(z), dtype=np.int64)
+        for i in range(0, len(z), 512):  # (512, n_fit) distances at a time
+            d = ((z[i : i + 512, None, :] - ref[None]) ** 2).sum(-1)
+            kth = np.partition(d, k - 1, axis=1)[:, k - 1 : k]
+            near = d <= kth + 1e-9
+            votes = np.stack([(near & (labels == c)).sum(1) for c in range(n_classes)], 1)
+            out[i : i + 512] = votes.argmax(1)
+        return out
+
+    return predict
+
+
 def majority(y: np.ndarray) -> int:
     return int(np.bincount(np.asarray(y, dtype=np.int64)).argmax()) if len(y) else 0
 
@@ -248,10 +278,10 @@ def score(data: ProbeData, n_classes: int, split_seed: int = 0) -> dict[str, dic
     fit = split_sessions(data.session, split_seed)
     held = ~fit
     y_fit, y = data.label[fit], data.label[held]
-    preds = {
-        name: fit_probe(z[fit], y_fit, n_classes)(z[held])
-        for name, z in (("trained", data.z_trained), ("untrained", data.z_untrained))
-    }
+    preds = {}
+    for name, z in (("trained", data.z_trained), ("untrained", data.z_untrained)):
+        preds[name] = fit_probe(z[fit], y_fit, n_classes)(z[held])
+        preds[f"{name}_knn"] = fit_knn(z[fit], y_fit, n_classes)(z[held])
     prev = data.previous[held]
     preds["previous"] = np.where(prev >= 0, prev, majority(y_fit))
     out: dict[str, dict[str, Any]] = {}
@@ -362,7 +392,7 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
     return result
 
 
-COLUMNS = ("trained", "untrained", "previous", "chance", "ceiling")
+COLUMNS = ("trained", "untrained", "trained_knn", "untrained_knn", "previous", "chance", "ceiling")
 
 
 def format_table(results: dict[str, dict[str, Any]]) -> str:
@@ -372,9 +402,9 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
         return "-" if v is None else f"{v:.3f}"
 
     lines = [
-        "| run | method | phase | steps scored | trained | untrained | previous target | chance "
-        "| ceiling |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| run | method | phase | steps scored | trained | untrained | trained (kNN) "
+        "| untrained (kNN) | previous target | chance | ceiling |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, r in results.items():
         for phase in ("all", *PHASES):
@@ -442,9 +472,10 @@ def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     if not rows:
         return ["No probed runs (no complete run of a latent method with a checkpoint)."]
     lines = [
-        "| experiment | variant | method | seeds | trained | untrained | previous target "
-        "| chance | ceiling | trained (start) | previous target (start) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| experiment | variant | method | seeds | trained | untrained | trained (kNN) "
+        "| untrained (kNN) | previous target | chance | ceiling | trained (start) "
+        "| previous target (start) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for g, m, n in rows:
         cells = [f"{m[f'all:{c}']:.3f}" for c in COLUMNS]
@@ -468,13 +499,16 @@ def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Pa
     fig = Figure(figsize=(max(5.0, 1.1 * len(rows) + 2), 3.6))
     ax = fig.add_subplot()
     x = np.arange(len(rows))
-    width = 0.26
-    bars = [("trained", "trained encoder"), ("untrained", "untrained encoder"),
+    bars = [("trained", "trained encoder, linear"), ("untrained", "untrained encoder, linear"),
+            ("trained_knn", "trained encoder, kNN"),
+            ("untrained_knn", "untrained encoder, kNN"),
             ("previous", "previous pass's target")]  # fmt: skip
+    width = 0.8 / len(bars)
     for i, (c, label) in enumerate(bars):
-        ax.bar(x + (i - 1) * width, [m[f"all:{c}"] for _, m, _ in rows], width, label=label)
+        off = (i - (len(bars) - 1) / 2) * width
+        ax.bar(x + off, [m[f"all:{c}"] for _, m, _ in rows], width, label=label)
     chance = [m["all:chance"] for _, m, _ in rows]
-    ax.hlines(chance, x - 1.5 * width, x + 1.5 * width, colors="k", label="chance (majority)")
+    ax.hlines(chance, x - 0.45, x + 0.45, colors="k", label="chance (majority)")
     names = []
     for g, _, n in rows:
         p = dict(g.variant)
@@ -483,7 +517,7 @@ def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Pa
     ax.set_xticks(x, names, fontsize=7)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("next-target accuracy (held-out)")
-    ax.set_title("What each latent knows: linear probe of the next target", fontsize=10)
+    ax.set_title("What each latent knows: probes of the next target", fontsize=10)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     paths = [out_dir / "probe.png", out_dir / "probe.svg"]
     fig.savefig(paths[0], dpi=130, bbox_inches="tight")

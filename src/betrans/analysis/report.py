@@ -178,7 +178,7 @@ def write_report(
     lines += ["", "## Probability of improvement", ""]
     lines += _improvement_table(runs, m)
     if probe_lines is not None:
-        lines += ["", "## What each latent knows (linear probe of the next target)", ""]
+        lines += ["", "## What each latent knows (probes of the next target)", ""]
         lines += probe_lines
     lines += ["", "## Figures", ""]
     for name, paths in figs.items():
@@ -205,11 +205,15 @@ latent method's latent, on held-out humans ({probe.HUMANS} humans x {probe.EPISO
 episodes, played by the trained greedy robot): fit on half of the sessions, scored on the
 other half, over the steps where the state does not show the target (the incoming ball is
 left out). **untrained**: the same probe on the same method's encoder as initialised from
-the run's seed, fed the identical history. **previous target**: the rule "the target of the
-previous pass". **chance**: majority-class rate of the scoring half. **ceiling**: share of
-scored steps whose target occurs in the fit half at all. **start**: the steps before the
-episode's first serve, where only the history can tell the target in every preset. Means
-over seeds; every phase of every run in its run folder's probe.json (docs/analysis.md)."""
+the run's seed, fed the identical history. **kNN**: a {probe.KNN}-nearest-neighbour probe on
+the same latents and split, which also reads codes a linear probe cannot (the target row as
+one number probes at chance linearly, docs/analysis.md); a random encoder's latents can
+carry the history too, so it has its untrained column as well. **previous target**: the
+rule "the target of the previous pass". **chance**: majority-class rate of the scoring
+half. **ceiling**: share of scored steps whose target occurs in the fit half at all.
+**start**: the steps before the episode's first serve, where only the history can tell the
+target in every preset. Means over seeds; every phase of every run in its run folder's
+probe.json (docs/analysis.md)."""
 
 
 def build_report(
