@@ -274,3 +274,36 @@ def test_report_without_robot_figures_when_no_checkpoint_loads(tmp_path, capsys)
     text = report.read_text()
     assert "## Final scores" in text and "### traces" not in text
     assert "report without the robot figures" in capsys.readouterr().err
+
+
+def test_the_robot_figures_show_betrans_in_a_main_experiment_before_another_method(tmp_path):
+    """Without a fixed BeTrans run, BeTrans's best run of another main experiment is shown
+    (not the Oracle's, whose final is higher), and a control experiment's BeTrans is not."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from betrans.analysis.robot_figures import pick_run
+    from betrans.analysis.runs import Run
+    from betrans.rundir import CHECKPOINT
+
+    def RunSet(runs):  # noqa: N802 (pick_run reads .runs alone)
+        return SimpleNamespace(runs=runs)
+
+    def run(name, experiment, method, final, seed=0):
+        path = tmp_path / name
+        path.mkdir()
+        (path / CHECKPOINT).write_bytes(b"")
+        returns = np.full((1, 2), 5.0 * final)
+        return Run(path, experiment, method, None, seed, (), 5, 100, np.array([100]), returns)
+
+    runs = [
+        run("o", "changing", "oracle", 1.0),
+        run("b0", "changing", "betrans", 0.8, seed=0),
+        run("b1", "changing", "betrans", 0.9, seed=1),
+        run("u", "changing-untrained", "betrans", 0.95),
+    ]
+    assert pick_run(RunSet(runs)).path.name == "b1"
+    fixed = run("f", "fixed", "betrans", 0.5)
+    assert pick_run(RunSet([*runs, fixed])).path.name == "f"
+    assert pick_run(RunSet(runs[:1] + runs[3:])).path.name == "o"  # no main-experiment BeTrans

@@ -1,8 +1,9 @@
 """The paper's "snapshots" and "traces" figures from a trained run, beside its untrained start.
 
-The run shown is BeTrans's best seed in the ``fixed`` experiment when there is one (else the
-best run of any method there, else of any experiment): its robot as initialised (same seed,
-no training) and as trained play five episodes with held-out humans, greedily.
+The run shown is BeTrans's best seed in the ``fixed`` experiment when there is one (else
+BeTrans's best in another of the paper's main experiments, else the best run of any method
+in ``fixed``, else of any experiment): its robot as initialised (same seed, no training) and
+as trained play five episodes with held-out humans, greedily.
 """
 
 from __future__ import annotations
@@ -10,7 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from betrans.analysis.runs import Run, RunSet
+from betrans.analysis.runs import MAIN_EXPERIMENTS, Run, RunSet
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.render import plot_snapshots, plot_traces, record_rollout
 from betrans.rundir import CHECKPOINT, RunFolderError
@@ -24,6 +25,7 @@ def pick_run(runs: RunSet) -> Run | None:
     complete = [r for r in runs.runs if (r.path / CHECKPOINT).exists()]
     for pool in (
         [r for r in complete if r.experiment == "fixed" and r.method == "betrans"],
+        [r for r in complete if r.experiment in MAIN_EXPERIMENTS and r.method == "betrans"],
         [r for r in complete if r.experiment == "fixed"],
         complete,
     ):
