@@ -211,17 +211,23 @@ def split_sessions(session: np.ndarray, seed: int = 0) -> np.ndarray:
     return np.isin(session, fit_ids)
 
 
+def _standardised(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``x`` as (n, features) float64 scaled to mean 0, std 1 on itself, with that mean and
+    std (a constant feature stays 0)."""
+    x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
+    mean, std = x.mean(axis=0), x.std(axis=0)
+    std = np.where(std > 1e-8, std, 1.0)
+    return (x - mean) / std, mean, std
+
+
 def fit_probe(x: np.ndarray, y: np.ndarray, n_classes: int, iters: int = ITERS,
               l2: float = L2):  # fmt: skip
     """Multinomial logistic regression (full-batch LBFGS, float64) on standardised ``x``;
     returns ``predict(x) -> labels``."""
     import torch
 
-    x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
-    mean = x.mean(axis=0)
-    std = x.std(axis=0)
-    std = np.where(std > 1e-8, std, 1.0)  # a constant feature stays 0: the bias decides
-    xt = torch.from_numpy((x - mean) / std)
+    x, mean, std = _standardised(x)
+    xt = torch.from_numpy(x)
     yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
     w = torch.zeros((x.shape[1], n_classes), dtype=torch.float64, requires_grad=True)
     b = torch.zeros(n_classes, dtype=torch.float64, requires_grad=True)
@@ -248,10 +254,7 @@ def fit_knn(x: np.ndarray, y: np.ndarray, n_classes: int, k: int = KNN) -> Any:
     points and every one tied with the k-th vote, so a constant latent predicts the fit
     half's majority); returns ``predict(x) -> labels``. Unlike the linear probe it also reads
     a code that is not linearly separable, e.g. the target row as one number."""
-    x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
-    mean, std = x.mean(axis=0), x.std(axis=0)
-    std = np.where(std > 1e-8, std, 1.0)
-    ref = (x - mean) / std
+    ref, mean, std = _standardised(x)
     labels = np.asarray(y, dtype=np.int64)
     k = max(1, min(k, len(ref)))
 
@@ -309,13 +312,10 @@ def _checkpoint_stamp(run_dir: Path) -> list[int] | None:
     return [st.st_size, st.st_mtime_ns]
 
 
-def _key(run_dir: Path, train: dict[str, Any], humans: int, episodes: int, seed: int,
-         ckpt: Any = "stat") -> str:  # fmt: skip
+def _key(train: dict[str, Any], humans: int, episodes: int, seed: int, ckpt: Any) -> str:
     """What a probe.json was computed from: the config, the probe's settings and the very
-    checkpoint probed (its size and modification time: a later or restarted checkpoint is
-    probed anew; ``ckpt`` given: that stamp instead of the folder's)."""
-    if ckpt == "stat":
-        ckpt = _checkpoint_stamp(run_dir)
+    checkpoint probed (``ckpt``, its ``_checkpoint_stamp``: a later or restarted checkpoint
+    is probed anew)."""
     text = json.dumps(
         {
             "train": train,
@@ -352,8 +352,8 @@ def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISOD
         return None
     if not isinstance(result, dict):
         return None
-    ckpt = "stat" if (run_dir / CHECKPOINT).exists() else result.get("checkpoint")
-    if ckpt is None or result.get("key") != _key(run_dir, train, humans, episodes, seed, ckpt):
+    ckpt = _checkpoint_stamp(run_dir) or result.get("checkpoint")
+    if ckpt is None or result.get("key") != _key(train, humans, episodes, seed, ckpt):
         return None
     return result
 
@@ -374,9 +374,10 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
             raise ValueError(f"probe {name} must be an int >= {2 if name == 'humans' else 1}")
     t0 = time.perf_counter()
     data = collect(run_dir, humans, episodes, seed)
+    stamp = _checkpoint_stamp(run_dir)
     result = {
-        "key": _key(run_dir, train, humans, episodes, seed),
-        "checkpoint": _checkpoint_stamp(run_dir),
+        "key": _key(train, humans, episodes, seed, stamp),
+        "checkpoint": stamp,
         "method": train["method"],
         "experiment": train.get("experiment", ""),
         "seed": train["seed"],
