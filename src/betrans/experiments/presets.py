@@ -24,6 +24,9 @@ Profiles (``PROFILES``):
 
 * ``full``: the paper's protocol -- 10 seeds, default co-pass (N=5, K=15, 5 passes), 200k env
   steps, default method settings, one SAC update per 8 env steps (the measured budget).
+* ``paper``: the protocol that runs on one 2-core machine -- the paper's co-pass, methods,
+  SAC and 10 seeds at 50k env steps, BeTrans 64 wide with 110 pre-training updates
+  (docs/reproduce.md says why; docs/results.md what it measured).
 * ``quick``: a smoke-scale grid that finishes on a 2-core machine in ~15 minutes with 2
   workers: 2 seeds, a tiny co-pass, short runs and small BeTrans/LILI networks. Every quick
   override lives in ``QUICK`` below and nowhere else.
@@ -142,9 +145,9 @@ PAPER = Profile(
     # (benchmarks/bench_population_runs.py, 3 seeds; the 10-seed curves in docs/results.md)
     train={"steps": 50_000, "update_every": 8},
     # BeTrans at a third of the paper's width: ~3.3x less CPU time per run (pre-training
-    # ~217 s against ~810 s, docs/reproduce.md); the paper's n_embd=192 n_head=12 are the
-    # ``full`` profile's
-    # and 110 pre-training updates instead of 500: the default's 500 were sized for windows of
+    # ~217 s against ~810 s, docs/reproduce.md; the paper's n_embd=192 n_head=12 are the
+    # ``full`` profile's), and 110 pre-training updates instead of 500: the default's 500 were
+    # sized for windows of
     # 24 steps (~38 passes over the 10k pre-training steps); the window derived from the
     # human's history is 2 x 51 steps on the default co-pass, and 110 updates keep ~36 passes
     latent={"betrans": {"n_embd": 64, "n_head": 4, "pretrain_updates": 110}},
