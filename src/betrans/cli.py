@@ -185,6 +185,10 @@ def _train_config(args: argparse.Namespace) -> Any:
     from betrans.training import TrainConfig
 
     kw = config_values(args, TrainConfig)
+    if "device" in kw:  # auto: cuda where torch sees a GPU
+        from betrans import devices
+
+        kw["device"] = devices.resolve(kw["device"], "--device")
     kw["sac"] = {**dict(args.sac_kv), **kw.get("sac", {})}
     if args.latent_label is not None:
         method = methods.get(kw.get("method", TrainConfig.method))
@@ -599,6 +603,13 @@ def _add_grid_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--dry-run", action="store_true", help="list the runs of the grid and exit (runs nothing)"
     )
+    p.add_argument(
+        "--device",
+        default="cpu",
+        help="where every run computes: cpu (default), cuda, cuda:N or auto (cuda where torch "
+        "sees a GPU, else cpu); with --backend ray each task then asks Ray for one GPU "
+        "(betrans.devices)",
+    )
     _add_partner_options(p, "every run trains and is evaluated against")
 
 
@@ -620,6 +631,17 @@ def _add_partner_options(p: argparse.ArgumentParser, what: str) -> None:
         metavar="KEY=VALUE",
         help="an option of the partner, e.g. stochastic=true (repeatable)",
     )
+
+
+def _grid_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The TrainConfig overrides of a grid's options: --device, --partner, --partner-opt."""
+    from betrans import devices
+
+    if args.backend == "ray" and args.address is not None:  # the GPUs are the cluster's
+        device = "cuda" if args.device == "auto" else devices.check_name(args.device, "--device")
+    else:
+        device = devices.resolve(args.device, "--device")
+    return {"device": device, **_partner_overrides(args)}
 
 
 def _partner_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -761,11 +783,17 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
     population = POPULATION if args.population is None else args.population
     est = estimate([s.config for s in todo], population=population)
     print(f"betrans: to do: {est.describe(workers)}", file=sys.stderr)
+    device = specs[0].config.device if specs else "cpu"
     gpu = torch.cuda.is_available()
     print(
-        "betrans: a GPU is present, but runs use the CPU (no --device yet)"
-        if gpu
-        else "betrans: no GPU present",
+        f"betrans: runs compute on {device}"
+        + (
+            f" ({torch.cuda.get_device_name(0)})"
+            if device.startswith("cuda")
+            else " (a GPU is present: --device cuda or auto uses it)"
+            if gpu
+            else " (no GPU present)"
+        ),
         file=sys.stderr,
     )
     return est
@@ -787,7 +815,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         seeds=args.seeds,
         root=out,
         methods=_split(args.methods),
-        overrides=_partner_overrides(args),
+        overrides=_grid_overrides(args),
     )
     est = None if args.no_estimate or args.dry_run else _print_estimate(specs, args)
     rc = _run_specs(specs, args, cost=est.run_cost if est else None)
@@ -867,7 +895,7 @@ def _sweep_specs(args: argparse.Namespace) -> list:
             raise ValueError(f"--param {key} given twice")
         axes.append((key, parsed))
     profile = PROFILES[_profile_name(args)]
-    base: dict[str, Any] = {"preset": args.preset, **_partner_overrides(args)}
+    base: dict[str, Any] = {"preset": args.preset, **_grid_overrides(args)}
     if args.steps is not None:
         base["steps"] = args.steps
     root = Path(args.out) / args.name

@@ -192,6 +192,8 @@ _HUMAN_KEYS = ("population", "lf_episodes", "stochastic", "drift")
 _ADDED_0_3 = {"partner": "biased", "partner_options": {}, "pretrain_data": ""}
 #: SACConfig fields added in 0.4.0 and what a config without them ran with
 _ADDED_SAC_0_4 = {"bf16": False, "latent_init": "default"}
+#: TrainConfig fields added in 0.5.0 and what a config without them ran with
+_ADDED_0_5 = {"device": "cpu"}
 
 
 def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
@@ -201,8 +203,11 @@ def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
     were in ``env`` and the partner was always the simulated human: they move to
     ``partner_options`` of partner ``biased``; before 0.4.0 SAC's matmuls were float32 and
     its networks drawn over the whole input (``sac.bf16`` false, ``sac.latent_init``
-    "default")."""
+    "default"); before 0.5.0 every run computed on the CPU (``device`` "cpu")."""
     train = doc["train"]
+    if "device" not in train:
+        train = {**train, **_ADDED_0_5}
+        doc = {**doc, "train": train}
     sac = train.get("sac")
     if _version(doc.get("betrans_version")) < (0, 4, 0) and isinstance(sac, dict):
         added = {k: v for k, v in _ADDED_SAC_0_4.items() if k not in sac}

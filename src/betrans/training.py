@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from betrans import methods, plain
+from betrans import devices, methods, plain
 from betrans.agents.sac import DiscreteSAC, SACConfig
 from betrans.buffers import SequenceBuffer
 from betrans.checks import check_int
@@ -116,6 +116,10 @@ class TrainConfig:
     eval_seed: int = 1_000_003
     # torch threads (set deliberately: 1 is fastest for these small networks)
     threads: int = 1
+    # where the networks and the hot path's tensors live: cpu, cuda or cuda:N (auto on the
+    # command line: cuda where torch sees a GPU); the game, the replay buffer and the random
+    # streams stay on the CPU (betrans.devices)
+    device: str = "cpu"
     # discrete SAC hyperparameters
     sac: SACConfig = field(default_factory=SACConfig)
     # options of the method's latent source (`betrans methods` lists them)
@@ -154,6 +158,7 @@ class TrainConfig:
             check_int(name, getattr(self, name), lo, MAX_SEED if "seed" in name else None)
         if self.eval_episodes is not None:
             check_int("eval_episodes", self.eval_episodes, 1)
+        devices.check_name(self.device, "device")
         if not isinstance(self.pretrain_data, str):
             raise ValueError(
                 f"pretrain_data must be a dataset name or folder, got {self.pretrain_data!r}"
@@ -349,16 +354,20 @@ def evaluate(
     return play_sessions(env_cfg, source, greedy(agent), envs, episodes, seed, on_step)
 
 
-def build_robot(cfg: TrainConfig) -> tuple[Any, DiscreteSAC]:
-    """The run's latent source and SAC agent, initialised from its seed (torch is seeded)."""
+def build_robot(cfg: TrainConfig, device: str | None = None) -> tuple[Any, DiscreteSAC]:
+    """The run's latent source and SAC agent, initialised from its seed (torch is seeded;
+    drawn on the CPU, so the same on every device), then moved to ``device`` (default: the
+    run's, where this machine has it, else the CPU)."""
     torch.manual_seed(cfg.seed)
     source = make_source(cfg.method, OBS_DIM, N_ACTIONS, cfg.env_config(), cfg.latent, cfg.seed)
     if cfg.sac.latent_init != "zero":
-        return source, DiscreteSAC(OBS_DIM + source.dim, N_ACTIONS, cfg.sac, latent_from=OBS_DIM)
-    with torch.random.fork_rng(devices=[]):  # drawn as the plain SAC run of this seed
-        torch.manual_seed(cfg.seed)
         agent = DiscreteSAC(OBS_DIM + source.dim, N_ACTIONS, cfg.sac, latent_from=OBS_DIM)
-    return source, agent
+    else:
+        with torch.random.fork_rng(devices=[]):  # drawn as the plain SAC run of this seed
+            torch.manual_seed(cfg.seed)
+            agent = DiscreteSAC(OBS_DIM + source.dim, N_ACTIONS, cfg.sac, latent_from=OBS_DIM)
+    device = devices.usable(cfg.device) if device is None else device
+    return source.to(device), agent.to(device)
 
 
 class Rollout:
@@ -434,6 +443,7 @@ class Trainer:
 
     def __init__(self, cfg: TrainConfig, run_dir: Path):
         self.cfg, self.run_dir = cfg, run_dir
+        devices.check_available(cfg.device, "device (--device)")
         torch.set_num_threads(cfg.threads)
         self.rng = np.random.default_rng([cfg.seed, 7])
         self.gen = torch.Generator().manual_seed(cfg.seed)

@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from betrans.agents.sac import LOSS_KEYS, DiscreteSAC, _adam, autocast, mlp_bmm, sac_step
+from betrans.agents.sac import LOSS_KEYS, DiscreteSAC, _adam, autocast, mlp_bmm, on, sac_step
 
 _OPTIMIZERS = ("q_optimizer", "actor_optimizer", "alpha_optimizer")
 
@@ -212,13 +212,13 @@ class PopulationSAC(nn.Module):
         greedy=True takes each member's argmax; otherwise member i samples its categorical
         policy with ``generators[i]``, the draws its solo agent makes with that generator
         (``generators=None``: torch's global generator, one draw for all members)."""
-        x = x.float()
+        x = x.to(self.log_alpha.device).float()
         self._check_x("x", x)
         with autocast(self.cfg, x):
             logits = self._actor_forward(x)  # (M, B, A)
         if greedy:
-            return logits.argmax(dim=-1)
-        probs = F.softmax(logits, dim=-1)
+            return logits.argmax(dim=-1).cpu()
+        probs = F.softmax(logits, dim=-1).cpu()  # sampled on the CPU, with CPU generators
         if generators is None:
             m, b, a = probs.shape
             return torch.multinomial(probs.reshape(m * b, a), 1).view(m, b)
@@ -235,7 +235,8 @@ class PopulationSAC(nn.Module):
 
     @torch.no_grad()
     def action_probs(self, x: torch.Tensor) -> torch.Tensor:
-        """Policy probabilities (M, B, A)."""
+        """Policy probabilities (M, B, A), on the population's device."""
+        x = x.to(self.log_alpha.device)
         with autocast(self.cfg, x):
             return F.softmax(self._actor_forward(x.float()), dim=-1)
 
@@ -283,7 +284,7 @@ class PopulationSAC(nn.Module):
             la = self.log_alpha.view(m, 1, 1)
             alpha_loss = (pi_d * (-la * (logpi_d + self.target_entropy))).sum(dim=-1).mean(dim=-1)
         else:
-            alpha_loss = torch.zeros(m, dtype=torch.float32)
+            alpha_loss = torch.zeros(m, dtype=torch.float32, device=x.device)
         return actor, alpha_loss, entropy, alpha
 
     def _check_batch(self, x, a, r, x_next, terminated) -> None:
@@ -306,7 +307,7 @@ class PopulationSAC(nn.Module):
         terminated: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         """Every member's losses at the current parameters (no step), each (M,)."""
-        x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
+        x, a, r, x_next, terminated = on(self.log_alpha.device, x, a, r, x_next, terminated)
         self._check_batch(x, a, r, x_next, terminated)
         with autocast(self.cfg, x):
             critic, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
@@ -339,10 +340,10 @@ class PopulationSAC(nn.Module):
         """One SAC step of every member on its own batch (``sac_step``, as DiscreteSAC.update;
         gradient clipping by each member's own norm). Returns each loss and diagnostic as a
         float64 array over the members (one host sync)."""
-        x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
+        x, a, r, x_next, terminated = on(self.log_alpha.device, x, a, r, x_next, terminated)
         self._check_batch(x, a, r, x_next, terminated)
         vals = sac_step(self, x, a, r, x_next, terminated, self._clip_per_member)
-        rows = vals.to(torch.float64).numpy()
+        rows = vals.to(torch.float64).cpu().numpy()
         return {k: rows[j].copy() for j, k in enumerate(LOSS_KEYS)}
 
     # ------------------------------------------------------------------ members
@@ -358,6 +359,7 @@ class PopulationSAC(nn.Module):
         i = self._index(i)
         with torch.random.fork_rng(devices=[]):
             solo = DiscreteSAC(self.input_dim, self.n_actions, copy.deepcopy(self.cfg))
+        solo.to(self.log_alpha.device)  # before its optimizers load their states
         no_t = [False] * len(self._q_names)
         pairs = [
             (solo.actor, self._actor_names, self.actor_params, self._actor_t),

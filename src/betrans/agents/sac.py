@@ -207,6 +207,12 @@ def autocast(cfg: SACConfig, x: torch.Tensor) -> Any:
     return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
 
 
+def on(device: torch.device, x, a, r, x_next, terminated) -> tuple[torch.Tensor, ...]:
+    """A SAC batch on ``device``: inputs, rewards and flags as float32, actions as given."""
+    floats = [t.to(device).float() for t in (x, r, x_next, terminated)]
+    return floats[0], a.to(device), floats[1], floats[2], floats[3]
+
+
 def _actor_mlp(input_dim: int, hidden: int, n_hidden_layers: int, n_actions: int) -> nn.Sequential:
     layers: list[nn.Module] = []
     d = input_dim
@@ -293,27 +299,36 @@ class DiscreteSAC(nn.Module):
         """Current temperature exp(log_alpha), detached, shape ()."""
         return self.log_alpha.detach().exp()
 
+    @property
+    def device(self) -> torch.device:
+        """Where the agent's networks are (``.to(device)`` moves them)."""
+        return self.log_alpha.device
+
     @torch.no_grad()
     def act(
         self, x: torch.Tensor, greedy: bool = False, generator: torch.Generator | None = None
     ) -> torch.Tensor:
-        """x (B, input_dim) or (input_dim,) -> actions LongTensor (B,) or ().
+        """x (B, input_dim) or (input_dim,) on any device -> actions LongTensor (B,) or (),
+        on the CPU.
 
         greedy=True takes the argmax of the logits (evaluation); otherwise samples the categorical
-        policy with `generator` (deterministic for a seeded generator).
+        policy with `generator` (a CPU generator: deterministic for a seeded one, the same
+        draws on every device).
         """
+        x = x.to(self.device)
         with autocast(self.cfg, x):
             logits = self.actor(x.float()).float()  # (B, A) or (A,)
         if greedy:
-            return logits.argmax(dim=-1)
-        probs = F.softmax(logits, dim=-1)
+            return logits.argmax(dim=-1).cpu()
+        probs = F.softmax(logits, dim=-1).cpu()
         if probs.dim() == 1:
             return torch.multinomial(probs, 1, generator=generator).squeeze(0)
         return torch.multinomial(probs, 1, generator=generator).squeeze(1)
 
     @torch.no_grad()
     def action_probs(self, x: torch.Tensor) -> torch.Tensor:
-        """Policy probabilities (B, A)."""
+        """Policy probabilities (B, A), on the agent's device."""
+        x = x.to(self.device)
         with autocast(self.cfg, x):
             return F.softmax(self.actor(x.float()).float(), dim=-1)
 
@@ -359,7 +374,7 @@ class DiscreteSAC(nn.Module):
                 (pi_d * (-self.log_alpha * (logpi_d + self.target_entropy))).sum(dim=-1).mean()
             )
         else:
-            alpha_loss = torch.zeros((), dtype=torch.float32)
+            alpha_loss = torch.zeros((), dtype=torch.float32, device=x.device)
         return actor_loss, alpha_loss, entropy, alpha
 
     def compute_losses(
@@ -372,7 +387,7 @@ class DiscreteSAC(nn.Module):
     ) -> dict[str, torch.Tensor]:
         """All losses at the current parameters (no step). Keys: critic_loss, actor_loss,
         alpha_loss, q_mean, entropy, alpha."""
-        x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
+        x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
         with autocast(self.cfg, x):
             critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
             actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
@@ -395,9 +410,9 @@ class DiscreteSAC(nn.Module):
         x_next: torch.Tensor,
         terminated: torch.Tensor,
     ) -> dict[str, float]:
-        """One SAC step (``sac_step``). Returns the losses and diagnostics of compute_losses
-        as floats (one host sync)."""
-        x, r, x_next, terminated = x.float(), r.float(), x_next.float(), terminated.float()
+        """One SAC step (``sac_step``) on a batch on any device. Returns the losses and
+        diagnostics of compute_losses as floats (one host sync)."""
+        x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
         vals = sac_step(self, x, a, r, x_next, terminated, _clip_global).tolist()
         return dict(zip(LOSS_KEYS, vals, strict=True))
 

@@ -573,7 +573,10 @@ def _run_ray(
         remote = ray.remote(num_cpus=1, max_retries=1)(run_task)
         for task in tasks:
             configs = [r.spec.config for r in task if r.spec is not None]
-            refs[remote.remote(configs, str(task[0].spec.out))] = task  # type: ignore[union-attr]
+            # a population on a GPU asks Ray for one
+            gpus = 1 if str(getattr(configs[0], "device", "cpu")).startswith("cuda") else 0
+            ref = remote.options(num_gpus=gpus).remote(configs, str(task[0].spec.out))  # type: ignore[union-attr]
+            refs[ref] = task
         cpus = int(ray.cluster_resources().get("CPU", workers))
         order = list(refs.values())
         for task in order[:cpus]:

@@ -47,6 +47,9 @@ class LatentSource:
     name = "sac"
     #: env steps between two calls of ``update`` (0: never)
     update_every = 0
+    #: where the source's networks and their inputs live (``to``); its results cross back to
+    #: numpy (``act``) and CPU tensors (``sac_latents``) whatever it is
+    device = torch.device("cpu")
 
     def __init__(self, obs_dim: int, n_actions: int, env_cfg: Any, seed: int = 0, **options: Any):
         if options:
@@ -57,6 +60,17 @@ class LatentSource:
     def dim(self) -> int:
         """Size of the latent appended to the observation."""
         return 0
+
+    def networks(self) -> list[torch.nn.Module]:
+        """The modules ``to`` moves (a source with networks lists them)."""
+        return []
+
+    def to(self, device: torch.device | str) -> LatentSource:
+        """Move the source's networks to ``device`` (``betrans.devices``); returns it."""
+        self.device = torch.device(device)
+        for net in self.networks():
+            net.to(self.device)
+        return self
 
     def new_context(self, buffer: SequenceBuffer) -> Any:
         """Per-rollout acting state (e.g. a KV cache); one for training, one per evaluation."""
@@ -79,7 +93,8 @@ class LatentSource:
     def sac_latents(
         self, buffer: SequenceBuffer, g: np.ndarray, env: np.ndarray
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Detached latents (n, dim) of stored transitions (g, env) and of their next states."""
+        """Detached latents (n, dim) of stored transitions (g, env) and of their next states,
+        as CPU tensors."""
         z = torch.zeros((len(g), self.dim))
         return z, z
 

@@ -169,10 +169,10 @@ class KVCache:
         return {"keys": list(self.keys), "values": list(self.values), "length": self.length}
 
     @classmethod
-    def from_state(cls, state: dict[str, Any]) -> KVCache:
+    def from_state(cls, state: dict[str, Any], device: torch.device | str = "cpu") -> KVCache:
         return cls(
-            keys=[t.clone() for t in state["keys"]],
-            values=[t.clone() for t in state["values"]],
+            keys=[t.to(device, copy=True) for t in state["keys"]],
+            values=[t.to(device, copy=True) for t in state["values"]],
             length=int(state["length"]),
         )
 

@@ -71,6 +71,7 @@ import torch.nn as nn
 from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.checks import check_int, is_real
+from betrans.devices import to
 from betrans.latents.base import LatentSource
 from betrans.latents.gaussian import LOG_STD_MAX, LOG_STD_MIN, gaussian_kl
 from betrans.options import coerce_all, option_table
@@ -226,6 +227,9 @@ class LILILatent(LatentSource):
     def dim(self) -> int:
         return self.latent_dim
 
+    def networks(self) -> list[torch.nn.Module]:
+        return [self.net]
+
     # ------------------------------------------------------------------ encoder inputs
     def _prev(
         self, buffer: SequenceBuffer, origin: np.ndarray, session: np.ndarray, env: np.ndarray
@@ -268,8 +272,8 @@ class LILILatent(LatentSource):
         z = np.zeros((len(valid), self.latent_dim), dtype=np.float32)
         if valid.any():
             with torch.no_grad():
-                mu, _ = self.net.encode(torch.from_numpy(x[valid]))
-            z[valid] = mu.numpy()
+                mu, _ = self.net.encode(to(x[valid], self.device))
+            z[valid] = mu.cpu().numpy()
         return z
 
     # ------------------------------------------------------------------ acting
@@ -335,10 +339,10 @@ class LILILatent(LatentSource):
         )
         target = np.concatenate([buffer.reward[sc, ec][..., None], buffer.next_obs[sc, ec]], -1)
         return {
-            "x": torch.from_numpy(x),
-            "sa": torch.from_numpy(sa),
-            "target": torch.from_numpy(target),
-            "mask": torch.from_numpy(mask),
+            "x": to(x, self.device),
+            "sa": to(sa, self.device),
+            "target": to(target, self.device),
+            "mask": to(mask, self.device),
         }
 
     def losses(
@@ -350,7 +354,7 @@ class LILILatent(LatentSource):
         beta = self.beta if beta is None else beta
         mu, log_std = self.net.encode(batch["x"])
         if eps is None:
-            eps = torch.randn(mu.shape, generator=self.gen)
+            eps = torch.randn(mu.shape, generator=self.gen).to(mu.device)  # drawn on the CPU
         z = mu + log_std.exp() * eps
         n, t = batch["mask"].shape
         pred = self.net.decode(batch["sa"], z[:, None, :].expand(n, t, self.latent_dim))

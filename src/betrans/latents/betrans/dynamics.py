@@ -9,6 +9,7 @@ straight-through Gumbel-softmax for the discrete one.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn as nn
@@ -59,8 +60,11 @@ class Forecasts:
     """(n, C, H) the targets r_{t+1..t+H}."""
 
 
-def forecasts(tw: TrainingWindows, chunk: int, horizon: int, n_actions: int) -> Forecasts:
-    """The DN's inputs and targets for the C block steps of every training window."""
+def forecasts(
+    tw: TrainingWindows, chunk: int, horizon: int, n_actions: int, device: Any = "cpu"
+) -> Forecasts:
+    """The DN's inputs and targets for the C block steps of every training window, on
+    ``device`` (gathered on the CPU, where the windows are)."""
     w = tw.w
     n = len(tw.first)
     idx = torch.from_numpy(tw.first)[:, None] + torch.arange(chunk)[None]  # (n, C)
@@ -70,7 +74,7 @@ def forecasts(tw: TrainingWindows, chunk: int, horizon: int, n_actions: int) -> 
     fidx = idx[..., None] + torch.arange(horizon)  # (n, C, H): steps t..t+H-1 (a, r, s')
     fmask = mask_all[rows[..., None], fidx] & valid[..., None]
     acts = F.one_hot(torch.from_numpy(w.action), n_actions).float()
-    return Forecasts(
+    f = Forecasts(
         idx=idx,
         valid=valid,
         mask=fmask,
@@ -79,18 +83,19 @@ def forecasts(tw: TrainingWindows, chunk: int, horizon: int, n_actions: int) -> 
         s_next=torch.from_numpy(w.next_obs)[rows[..., None], fidx],
         r_next=torch.from_numpy(w.reward)[rows[..., None], fidx],
     )
+    return Forecasts(**{k: v.to(device) for k, v in vars(f).items()})
 
 
 def gaussian_sample(mean: Tensor, log_std: Tensor, gen: torch.Generator) -> Tensor:
     """Reparameterised v = mean + sigma * eps, eps ~ N(0, I) from ``gen``."""
-    eps = torch.randn(mean.shape, generator=gen)
+    eps = torch.randn(mean.shape, generator=gen).to(mean.device)  # drawn on the CPU
     return mean + log_std.exp() * eps
 
 
 def gumbel_straight_through(logits: Tensor, tau: float, gen: torch.Generator) -> Tensor:
     """Straight-through Gumbel-softmax: the one-hot of the argmax forward, the softmax's
     gradient backward (Jang et al.), Gumbel noise from ``gen``."""
-    u = torch.rand(logits.shape, generator=gen).clamp(1e-10, 1 - 1e-7)
+    u = torch.rand(logits.shape, generator=gen).clamp(1e-10, 1 - 1e-7).to(logits.device)
     g = -torch.log(-torch.log(u))
     soft = F.softmax((logits + g) / tau, dim=-1)
     hard = F.one_hot(soft.argmax(-1), logits.shape[-1]).float()

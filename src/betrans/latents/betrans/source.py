@@ -19,6 +19,7 @@ from torch import Tensor
 
 from betrans import plain
 from betrans.buffers import SequenceBuffer
+from betrans.devices import to
 from betrans.latents.base import LatentSource, PretrainData
 from betrans.latents.betrans import losses
 from betrans.latents.betrans.config import BeTransConfig
@@ -64,10 +65,10 @@ class BeTransContext:
         }
 
     @classmethod
-    def from_state(cls, state: dict[str, Any]) -> BeTransContext:
+    def from_state(cls, state: dict[str, Any], device: Any = "cpu") -> BeTransContext:
         cache = state["cache"]
         return cls(
-            cache=None if cache is None else KVCache.from_state(cache),
+            cache=None if cache is None else KVCache.from_state(cache, device),
             window_start=int(state["window_start"]),
             last=int(state["last"]),
             version=int(state["version"]),
@@ -130,6 +131,9 @@ class BeTransLatent(LatentSource):
     def dim(self) -> int:
         return self.cfg.latent_dim
 
+    def networks(self) -> list[torch.nn.Module]:
+        return [self.model, self.dn] + ([] if self.reader is self.model else [self.reader])
+
     def new_context(self, buffer: SequenceBuffer) -> BeTransContext:
         """The first buffer a context is made for is the training buffer (the trainer builds
         its rollout first): its latents are recorded into the store."""
@@ -141,7 +145,7 @@ class BeTransLatent(LatentSource):
         return ctx.state_dict()
 
     def load_context(self, ctx: BeTransContext, state: dict[str, Any]) -> BeTransContext:
-        loaded = BeTransContext.from_state(state)
+        loaded = BeTransContext.from_state(state, self.device)
         if loaded.record != ctx.record:
             raise ValueError("the saved BeTrans context records latents and this one does not")
         return loaded
@@ -166,7 +170,8 @@ class BeTransLatent(LatentSource):
     ) -> Tensor:
         """Plain full-window forward: latents (n, dim) at step g of (env, session ``origin``):
         the window's full steps ws..g-1 from ``buffer`` and the state token ``state`` (n,
-        obs_dim) or, if None, the stored obs[g]. The reference the fast paths must equal."""
+        obs_dim) or, if None, the stored obs[g]. The reference the fast paths must equal. A
+        CPU tensor, on any device."""
         g, env, origin = np.asarray(g), np.asarray(env), np.asarray(origin)
         if len(g) == 0:
             return torch.zeros(0, self.dim)
@@ -178,11 +183,12 @@ class BeTransLatent(LatentSource):
         rows = np.arange(len(g))
         if state is not None:
             states[rows, n_full] = state
-        tok = tokens(w, T, self.n_actions)
-        tok["states"] = torch.from_numpy(states)
+        tok = tokens(w, T, self.n_actions, self.device)
+        tok["states"] = to(states, self.device)
         self.reader.eval()
         h = self.reader(**tok)  # (n, 5T+1, H)
-        return self._latent_value(h[torch.from_numpy(rows), torch.from_numpy(n_full * P)])
+        at = (to(rows, self.device), to(n_full * P, self.device))
+        return self._latent_value(h[at]).cpu()
 
     def next_latent(self, buffer: SequenceBuffer, g: np.ndarray, env: np.ndarray) -> Tensor:
         """The latent of stored step g's next state: position g+1 of g's session, state
@@ -221,7 +227,7 @@ class BeTransLatent(LatentSource):
         if ctx is None:
             ctx = BeTransContext()
         store = self._store_for(buffer) if ctx.record else None
-        obs_t = torch.from_numpy(np.asarray(obs, dtype=np.float32))
+        obs_t = to(np.asarray(obs, dtype=np.float32), self.device)
         prev = G - 1
         prevs = np.full(B, prev)
         has_prev = prev >= buffer.oldest and prev >= 0
@@ -247,7 +253,7 @@ class BeTransLatent(LatentSource):
             and G - 1 >= ws
         )
         if incremental:
-            tok = tokens(steps(buffer, prevs, envs, 1, origin), 1, self.n_actions)
+            tok = tokens(steps(buffer, prevs, envs, 1, origin), 1, self.n_actions, self.device)
             del tok["states"]
             self.reader.step(ctx.cache, **tok)  # a, r, s', d of step G-1
         else:
@@ -257,28 +263,29 @@ class BeTransLatent(LatentSource):
             T = G - ws
             if T > 0:
                 w = steps(buffer, np.full(B, ws), envs, T, origin)
-                self.reader.step(ctx.cache, **tokens(w, T, self.n_actions))
+                self.reader.step(ctx.cache, **tokens(w, T, self.n_actions, self.device))
         in_window = G - 1 >= ws  # step G-1 is in this window (same session)
         apart = np.zeros(B, dtype=bool)
         if in_window:
             apart = ~next_is_successor(buffer, prevs, envs)
         z_next = None
         if apart.any():  # z_next of G-1 reads the final observation at this position
-            s_fin = torch.from_numpy(buffer.next_obs[buffer.slot(prev), envs])
+            s_fin = to(buffer.next_obs[buffer.slot(prev), envs], self.device)
             h = self.reader.step(ctx.cache, states=s_fin[:, None])
             z_next = self._latent_value(h[:, 0])
             ctx.cache.length -= 1
         h = self.reader.step(ctx.cache, states=obs_t[:, None])
         z = self._latent_value(h[:, 0])
         ctx.window_start, ctx.last, ctx.version = ws, G, self.version
+        z_np = z.cpu().numpy()
         if store is not None:
-            store.put(buffer, np.full(B, G), envs, z.numpy())
+            store.put(buffer, np.full(B, G), envs, z_np)
             if in_window:  # z_next of step G-1, by the next-state rule
-                prev_next = z
+                prev_next = z_np
                 if z_next is not None:
-                    prev_next = torch.where(torch.from_numpy(apart)[:, None], z_next, z)
-                store.put_next(buffer, prevs, envs, prev_next.numpy())
-        return z.numpy()
+                    prev_next = np.where(apart[:, None], z_next.cpu().numpy(), z_np)
+                store.put_next(buffer, prevs, envs, prev_next)
+        return z_np
 
     # ------------------------------------------------------------------ SAC latents
     def sac_latents(
@@ -310,9 +317,9 @@ class BeTransLatent(LatentSource):
         """Masked prediction losses of (s, a, r, s', d) on the window's steps up to its
         block's end (``losses.prediction_losses``)."""
         L = 2 * self.cfg.chunk
-        span = torch.from_numpy(tw.span)
-        mask = torch.from_numpy(tw.w.mask[:, :L]) & (torch.arange(L)[None] < span[:, None])
-        tok = tokens(tw.w, L, self.n_actions)
+        in_block = np.arange(L)[None] < tw.span[:, None]
+        mask = to(tw.w.mask[:, :L] & in_block, self.device)
+        tok = tokens(tw.w, L, self.n_actions, self.device)
         return losses.prediction_losses(self.model.readouts(self.model(**tok)), tok, mask)
 
     def dn_losses(self, tw: TrainingWindows, v_override: Tensor | None = None) -> dict[str, Tensor]:
@@ -320,13 +327,14 @@ class BeTransLatent(LatentSource):
 
         ``v_override`` (n, C, dim) replaces the transformer's latent (sanity checks)."""
         c = self.cfg
-        f = forecasts(tw, c.chunk, c.horizon, self.n_actions)
-        kl = torch.zeros(()) if c.kind == "continuous" else None
+        f = forecasts(tw, c.chunk, c.horizon, self.n_actions, self.device)
+        kl = torch.zeros((), device=self.device) if c.kind == "continuous" else None
         if v_override is not None:
-            v = v_override
+            v = v_override.to(self.device)
         else:
-            h = self.model(**tokens(tw.w, 2 * c.chunk, self.n_actions))  # (n, 5L, H)
-            hs = h[torch.arange(len(tw.first))[:, None], f.idx * P]  # (n, C, H) at s_t tokens
+            h = self.model(**tokens(tw.w, 2 * c.chunk, self.n_actions, self.device))  # (n, 5L, H)
+            rows = torch.arange(len(tw.first), device=self.device)[:, None]
+            hs = h[rows, f.idx * P]  # (n, C, H) at s_t tokens
             params = self.model.latent_params(hs)
             if c.kind == "continuous":
                 v = gaussian_sample(params["mean"], params["log_std"], self.gen)
@@ -419,12 +427,13 @@ class BeTransLatent(LatentSource):
             bb, ee, oo = blocks[i : i + chunk_windows].T
             ws = window_start(bb, oo, C)
             w = steps(buffer, ws, ee, 2 * C, oo)
-            h = self.reader(**tokens(w, 2 * C, self.n_actions))
-            idx = torch.from_numpy(bb - ws)[:, None] + torch.arange(C)[None]
-            rows = torch.arange(len(bb))[:, None]
-            z = self._latent_value(h[rows, idx * P]).numpy()  # (n, C, dim)
+            h = self.reader(**tokens(w, 2 * C, self.n_actions, self.device))
+            idx = (bb - ws)[:, None] + np.arange(C)[None]  # (n, C)
+            rows = np.arange(len(bb))[:, None]
+            at = (to(rows, self.device), to(idx * P, self.device))
+            z = self._latent_value(h[at]).cpu().numpy()  # (n, C, dim)
             g_blk = bb[:, None] + np.arange(C)[None]  # (n, C)
-            valid = w.mask[rows.numpy(), idx.numpy()]
+            valid = w.mask[rows, idx]
             e2 = np.broadcast_to(ee[:, None], g_blk.shape)
             gv, ev = g_blk[valid], e2[valid]
             apart = store.put_with_predecessor(buffer, gv, ev, z[valid])

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from betrans.buffers import SequenceBuffer, Window
+from betrans.devices import to
 
 
 def block_start(g: np.ndarray, origin: np.ndarray, chunk: int) -> np.ndarray:
@@ -40,14 +41,17 @@ def steps(
     return buffer.window(np.asarray(start) + length - 1, env, length, origin)
 
 
-def tokens(w: Window, T: int, n_actions: int) -> dict[str, Tensor]:
-    """Token inputs of the first T full steps of windows ``w`` (see ``betrans.latents.gpt``)."""
+def tokens(
+    w: Window, T: int, n_actions: int, device: torch.device | str = "cpu"
+) -> dict[str, Tensor]:
+    """Token inputs of the first T full steps of windows ``w`` (see ``betrans.latents.gpt``),
+    on ``device``."""
     return {
-        "states": torch.from_numpy(w.obs[:, :T]),
-        "actions": F.one_hot(torch.from_numpy(w.action[:, :T]), n_actions).float(),
-        "rewards": torch.from_numpy(w.reward[:, :T]),
-        "next_states": torch.from_numpy(w.next_obs[:, :T]),
-        "dones": torch.from_numpy(w.done[:, :T].astype(np.float32)),
+        "states": to(w.obs[:, :T], device),
+        "actions": F.one_hot(to(w.action[:, :T], device), n_actions).float(),
+        "rewards": to(w.reward[:, :T], device),
+        "next_states": to(w.next_obs[:, :T], device),
+        "dones": to(w.done[:, :T].astype(np.float32), device),
     }
 
 
