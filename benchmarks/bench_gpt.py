@@ -5,7 +5,14 @@
 (b) Per env step cost of the latent for 1, 16 and 64 environments: recomputing a full window
     (24 steps + s_t = 121 tokens) against appending 5 tokens to a KV cache.
 
-Run: python benchmarks/bench_gpt.py [--threads 1] [--n-layer 2]
+(c) Attention's share of (a): the fused scaled-dot-product attention forward and backward
+    alone at (a)'s shapes, times n_layer, against the whole step. Its cost grows with the
+    window's square: at the paper profile's window (the previous episode of the default
+    co-pass, 2 x 51 steps = 510 tokens, ``--block-size 510 --n-embd 64 --n-head 4``) it is
+    most of a BeTrans training step on a CPU.
+
+Run: python benchmarks/bench_gpt.py [--threads 1] [--n-layer 2] [--n-embd 192 --n-head 12]
+     [--block-size 125]
 """
 
 import argparse
@@ -59,6 +66,7 @@ def bench_training(cfg: GPTConfig) -> None:
         opt.step()
 
     t = timeit(train_step, reps=5)
+    bench_attention(cfg, B, L, t)
     peak = matmul_peak_flops()
     achieved = matmul_flops(cfg, B, L) / t
     print(
@@ -68,6 +76,20 @@ def bench_training(cfg: GPTConfig) -> None:
     print(
         f"    matmul FLOP/s: {achieved / 1e9:.1f} GFLOP/s = {100 * achieved / peak:.0f}% of "
         f"fp32 torch.mm 2048^2 ({peak / 1e9:.1f} GFLOP/s)"
+    )
+
+
+def bench_attention(cfg: GPTConfig, B: int, L: int, step_s: float) -> None:
+    hd = cfg.n_embd // cfg.n_head
+    q, k, v = (torch.randn(B, cfg.n_head, L, hd, requires_grad=True) for _ in "qkv")
+
+    def attention() -> None:
+        F.scaled_dot_product_attention(q, k, v, is_causal=True).sum().backward()
+
+    t = timeit(attention, reps=5) * cfg.n_layer
+    print(
+        f"(c) attention forward + backward, {cfg.n_layer} layer(s) x {B} x {cfg.n_head} heads "
+        f"x {L} tokens (head dim {hd}): {t * 1e3:.1f} ms = {100 * t / step_s:.0f}% of (a)"
     )
 
 
@@ -124,9 +146,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--n-layer", type=int, default=2)
+    parser.add_argument("--n-embd", type=int, default=192)
+    parser.add_argument("--n-head", type=int, default=12)
+    parser.add_argument("--block-size", type=int, default=125)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = GPTConfig(obs_dim=OBS_DIM, n_actions=N_ACTIONS, n_layer=args.n_layer)
+    cfg = GPTConfig(
+        obs_dim=OBS_DIM,
+        n_actions=N_ACTIONS,
+        n_layer=args.n_layer,
+        n_embd=args.n_embd,
+        n_head=args.n_head,
+        block_size=args.block_size,
+    )
     print(
         f"torch {torch.__version__}, {args.threads} thread(s), H={cfg.n_embd}, "
         f"{cfg.n_head} heads, block_size={cfg.block_size}"
