@@ -126,3 +126,35 @@ def test_every_network_of_a_robot_moves_to_its_device(method):
     assert a.keys() == b.keys() and all(a[k].shape == b[k].shape for k in a)
     x = torch.zeros(3, cpu_agent.input_dim)
     assert cpu_agent.act(x, greedy=True).device.type == "cpu"
+
+
+def test_reproduce_prints_what_the_grid_would_take_on_the_gpu_that_is_here(
+    monkeypatch, tmp_path, capsys
+):
+    """On a machine with a GPU, a CPU grid's estimate is followed by the same grid's on the
+    GPU, measured there (here the measuring is stood in for: CI has no GPU)."""
+    import argparse
+
+    from betrans.cli import _print_estimate
+    from betrans.experiments import estimate as est_mod
+    from betrans.experiments.presets import RunSpec
+
+    _gpus(monkeypatch, 1)
+    monkeypatch.setattr(torch.cuda, "get_device_name", lambda i=0: "Test GPU")
+    seen = []
+
+    def fake(configs, population=1, progress=None):
+        devs = {c.device for c in configs}
+        seen.append(devs)
+        hours = 3.0 if devs == {"cpu"} else 0.5
+        return est_mod.Estimate(len(configs), 1, hours * 3600, 2.0, [hours * 3600])
+
+    monkeypatch.setattr(est_mod, "estimate", fake)
+    cfg = TrainConfig(steps=200, learning_starts=100, eval_every=200, eval_envs=1)
+    _print_estimate(
+        [RunSpec(cfg, tmp_path, "fixed", "default")], argparse.Namespace(workers=1, population=None)
+    )
+    err = capsys.readouterr().err
+    assert seen == [{"cpu"}, {"cuda"}]
+    assert "runs compute on cpu (a GPU is present" in err
+    assert "with --device cuda: estimated 0.50 h of one worker, 6.0x less than on the CPU" in err

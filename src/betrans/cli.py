@@ -783,7 +783,7 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
     population = POPULATION if args.population is None else args.population
     est = estimate([s.config for s in todo], population=population)
     print(f"betrans: to do: {est.describe(workers)}", file=sys.stderr)
-    device = specs[0].config.device if specs else "cpu"
+    device = todo[0].config.device
     gpu = torch.cuda.is_available()
     print(
         f"betrans: runs compute on {device}"
@@ -796,6 +796,15 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
         ),
         file=sys.stderr,
     )
+    if gpu and device == "cpu":  # what the same grid would take on the GPU that is here
+        on_gpu = [dataclasses.replace(s.config, device="cuda") for s in todo]
+        g = estimate(on_gpu, population=population)
+        print(
+            f"betrans: with --device cuda: estimated {g.cpu_seconds / 3600:.2f} h of one "
+            f"worker, {est.cpu_seconds / max(g.cpu_seconds, 1e-9):.1f}x less than on the CPU (unit "
+            f"costs measured on the GPU in {g.measured_s:.0f} s)",
+            file=sys.stderr,
+        )
     return est
 
 
