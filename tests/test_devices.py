@@ -158,3 +158,24 @@ def test_reproduce_prints_what_the_grid_would_take_on_the_gpu_that_is_here(
     assert seen == [{"cpu"}, {"cuda"}]
     assert "runs compute on cpu (a GPU is present" in err
     assert "with --device cuda: estimated 0.50 h of one worker, 6.0x less than on the CPU" in err
+
+
+def test_a_probe_written_before_devices_stays_fresh(tmp_path):
+    """A probe.json of 0.4.0 was keyed on a config without ``device``: it reads back as
+    fresh (exported results have no checkpoint to probe again), and a changed config not."""
+    from betrans.analysis import probe
+
+    cfg = TrainConfig(method="lili", steps=40, learning_starts=20, eval_every=40)
+    old = config_of(cfg)
+    del old["train"]["device"]
+    old["betrans_version"] = "0.4.0"
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(old, default=str))
+    args = (probe.HUMANS, probe.EPISODES, probe.SEED, "stamp")
+    doc = {"key": probe._key(json.loads(json.dumps(old["train"])), *args), "checkpoint": "stamp"}
+    (run / "probe.json").write_text(json.dumps(doc))
+    assert probe.read_probe(run) == doc
+    doc["key"] = probe._key({**old["train"], "steps": 41}, *args)
+    (run / "probe.json").write_text(json.dumps(doc))
+    assert probe.read_probe(run) is None

@@ -353,9 +353,13 @@ def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISOD
     if not isinstance(result, dict):
         return None
     ckpt = _checkpoint_stamp(run_dir) or result.get("checkpoint")
-    if ckpt is None or result.get("key") != _key(train, humans, episodes, seed, ckpt):
+    if ckpt is None:
         return None
-    return result
+    keys = {_key(train, humans, episodes, seed, ckpt)}
+    if train.get("device") == "cpu":  # the key of a probe.json written before 0.5.0
+        older = {k: v for k, v in train.items() if k != "device"}
+        keys.add(_key(older, humans, episodes, seed, ckpt))
+    return result if result.get("key") in keys else None
 
 
 def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
