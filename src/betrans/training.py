@@ -448,7 +448,7 @@ class Trainer:
         self.rng = np.random.default_rng([cfg.seed, 7])
         self.gen = torch.Generator().manual_seed(cfg.seed)
         env_cfg = cfg.env_config()
-        self.source, self.agent = build_robot(cfg)
+        self.source, self.agent = build_robot(cfg, cfg.device)  # checked above
         if cfg.pretrain_data:  # checked before the run folder is made
             if self.source.pretrain_data() is None:
                 raise ValueError(

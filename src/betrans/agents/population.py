@@ -193,6 +193,11 @@ class PopulationSAC(nn.Module):
         """Current temperatures exp(log_alpha), detached, shape (M,)."""
         return self.log_alpha.detach().exp()
 
+    @property
+    def device(self) -> torch.device:
+        """Where the stacked networks are (as ``DiscreteSAC.device``)."""
+        return self.log_alpha.device
+
     def _check_x(self, name: str, x: torch.Tensor) -> None:
         if x.dim() != 3 or x.shape[0] != self.n_members or x.shape[2] != self.input_dim:
             raise ValueError(
@@ -212,7 +217,7 @@ class PopulationSAC(nn.Module):
         greedy=True takes each member's argmax; otherwise member i samples its categorical
         policy with ``generators[i]``, the draws its solo agent makes with that generator
         (``generators=None``: torch's global generator, one draw for all members)."""
-        x = x.to(self.log_alpha.device).float()
+        x = x.to(self.device).float()
         self._check_x("x", x)
         with autocast(self.cfg, x):
             logits = self._actor_forward(x)  # (M, B, A)
@@ -236,7 +241,7 @@ class PopulationSAC(nn.Module):
     @torch.no_grad()
     def action_probs(self, x: torch.Tensor) -> torch.Tensor:
         """Policy probabilities (M, B, A), on the population's device."""
-        x = x.to(self.log_alpha.device)
+        x = x.to(self.device)
         with autocast(self.cfg, x):
             return F.softmax(self._actor_forward(x.float()), dim=-1)
 
@@ -307,7 +312,7 @@ class PopulationSAC(nn.Module):
         terminated: torch.Tensor,
     ) -> dict[str, torch.Tensor]:
         """Every member's losses at the current parameters (no step), each (M,)."""
-        x, a, r, x_next, terminated = on(self.log_alpha.device, x, a, r, x_next, terminated)
+        x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
         self._check_batch(x, a, r, x_next, terminated)
         with autocast(self.cfg, x):
             critic, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
@@ -340,7 +345,7 @@ class PopulationSAC(nn.Module):
         """One SAC step of every member on its own batch (``sac_step``, as DiscreteSAC.update;
         gradient clipping by each member's own norm). Returns each loss and diagnostic as a
         float64 array over the members (one host sync)."""
-        x, a, r, x_next, terminated = on(self.log_alpha.device, x, a, r, x_next, terminated)
+        x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
         self._check_batch(x, a, r, x_next, terminated)
         vals = sac_step(self, x, a, r, x_next, terminated, self._clip_per_member)
         rows = vals.to(torch.float64).cpu().numpy()
@@ -359,7 +364,7 @@ class PopulationSAC(nn.Module):
         i = self._index(i)
         with torch.random.fork_rng(devices=[]):
             solo = DiscreteSAC(self.input_dim, self.n_actions, copy.deepcopy(self.cfg))
-        solo.to(self.log_alpha.device)  # before its optimizers load their states
+        solo.to(self.device)  # before its optimizers load their states
         no_t = [False] * len(self._q_names)
         pairs = [
             (solo.actor, self._actor_names, self.actor_params, self._actor_t),
