@@ -6,6 +6,7 @@ docstrings and docs/methods.md quote).
         [--humans drifting first-wave] [--workers 2] [--latent-opt history=2]
         [--partners biased lagged-follower alternator miss-seeker]
         [--sac-opt latent_init=zero] [--methods betrans] [--steps 24000]
+        [--experiment changing]
 
 Configurations (from the tests, so they cannot drift apart):
 
@@ -13,7 +14,13 @@ Configurations (from the tests, so they cannot drift apart):
 * ``lili``: tests/test_lili.py (fixed, N=2, K=9, 2 passes, 10k env steps): sac, lili,
   rnn-lili;
 * ``betrans``: tests/test_betrans.py (changing, N=2, K=9, 5 passes, 8k env steps): sac,
-  betrans.
+  betrans;
+* ``quick``, ``paper``: a run of that grid profile (``betrans reproduce --profile``) in
+  ``--experiment`` (default changing): sac, betrans. ``quick`` is the quick grid's scale
+  (N=2, K=9, 3 passes, 10k env steps), ``paper`` the paper's default co-pass (N=5, K=15,
+  50k env steps; ``--steps`` shortens it).
+
+``--config all`` takes the three test configurations.
 
 Beside each configuration the scripted robots' hit rates on the same held-out humans:
 oracle, stay (no memory: follows the ball, otherwise stays), reactive and random.
@@ -34,7 +41,10 @@ METHODS = {
     "sac": ("oracle", "sac"),
     "lili": ("sac", "lili", "rnn-lili"),
     "betrans": ("sac", "betrans"),
+    "quick": ("sac", "betrans"),
+    "paper": ("sac", "betrans"),
 }
+TESTS_CONFIGS = ("sac", "lili", "betrans")
 HUMANS = ["drifting", "first-wave"]
 
 
@@ -47,15 +57,20 @@ def config(
     partner: str,
     sac: dict,
     steps: int | None = None,
+    experiment: str = "changing",
 ):
     sys.path.insert(0, TESTS)
     import test_betrans
     import test_learning
     import test_lili
 
+    from betrans.experiments.presets import expand
     from betrans.training import TrainConfig
 
-    if name == "sac":
+    if name in ("quick", "paper"):  # the grid's own run of this cell
+        (spec,) = expand([experiment], profile=name, seeds=[seed], methods=[method])
+        cfg = spec.config
+    elif name == "sac":
         cfg = test_learning.small(method, seed=seed)
     elif name == "lili":
         cfg = TrainConfig(method=method, **{**test_lili.LEARN, "seed": seed})
@@ -87,10 +102,11 @@ def run(args: tuple) -> tuple:
     return args, hit, time.perf_counter() - t0
 
 
-def scripted(name: str, drift: bool, partner: str) -> str:
+def scripted(name: str, drift: bool, partner: str, experiment: str) -> str:
     from betrans.robots import hit_rate
 
-    env = config(name, "sac", 0, drift, {}, partner, {}).env_config(humans="eval")
+    env = config(name, "sac", 0, drift, {}, partner, {}, None, experiment)
+    env = env.env_config(humans="eval")
     rates = {r: hit_rate(env, r, 50) for r in ("oracle", "stay", "reactive", "random")}
     return "  ".join(f"{r} {v:.2f}" for r, v in rates.items())
 
@@ -106,6 +122,11 @@ def main() -> None:
     p.add_argument("--methods", nargs="+", default=None, help="only these of each configuration")
     p.add_argument("--steps", type=int, default=None, help="env steps (default: the test's)")
     p.add_argument(
+        "--experiment",
+        default="changing",
+        help="the grid experiment of --config quick|paper (betrans reproduce --help)",
+    )
+    p.add_argument(
         "--partners",
         nargs="+",
         default=["biased"],
@@ -120,12 +141,12 @@ def main() -> None:
     chosen = {
         n: [m for m in ms if args.methods is None or m in args.methods] for n, ms in METHODS.items()
     }
-    names = list(METHODS) if args.config == "all" else [args.config]
+    names = list(TESTS_CONFIGS) if args.config == "all" else [args.config]
     cases = [
         (pa, h) for pa in args.partners for h in (args.humans if pa == "biased" else HUMANS[:1])
     ]
     jobs = [
-        (name, m, s, h == "drifting", latent, pa, sac, args.steps)
+        (name, m, s, h == "drifting", latent, pa, sac, args.steps, args.experiment)
         for name in names
         for pa, h in cases
         for m in chosen[name]

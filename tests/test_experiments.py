@@ -54,6 +54,21 @@ def summary(root) -> dict:
 
 
 # ---------------------------------------------------------------------------- presets
+def test_a_profile_sets_a_budget_per_experiment(tmp_path):
+    longer = dataclasses.replace(
+        QUICK, per_method={"sac": {"steps": 4_000}}, per_experiment={"noisy": {"steps": 30_000}}
+    )
+    specs = expand(["fixed", "noisy"], longer, seeds=1, root=tmp_path, methods=["oracle", "sac"])
+    steps = {(s.experiment, s.config.method): s.config.steps for s in specs}
+    # the experiment's budget wins over the method's, the profile's is the rest
+    assert steps == {
+        ("fixed", "oracle"): 10_000,
+        ("fixed", "sac"): 4_000,
+        ("noisy", "oracle"): 30_000,
+        ("noisy", "sac"): 30_000,
+    }
+
+
 def test_presets_expand_quick_and_full(tmp_path):
     quick = expand(None, "quick", root=tmp_path)
     full = expand(None, "full", root=tmp_path)
@@ -179,10 +194,15 @@ def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
     assert Counter(e["status"] for e in s.values()) == {"done": 2, "skipped": 2, "failed": 1}
 
     # a finished run whose config no longer matches is reported, not silently reused
-    changed = [(tiny("oracle", 0, steps=600), tmp_path / "tiny" / "default")]
+    changed = [(tiny("oracle", 0, learning_starts=200), tmp_path / "tiny" / "default")]
     res3 = run_grid(changed, backend="local", workers=1, progress=False)
     assert [r.status for r in res3.runs] == ["failed"]
     assert "different config" in res3.runs[0].error
+    # ... but a larger budget runs it on from its checkpoint
+    longer = [(tiny("oracle", 1, steps=600), tmp_path / "tiny" / "default")]
+    res4 = run_grid(longer, backend="local", workers=1, progress=False)
+    assert [r.status for r in res4.runs] == ["done"]
+    assert json.loads((res4.runs[0].run_dir / DONE).read_text())["env_step"] == 600
 
     # the report, once the analysis package exists
     analysis = pytest.importorskip("betrans.analysis")

@@ -87,6 +87,16 @@ def test_a_finished_member_is_skipped(tmp_path):
     assert all((d / DONE).exists() for d in dirs)
 
 
+def test_a_finished_population_runs_on_to_a_larger_budget(tmp_path):
+    """Members finished at 400 steps and run on to 800 are the solo runs of 800 steps."""
+    dirs = train_population([tiny(seed=s) for s in (0, 1)], tmp_path / "pop", progress=False)
+    longer = [tiny(seed=s, steps=800) for s in (0, 1)]
+    assert train_population(longer, tmp_path / "pop", progress=False) == dirs
+    for c, d in zip(longer, dirs, strict=True):
+        assert_same_run(train(c, tmp_path / "solo", progress=False), d)
+        assert rows(d)[-1]["env_step"] == "800"
+
+
 def test_population_size_splits_the_seeds(tmp_path):
     dirs = train_population(
         [tiny(seed=s) for s in (0, 1, 2)], tmp_path / "split", progress=False, population=2

@@ -95,7 +95,7 @@ def test_finished_run_rerun_with_another_config_is_refused(tmp_path, capsys):
     assert main(argv) == 0
     capsys.readouterr()
     done = (tmp_path / "fixed-oracle-s0" / DONE).read_text()
-    for extra, field in ((["--steps", "800"], "steps"), (["--sac", "q_lr=0.001"], "sac.q_lr")):
+    for extra, field in ((["--steps", "200"], "steps"), (["--sac", "q_lr=0.001"], "sac.q_lr")):
         assert main(argv + extra) == 2
         err = capsys.readouterr().err
         assert "different config" in err and field in err, err

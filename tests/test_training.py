@@ -96,7 +96,36 @@ def test_changed_config_in_same_folder_is_refused(tmp_path):
     train(tiny(steps=400), tmp_path, progress=False)
     (tmp_path / "changing-oracle-s0" / DONE).unlink()
     with pytest.raises(ValueError, match="different config"):
-        train(tiny(steps=800), tmp_path, progress=False)
+        train(tiny(steps=400, learning_starts=300), tmp_path, progress=False)
+
+
+def test_a_finished_run_runs_on_to_a_larger_budget(tmp_path, monkeypatch):
+    """steps=400 and then steps=1200 in the same folder is the run of steps=1200: it goes on
+    from the checkpoint (not from the start) and ends with that run's every number."""
+    whole = rows(train(tiny(steps=1200), tmp_path / "whole", progress=False))
+    run = train(tiny(steps=400), tmp_path / "on", progress=False)
+    loads = []
+    load = Trainer.load_checkpoint
+    monkeypatch.setattr(Trainer, "load_checkpoint", lambda t, p: (load(t, p), loads.append(t.step)))
+    assert train(tiny(steps=1200), tmp_path / "on", progress=False) == run
+    assert loads == [400] and rows(run) == whole  # it went on from its step 400
+    assert json.loads((run / "config.json").read_text())["train"]["steps"] == 1200
+    assert json.loads((run / DONE).read_text())["env_step"] == 1200
+    # finished now: a third call trains nothing
+    monkeypatch.setattr(Trainer, "run", lambda *a, **k: pytest.fail("retrained"))
+    train(tiny(steps=1200), tmp_path / "on", progress=False)
+
+
+def test_a_budget_only_grows_and_needs_the_checkpoint(tmp_path):
+    run = train(tiny(steps=800), tmp_path, progress=False)
+    with pytest.raises(ValueError, match="different config.*steps: 800 -> 400"):
+        train(tiny(steps=400), tmp_path, progress=False)
+    with pytest.raises(ValueError, match="different config"):  # longer, and another change
+        train(tiny(steps=1200, learning_starts=300), tmp_path, progress=False)
+    (run / "checkpoint.pt").unlink()
+    with pytest.raises(ValueError, match="finished at steps=800 without its checkpoint.pt"):
+        train(tiny(steps=1200), tmp_path, progress=False)
+    assert (run / DONE).exists()  # the refused run is left as it was
 
 
 @pytest.mark.parametrize(

@@ -759,6 +759,17 @@ def _profile_name(args: argparse.Namespace) -> str:
     return "quick" if args.quick else args.profile or "full"
 
 
+def _finished(spec: Any) -> bool:
+    """Whether the grid will skip the run (done with this config); a folder it will refuse
+    counts as to do: the grid reports it."""
+    from betrans.rundir import RunFolderError, check_run
+
+    try:
+        return check_run(spec.run_dir, spec.config.to_dict())
+    except RunFolderError:
+        return False
+
+
 def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
     """Print the runs still to do and their estimated time, measured on this machine now;
     return the ``Estimate`` (None when nothing is left to do)."""
@@ -767,9 +778,8 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
     import torch
 
     from betrans.experiments.estimate import estimate
-    from betrans.rundir import is_complete
 
-    todo = [s for s in specs if not is_complete(s.run_dir)]
+    todo = [s for s in specs if not _finished(s)]
     done = len(specs) - len(todo)
     workers = args.workers or os.cpu_count() or 1
     print(f"betrans: {len(specs)} runs, {done} already done", file=sys.stderr)

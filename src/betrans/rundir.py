@@ -261,13 +261,36 @@ def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     return out
 
 
+def runs_on(old: dict[str, Any], new: dict[str, Any]) -> bool:
+    """Whether the config ``new`` is the run ``old`` trained for longer: the same config but
+    a larger ``steps``. Nothing in a run depends on its budget but where it stops, so such a
+    run continues from its checkpoint and its first ``old["steps"]`` steps stay as they were
+    (the same numbers as a run started at the larger budget)."""
+    a, b = dict(old), as_json(new)
+    more = isinstance(a.get("steps"), int) and isinstance(b.get("steps"), int)
+    if not more or b["steps"] <= a["steps"]:
+        return False
+    a.pop("steps"), b.pop("steps")
+    return not _differences(a, b)
+
+
 def check_run(run_dir: Path, train: dict[str, Any]) -> bool:
     """Whether ``run_dir`` holds a finished run of the config ``train`` (a
-    ``TrainConfig.to_dict()``): False when there is no run yet or it is unfinished.
-    Raises ``RunFolderError`` if it holds another config, or a garbled config.json or DONE."""
+    ``TrainConfig.to_dict()``): False when there is no run yet, it is unfinished, or it is to
+    run on to a larger ``steps`` (``runs_on``; ``training.open_run`` then continues it).
+    Raises ``RunFolderError`` if it holds another config, or a garbled config.json or DONE,
+    or a finished run to run on without the checkpoint to continue from."""
     if not (run_dir / CONFIG).exists() and not is_complete(run_dir):
         return False
     old = read_config(run_dir)["train"]
+    if runs_on(old, train):
+        if is_complete(run_dir) and not (run_dir / CHECKPOINT).exists():
+            raise RunFolderError(
+                f"{run_dir} holds a run finished at steps={old['steps']} without its "
+                f"{CHECKPOINT}, so it cannot run on to steps={train['steps']}; choose another "
+                "--out (or keep its steps)"
+            )
+        return False
     diff = _differences(old, as_json(train))
     if diff:
         shown = "; ".join(f.split(": ")[0] if len(f) > 80 else f for f in diff[:4])

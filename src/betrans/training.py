@@ -45,7 +45,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     atomic_write_bytes,
     atomic_write_text,
     check_run,
-    is_complete,  # noqa: F401 (public here before betrans.rundir)
+    is_complete,
     locked,
     read_config,
     remove_stale_temps,
@@ -832,6 +832,8 @@ def open_run(trainer: Trainer, restart: bool = False) -> Trainer | None:
     config = config_of(cfg)
     if check_run(run_dir, config["train"]):  # another process finished it meanwhile
         return None
+    if is_complete(run_dir):  # finished at a smaller budget: it runs on (rundir.runs_on)
+        (run_dir / DONE).unlink()  # first: a kill before the new config.json leaves it unfinished
     remove_stale_temps(run_dir)
     atomic_write_text(run_dir / CONFIG, json.dumps(config, indent=2, default=str))
     ckpt = run_dir / CHECKPOINT

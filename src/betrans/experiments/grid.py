@@ -5,7 +5,8 @@ each ``RunSpec`` (or ``(TrainConfig, out_folder)`` pair) as ``training.train(cfg
 progress=False)``:
 
 * a run whose folder holds ``DONE`` is skipped (status ``skipped``), unless the folder holds
-  another config or a garbled config.json or DONE (status ``failed``, the reason as error);
+  another config or a garbled config.json or DONE (status ``failed``, the reason as error),
+  or the same config at a smaller ``steps`` (it runs on from its checkpoint: ``rundir.runs_on``);
 * a half-written run (no ``DONE``) is handed to ``train``, which resumes it from its
   checkpoint (or starts it again);
 * a run that raises is caught: its traceback goes to ``<run>/error.txt``, its status is
@@ -306,14 +307,14 @@ class _Tracker:
         self.results = [RunResult(s.key, s.run_dir, "pending", spec=s) for s in specs]
         self.todo = []
         for r in self.results:
-            if not is_complete(r.run_dir):
-                self.todo.append(r)  # train checks the config (and resumes or refuses)
-                continue
             assert r.spec is not None
-            try:
-                check_run(r.run_dir, r.spec.config.to_dict())  # True, or it raises
+            try:  # finished with this config; False: to start, resume or run on
+                finished = check_run(r.run_dir, r.spec.config.to_dict())
             except RunFolderError as err:
                 r.status, r.error = "failed", str(err)
+                continue
+            if not finished:
+                self.todo.append(r)
                 continue
             r.status = "skipped"
             wall = read_done(r.run_dir).get("wall_s")

@@ -69,6 +69,9 @@ class Profile:
     latent: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: per-method TrainConfig overrides (e.g. fewer steps for the slow methods)
     per_method: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: per-experiment TrainConfig overrides (e.g. a longer budget where learning is slower);
+    #: over ``train`` and ``per_method``, under a variant's own overrides
+    per_experiment: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: points of the sweeps
     travel_steps: tuple[int, ...] = ()
     #: K of every point of the travel-steps sweep (K / max N must stay > 2)
@@ -316,12 +319,14 @@ def parse_experiments(text: str | Iterable[str] | None) -> list[str]:
 def make_config(
     profile: Profile, method: str, seed: int, overrides: dict[str, Any], experiment: str
 ) -> Any:
-    """The TrainConfig of one run: TrainConfig defaults < profile < variant overrides."""
+    """The TrainConfig of one run: TrainConfig defaults < profile (its ``train``, then
+    ``per_method``, then ``per_experiment``) < variant overrides."""
     from betrans.agents.sac import SACConfig
     from betrans.training import TrainConfig
 
     kw: dict[str, Any] = copy.deepcopy(profile.train)
     kw.update(copy.deepcopy(profile.per_method.get(method, {})))
+    kw.update(copy.deepcopy(profile.per_experiment.get(experiment, {})))
     over = copy.deepcopy(overrides)
     latent = {**profile.latent.get(method, {}), **over.pop("latent", {})}
     # an option of other methods only (a swept latent.kind on betrans,sac) is not this one's;
