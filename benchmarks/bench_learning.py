@@ -33,7 +33,7 @@ import argparse
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 TESTS = str(Path(__file__).resolve().parents[1] / "tests")
@@ -153,13 +153,22 @@ def main() -> None:
         for s in args.seeds
     ]
     t0 = time.perf_counter()
+    results = []
     with ProcessPoolExecutor(args.workers) as ex:
-        results = list(ex.map(run, jobs))
+        for job in as_completed([ex.submit(run, j) for j in jobs]):
+            results.append(job.result())
+            (name, m, s, d, _, pa, *_), hit, wall = results[-1]
+            who = pa if pa != "biased" else ("drifting" if d else "first-wave")
+            n = f"{len(results)}/{len(jobs)}"
+            print(f"  run {n}: {name} {who} {m} s{s}: {hit:.3f} ({wall:.0f} s)", flush=True)
     print(f"{len(jobs)} runs in {time.perf_counter() - t0:.0f} s with {args.workers} workers")
+    results.sort(key=lambda r: jobs.index(r[0]))
     for name in names:
         for pa, h in cases:
             who = f"{h} human" if pa == "biased" else f"partner {pa}"
-            print(f"[{name} test config, {who}] scripted: {scripted(name, h == 'drifting', pa)}")
+            what = f"{name} test config" if name in TESTS_CONFIGS else f"{name} {args.experiment}"
+            rule = scripted(name, h == "drifting", pa, args.experiment)
+            print(f"[{what}, {who}] scripted: {rule}")
             for m in chosen[name]:
                 key = (name, m, h == "drifting", pa)
                 hits = [hit for (n, mm, _, d, _, q, *_), hit, _ in results if (n, mm, d, q) == key]
