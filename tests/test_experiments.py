@@ -438,6 +438,11 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     stored = sum(min(100, 25 * k) for k in range(1, 11))
     extra = run_seconds(small, refresh) - run_seconds(small, costs)
     assert extra == pytest.approx(0.5 * stored * 0.01)
+    # resumed (or run on) from step 500: 125 collection steps, 125 SAC updates, LILI's rounds
+    # 6-10, the evaluation at 1000, no pre-training; from its last step: nothing left
+    assert run_seconds(cfg, costs, start=0) == run_seconds(cfg, costs)
+    assert run_seconds(cfg, costs, start=500) == 125 * 1.0 + 125 * 0.5 + 5 * 2.0 + 3.0
+    assert run_seconds(cfg, refresh, start=1000) == 0.0
     paper = TrainConfig(steps=3000, learning_starts=0, eval_every=3000, schedule="paper")
     no_source = {"source_round": 0.0, "source_every": 0.0, "pretrain": 0.0}
     assert run_seconds(paper, {**costs, **no_source}) == (750 * 1.0 + 15 * 0.5 + 2 * 3.0)
@@ -492,3 +497,7 @@ def test_reproduce_prints_its_estimate_before_it_starts(tmp_path, capsys):
     _print_estimate(specs, args)  # nothing to do, nothing measured
     err = capsys.readouterr().err
     assert "1 runs, 1 already done" in err and "measuring" not in err
+    longer = [RunSpec(dataclasses.replace(cfg, steps=400), tmp_path, "fixed", "default")]
+    _print_estimate(longer, args)  # runs on from step 200
+    err = capsys.readouterr().err
+    assert "1 runs, 0 already done, 1 to resume or run on from their checkpoints" in err

@@ -778,11 +778,15 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
     import torch
 
     from betrans.experiments.estimate import estimate
+    from betrans.rundir import steps_done
 
     todo = [s for s in specs if not _finished(s)]
     done = len(specs) - len(todo)
     workers = args.workers or os.cpu_count() or 1
-    print(f"betrans: {len(specs)} runs, {done} already done", file=sys.stderr)
+    starts = [steps_done(s.run_dir) for s in todo]  # resumed or run on: the rest of the work
+    begun = sum(1 for k in starts if k)
+    more = f", {begun} to resume or run on from their checkpoints" if begun else ""
+    print(f"betrans: {len(specs)} runs, {done} already done{more}", file=sys.stderr)
     if not todo:
         return None
     print(
@@ -791,7 +795,7 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
     from betrans.experiments.grid import POPULATION
 
     population = POPULATION if args.population is None else args.population
-    est = estimate([s.config for s in todo], population=population)
+    est = estimate([s.config for s in todo], population=population, starts=starts)
     print(f"betrans: to do: {est.describe(workers)}", file=sys.stderr)
     device = todo[0].config.device
     gpu = torch.cuda.is_available()
@@ -808,7 +812,7 @@ def _print_estimate(specs: list, args: argparse.Namespace) -> Any:
     )
     if gpu and device == "cpu":  # what the same grid would take on the GPU that is here
         on_gpu = [dataclasses.replace(s.config, device="cuda") for s in todo]
-        g = estimate(on_gpu, population=population)
+        g = estimate(on_gpu, population=population, starts=starts)
         print(
             f"betrans: with --device cuda: estimated {g.cpu_seconds / 3600:.2f} h of one "
             f"worker, {est.cpu_seconds / max(g.cpu_seconds, 1e-9):.1f}x less than on the CPU (unit "

@@ -261,6 +261,19 @@ def _differences(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     return out
 
 
+def steps_done(run_dir: Path) -> int:
+    """The env step a run folder resumes (or runs on) from: its last evaluation, where its
+    checkpoint was written; 0 without a checkpoint or a readable metrics.csv."""
+    if not (run_dir / CHECKPOINT).exists():
+        return 0
+    try:
+        with open(run_dir / METRICS, newline="") as f:
+            last = list(csv.DictReader(f))[-1]
+        return max(0, int(float(last["env_step"])))
+    except (OSError, IndexError, KeyError, ValueError, csv.Error):
+        return 0
+
+
 def runs_on(old: dict[str, Any], new: dict[str, Any]) -> bool:
     """Whether the config ``new`` is the run ``old`` trained for longer: the same config but
     a larger ``steps``. Nothing in a run depends on its budget but where it stops, so such a

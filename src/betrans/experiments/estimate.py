@@ -118,27 +118,30 @@ def _pretrain_probe(cfg: Any) -> tuple[Any, int, int] | None:
     return dataclasses.replace(cfg, latent=latent), 2, int(real)
 
 
-def run_seconds(cfg: Any, costs: dict[str, float]) -> float:
-    """Estimated seconds of one run of ``cfg`` from its unit costs."""
+def run_seconds(cfg: Any, costs: dict[str, float], start: int = 0) -> float:
+    """Estimated seconds of one run of ``cfg`` from its unit costs; ``start``: the env step
+    it resumes (or runs on) from, whose work before it is done (pre-training included)."""
+    start = min(max(0, start), cfg.steps)
     every, per_round = cfg.update_schedule()
-    learning = max(0, cfg.steps - cfg.learning_starts)
+    learning = max(0, cfg.steps - max(start, cfg.learning_starts))
     sac_updates = learning // every * per_round
-    collect = cfg.steps / cfg.num_envs * costs["collect_step"]
+    collect = (cfg.steps - start) / cfg.num_envs * costs["collect_step"]
     # the source's own rounds, every ``source_every`` env steps (as the source reported it)
     every_src = int(costs.get("source_every", 0))
-    rounds = cfg.steps // every_src if every_src else 0
-    evaluations = cfg.steps // cfg.eval_every + 1
+    first, rounds = (start // every_src + 1, cfg.steps // every_src) if every_src else (1, 0)
+    # evaluations at every eval_every steps after start (the one at start is done)
+    evaluations = cfg.steps // cfg.eval_every - start // cfg.eval_every + (start == 0)
     # the refresh after each round re-encodes a share of what is stored by then (the buffer
     # fills by every_src env steps a round, up to its capacity; in steps of all envs at once)
     capacity = max(1, cfg.buffer_size // cfg.num_envs)
-    stored = sum(min(capacity, k * every_src // cfg.num_envs) for k in range(1, rounds + 1))
+    stored = sum(min(capacity, k * every_src // cfg.num_envs) for k in range(first, rounds + 1))
     refresh = costs.get("refresh_share", 0.0) * stored * costs.get("refresh_step", 0.0)
     return (
         collect
         + sac_updates * costs["sac_update"]
-        + rounds * costs["source_round"]
+        + max(0, rounds - first + 1) * costs["source_round"]
         + refresh
-        + costs["pretrain"]
+        + (costs["pretrain"] if start == 0 else 0.0)
         + evaluations * costs["evaluation"]
     )
 
@@ -188,23 +191,30 @@ class Estimate:
 
 
 def estimate(
-    configs: Iterable[Any], progress: Callable[[str], None] | None = None, population: int = 1
+    configs: Iterable[Any],
+    progress: Callable[[str], None] | None = None,
+    population: int = 1,
+    starts: Iterable[int] | None = None,
 ) -> Estimate:
     """The cost of running every config (``TrainConfig``s; seeds share their unit costs),
     the seeds of a cell trained in populations of up to ``population`` members (one task
-    each, as the grid hands them out)."""
+    each, as the grid hands them out); ``starts``: the env step each run resumes or runs on
+    from (``rundir.steps_done``; default 0: every run from the start)."""
     configs = list(configs)
+    starts = [0] * len(configs) if starts is None else list(starts)
+    if len(starts) != len(configs):
+        raise ValueError(f"starts: one per config ({len(configs)}), got {len(starts)}")
     t0 = time.perf_counter()
     keys = [cell_key(cfg.to_dict()) for cfg in configs]
     seeds = collections.Counter(keys)
     measured: dict[str, dict[str, float]] = {}
     runs: list[tuple[str, float]] = []  # (cell, seconds) of every run
-    for cfg, key in zip(configs, keys, strict=True):
+    for cfg, key, start in zip(configs, keys, starts, strict=True):
         if key not in measured:
             if progress:
                 progress(f"measuring {cfg.method} ({len(measured) + 1})")
             measured[key] = unit_costs(cfg, members=min(population, seeds[key]))
-        runs.append((key, run_seconds(cfg, measured[key])))
+        runs.append((key, run_seconds(cfg, measured[key], start)))
     tasks = [sum(t for _, t in task) for task in in_tasks(runs, lambda run: run[0], population)]
     total = sum(tasks)
     return Estimate(
