@@ -143,7 +143,7 @@ def test_reproduce_prints_what_the_grid_would_take_on_the_gpu_that_is_here(
     monkeypatch.setattr(torch.cuda, "get_device_name", lambda i=0: "Test GPU")
     seen = []
 
-    def fake(configs, population=1, progress=None):
+    def fake(configs, population=1, progress=None, starts=None):
         devs = {c.device for c in configs}
         seen.append(devs)
         hours = 3.0 if devs == {"cpu"} else 0.5
