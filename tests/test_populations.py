@@ -14,7 +14,7 @@ from betrans.populations import (
     parse_seeds,
     train_population,
 )
-from betrans.rundir import CHECKPOINT, DONE
+from betrans.rundir import CHECKPOINT, DONE, ERROR, RunLockedError, locked
 from betrans.training import Trainer, train
 
 RUNS = {"sac": dict(method="sac"), **METHOD_RUNS}
@@ -95,6 +95,19 @@ def test_a_finished_population_runs_on_to_a_larger_budget(tmp_path):
     for c, d in zip(longer, dirs, strict=True):
         assert_same_run(train(c, tmp_path / "solo", progress=False), d)
         assert rows(d)[-1]["env_step"] == "800"
+
+
+def test_a_member_another_process_trains_is_left_to_it(tmp_path):
+    """The others train; the error names the busy member's folder, which is left as it was."""
+    cfgs = [tiny(seed=s) for s in (0, 1, 2)]
+    busy = tmp_path / cfgs[1].run_name()
+    busy.mkdir()
+    with locked(busy), pytest.raises(RunLockedError, match="s1 is being trained"):
+        train_population(cfgs, tmp_path, progress=False, population=2)
+    assert sorted(p.name for p in busy.iterdir()) == [".lock"]
+    for c in (cfgs[0], cfgs[2]):
+        assert (tmp_path / c.run_name() / DONE).exists()
+    assert not list(tmp_path.rglob(ERROR))
 
 
 def test_population_size_splits_the_seeds(tmp_path):

@@ -37,7 +37,14 @@ import numpy as np
 import torch
 
 from betrans.agents.population import PopulationSAC
-from betrans.rundir import CHECKPOINT, cell_key, check_run, locked, run_dir_for
+from betrans.rundir import (
+    CHECKPOINT,
+    RunLockedError,
+    cell_key,
+    check_run,
+    locked,
+    run_dir_for,
+)
 from betrans.training import TrainConfig, Trainer, config_of, finish_run, open_run
 
 #: the most members a population may have (``--population``)
@@ -245,7 +252,9 @@ def train_population(
 
     ValueError if the configs differ in more than the seed, if ``population`` is not in
     1..MAX_MEMBERS, or if the population would not fit the memory available (estimated
-    before anything starts); the run-folder errors of ``train`` otherwise."""
+    before anything starts); ``RunLockedError`` naming the members that another process is
+    training, raised once the others have trained (those folders are left to it); the
+    run-folder errors of ``train`` otherwise."""
     cfgs = list(cfgs)
     check_population(cfgs)
     if population is not None:
@@ -255,12 +264,17 @@ def train_population(
     size = population or len(cfgs)
     dirs = [run_dir_for(c, out) for c in cfgs]
     todo = [c for c, d in zip(cfgs, dirs, strict=True) if not check_run(d, config_of(c)["train"])]
+    busy: list[RunLockedError] = []
     for start in range(0, len(todo), size):
-        _train_members(todo[start : start + size], out, progress, restart)
+        busy += _train_members(todo[start : start + size], out, progress, restart)
+    if busy:  # the others trained; the caller learns which folders were another's
+        raise busy[0] if len(busy) == 1 else RunLockedError("; ".join(map(str, busy)))
     return dirs
 
 
-def _train_members(cfgs: list[TrainConfig], out: Path | str, progress: bool, restart: bool) -> None:
+def _train_members(
+    cfgs: list[TrainConfig], out: Path | str, progress: bool, restart: bool
+) -> list[RunLockedError]:
     # built (and validated) before anything is written; each member's torch RNG state is
     # taken right after building it (build_robot seeds torch), as its solo run has it
     trainers, built = [], []
@@ -269,11 +283,16 @@ def _train_members(cfgs: list[TrainConfig], out: Path | str, progress: bool, res
         built.append(torch.get_rng_state())
         if len(trainers) == 1:
             check_memory(trainers[0], len(cfgs))
+    busy: list[RunLockedError] = []  # members another process is training: left to it
     with contextlib.ExitStack() as stack:
         opened: dict[int, list[tuple[Trainer, torch.Tensor]]] = {}  # by step
         for t, state in zip(trainers, built, strict=True):
             t.run_dir.mkdir(parents=True, exist_ok=True)
-            stack.enter_context(locked(t.run_dir))
+            try:
+                stack.enter_context(locked(t.run_dir))
+            except RunLockedError as err:
+                busy.append(err)
+                continue
             had_checkpoint = (t.run_dir / CHECKPOINT).exists()
             resumed = open_run(t, restart)
             if resumed is None:  # another process finished it meanwhile
@@ -292,3 +311,4 @@ def _train_members(cfgs: list[TrainConfig], out: Path | str, progress: bool, res
                 final = PopulationTrainer(members, [s for _, s in group]).run(progress)
             for t, row in zip(members, final, strict=True):
                 finish_run(t, row)
+    return busy
