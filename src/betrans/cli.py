@@ -716,7 +716,8 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
             f"{PROFILES['full'].train['steps']:,} env steps); --quick = "
             f"{PROFILES['quick'].seeds} seeds, a tiny co-pass and short runs (~10-15 min on 2 "
             f"cores with 2 workers); --profile paper = {PROFILES['paper'].seeds} seeds, the "
-            f"paper's co-pass, {PROFILES['paper'].train['steps']:,} env steps and a narrower "
+            f"paper's co-pass, {PROFILES['paper'].train['steps']:,} env steps "
+            f"({PROFILES['paper'].per_experiment['noisy']['steps']:,} in noisy) and a narrower "
             "BeTrans, sized for a 2-core machine (see docs/reproduce.md, docs/results.md).",
             79,
         ),

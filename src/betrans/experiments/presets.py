@@ -25,8 +25,8 @@ Profiles (``PROFILES``):
 * ``full``: the paper's protocol -- 10 seeds, default co-pass (N=5, K=15, 5 passes), 200k env
   steps, default method settings, one SAC update per 8 env steps (the measured budget).
 * ``paper``: the protocol that runs on one 2-core machine -- the paper's co-pass, methods,
-  SAC and 10 seeds at 50k env steps, BeTrans 64 wide with 110 pre-training updates
-  (docs/reproduce.md says why; docs/results.md what it measured).
+  SAC and 10 seeds at 50k env steps (100k in ``noisy``), BeTrans 64 wide with 110
+  pre-training updates (docs/reproduce.md says why; docs/results.md what it measured).
 * ``quick``: a smoke-scale grid that finishes on a 2-core machine in ~15 minutes with 2
   workers: 2 seeds, a tiny co-pass, short runs and small BeTrans/LILI networks. Every quick
   override lives in ``QUICK`` below and nowhere else.
@@ -147,6 +147,10 @@ PAPER = Profile(
     # 50k env steps: the Oracle reaches 1.0 and SAC flattens by then on the default co-pass
     # (benchmarks/bench_population_runs.py, 3 seeds; the 10-seed curves in docs/results.md)
     train={"steps": 50_000, "update_every": 8},
+    # noisy learns slower: run on from 50k, the Oracle's mean hit rate over seeds 0-2 was
+    # 0.83 at 50k, 0.99 at 80k and 1.00 at 100k, while SAC stayed flat (docs/results.md,
+    # "The noisy budget")
+    per_experiment={"noisy": {"steps": 100_000}},
     # BeTrans at a third of the paper's width: ~3.3x less CPU time per run (pre-training
     # ~217 s against ~810 s, docs/reproduce.md; the paper's n_embd=192 n_head=12 are the
     # ``full`` profile's), and 110 pre-training updates instead of 500: the default's 500 were
