@@ -12,6 +12,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from betrans import methods
@@ -479,6 +480,27 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     # in a population of 2 a run's SAC update is its share of one stacked update
     shared = unit_costs(cfg, members=2)
     assert 0 < shared["sac_update"] < 2 * measured["sac_update"]
+
+
+def test_the_estimate_counts_lilis_encoding_late_in_a_run(monkeypatch):
+    """Late in a run a SAC batch lies in ~256 distinct episodes, each a history for LILI's
+    encoder to read; the few episodes stored to measure must not hide that cost."""
+    from betrans.experiments.estimate import unit_costs
+    from betrans.latents.lili import LILILatent
+    from betrans.training import TrainConfig, build_robot
+
+    per_row = 2e-3
+
+    def slow(self, x, valid):  # encoding costs per_row seconds per history
+        time.sleep(per_row * len(x))
+        return np.zeros((len(x), self.latent_dim), dtype=np.float32)
+
+    monkeypatch.setattr(LILILatent, "_latent", slow)
+    cfg = TrainConfig(method="lili", steps=1000, learning_starts=200, eval_every=500)
+    t = cfg.env_config().episode_steps
+    # 512 stored steps hold ~40 episodes; late, a batch of 256 needs 256 + 256 / T histories
+    assert unit_costs(cfg)["sac_update"] >= per_row * (256 + 256 // t)
+    assert build_robot(TrainConfig(method="sac"))[0].late_sac_latents(256) is None
 
 
 def test_reproduce_prints_its_estimate_before_it_starts(tmp_path, capsys):

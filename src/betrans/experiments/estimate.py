@@ -6,8 +6,11 @@ made of: one collection step (the env, the latent source acting, the policy), on
 one round of the latent source's own training and one pre-training update (sources with a
 ``pretrain_updates`` option, BeTrans), and one evaluation. ``estimate`` multiplies them by
 the run's counts (env steps, SAC updates from the update schedule, source rounds,
-evaluations) and sums over the grid. It is an estimate: update costs at the start of a run
-(short sequences, a small buffer) can differ from later ones, and workers share the machine.
+evaluations) and sums over the grid. Where a source's work per SAC batch grows with what is
+stored (LILI's and RNN-LILI's encoders read one history per distinct episode of a batch), its
+late-run cost is measured apart (``LatentSource.late_sac_latents``). It is an estimate: other
+costs at the start of a run (short sequences, a small buffer) can differ from later ones, and
+workers share the machine.
 """
 
 from __future__ import annotations
@@ -52,6 +55,7 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
             tr.collect_step()
         collect = (time.perf_counter() - t0) / fill
         sac = median_time(tr.sac_update, 5) if members == 1 else _population_update(tr, members)
+        sac += _late_latents(tr)
         source_round = refresh_step = 0.0
         if tr.source.update_every:
             source_round = median_time(lambda: tr.source.update(tr.buffer, tr.rng), 2)
@@ -102,6 +106,20 @@ def _population_update(trainer: Any, members: int) -> float:
     batches = [trainer.sample_batch() for _ in range(members)]
     stacked = [torch.stack(part) for part in zip(*batches, strict=True)]
     return median_time(lambda: pop.update(*stacked), 3) / members
+
+
+def _late_latents(trainer: Any) -> float:
+    """Seconds a SAC batch's latents cost late in a run beyond what they cost now, where the
+    source's work grows with the stored episodes (``LatentSource.late_sac_latents``: LILI
+    and RNN-LILI encode one history per distinct episode of the batch, a few now and ~a batch
+    later). Per member: a population encodes each member's batch apart."""
+    n = trainer.cfg.sac.batch_size
+    late = trainer.source.late_sac_latents(n)
+    if late is None:
+        return 0.0
+    g, env = trainer.buffer.sample(trainer.rng, n)
+    now = median_time(lambda: trainer.source.sac_latents(trainer.buffer, g, env), 3)
+    return max(0.0, median_time(late, 3) - now)
 
 
 def _pretrain_probe(cfg: Any) -> tuple[Any, int, int] | None:

@@ -21,6 +21,7 @@ trains its own networks in ``update`` on its own schedule.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -97,6 +98,13 @@ class LatentSource:
         as CPU tensors."""
         z = torch.zeros((len(g), self.dim))
         return z, z
+
+    def late_sac_latents(self, n: int) -> Callable[[], Any] | None:
+        """A call doing the work of ``sac_latents`` for a batch of ``n`` transitions late in
+        a long run, when each lies in another stored episode; ``experiments.estimate`` times
+        it, because the few hundred steps it stores to measure do not show that cost. None:
+        the work does not grow with what is stored."""
+        return None
 
     def pretrain_data(self) -> PretrainData | None:
         """The random-action data ``pretrain`` wants, collected by the trainer; None: none."""

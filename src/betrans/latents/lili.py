@@ -61,6 +61,7 @@ interaction is that very episode), or 0 when the next episode starts a new sessi
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -312,6 +313,14 @@ class LILILatent(LatentSource):
         z, z_next = z_all[:n], z_all[n:].copy()
         z_next[done & ~next_same] = 0.0
         return torch.from_numpy(z), torch.from_numpy(z_next)
+
+    def late_sac_latents(self, n: int) -> Callable[[], Any]:
+        """Late in a run a batch's n transitions lie in ~n distinct episodes, plus the next
+        episode of each that ends: that many histories to encode (a short buffer has a few)."""
+        rows = n + -(-n // self.T)
+        x = np.zeros((rows, len(self.read_index), self.step_dim), dtype=np.float32)
+        valid = np.ones(rows, dtype=bool)
+        return lambda: self._latent(x, valid)
 
     # ------------------------------------------------------------------ training
     def sample_pairs(self, buffer: SequenceBuffer, rng: np.random.Generator, n: int) -> dict:
