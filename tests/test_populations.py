@@ -108,6 +108,11 @@ def test_a_member_another_process_trains_is_left_to_it(tmp_path):
     for c in (cfgs[0], cfgs[2]):
         assert (tmp_path / c.run_name() / DONE).exists()
     assert not list(tmp_path.rglob(ERROR))
+    # two busy members: one error names both
+    with locked(tmp_path / cfgs[0].run_name()), locked(busy):
+        longer = [tiny(seed=s, steps=800) for s in (0, 1, 2)]
+        with pytest.raises(RunLockedError, match=r"s0 is being .*; so are fixed-oracle-s1$"):
+            train_population(longer, tmp_path, progress=False)
 
 
 def test_population_size_splits_the_seeds(tmp_path):

@@ -264,17 +264,20 @@ def train_population(
     size = population or len(cfgs)
     dirs = [run_dir_for(c, out) for c in cfgs]
     todo = [c for c, d in zip(cfgs, dirs, strict=True) if not check_run(d, config_of(c)["train"])]
-    busy: list[RunLockedError] = []
+    busy: list[tuple[Path, RunLockedError]] = []
     for start in range(0, len(todo), size):
         busy += _train_members(todo[start : start + size], out, progress, restart)
     if busy:  # the others trained; the caller learns which folders were another's
-        raise busy[0] if len(busy) == 1 else RunLockedError("; ".join(map(str, busy)))
+        if len(busy) == 1:
+            raise busy[0][1]
+        others = ", ".join(d.name for d, _ in busy[1:])
+        raise RunLockedError(f"{busy[0][1]}; so are {others}")
     return dirs
 
 
 def _train_members(
     cfgs: list[TrainConfig], out: Path | str, progress: bool, restart: bool
-) -> list[RunLockedError]:
+) -> list[tuple[Path, RunLockedError]]:
     # built (and validated) before anything is written; each member's torch RNG state is
     # taken right after building it (build_robot seeds torch), as its solo run has it
     trainers, built = [], []
@@ -283,7 +286,7 @@ def _train_members(
         built.append(torch.get_rng_state())
         if len(trainers) == 1:
             check_memory(trainers[0], len(cfgs))
-    busy: list[RunLockedError] = []  # members another process is training: left to it
+    busy: list[tuple[Path, RunLockedError]] = []  # members another process trains: left to it
     with contextlib.ExitStack() as stack:
         opened: dict[int, list[tuple[Trainer, torch.Tensor]]] = {}  # by step
         for t, state in zip(trainers, built, strict=True):
@@ -291,7 +294,7 @@ def _train_members(
             try:
                 stack.enter_context(locked(t.run_dir))
             except RunLockedError as err:
-                busy.append(err)
+                busy.append((t.run_dir, err))
                 continue
             had_checkpoint = (t.run_dir / CHECKPOINT).exists()
             resumed = open_run(t, restart)
