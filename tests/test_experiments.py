@@ -482,7 +482,7 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     assert 0 < shared["sac_update"] < 2 * measured["sac_update"]
 
 
-def test_the_estimate_counts_lilis_encoding_late_in_a_run(monkeypatch):
+def test_the_estimate_counts_lilis_encoding_late_in_a_run(monkeypatch, tmp_path):
     """Late in a run a SAC batch lies in ~256 distinct episodes, each a history for LILI's
     encoder to read; the few episodes stored to measure must not hide that cost."""
     from betrans.experiments.estimate import unit_costs
@@ -500,6 +500,17 @@ def test_the_estimate_counts_lilis_encoding_late_in_a_run(monkeypatch):
     t = cfg.env_config().episode_steps
     # 512 stored steps hold ~40 episodes; late, a batch of 256 needs 256 + 256 / T histories
     assert unit_costs(cfg)["sac_update"] >= per_row * (256 + 256 // t)
+    assert unit_costs(cfg, members=2)["sac_update"] >= per_row * (256 + 256 // t)
+    # a member of a population samples (and encodes) its own batch besides its share of
+    # the stacked update
+    from betrans.experiments.estimate import _population_update, median_time
+    from betrans.training import Trainer
+
+    tr = Trainer(cfg, tmp_path)
+    for _ in range(128):
+        tr.collect_step()
+    per_row = 1e-2  # slow() reads it at each call: a slower encoder from here on
+    assert _population_update(tr, 2) >= median_time(tr.sample_batch, 3)
     assert build_robot(TrainConfig(method="sac"))[0].late_sac_latents(256) is None
 
 

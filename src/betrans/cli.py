@@ -676,8 +676,10 @@ def _run_specs(specs: list, args: argparse.Namespace, cost: Any = None) -> int:
     )
     counts = ", ".join(f"{n} {k}" for k, n in sorted(result.counts().items()))
     print(f"grid: {counts} in {result.wall_s:.0f} s; summary {result.summary_path}")
+    from betrans.rundir import ERROR
+
     for r in result.failed:  # a folder another process holds gets no error.txt
-        tb = r.run_dir / "error.txt"
+        tb = r.run_dir / ERROR
         print(f"  failed {r.key}: {r.error}" + (f" (see {tb})" if tb.exists() else ""))
     return 0 if result.ok else 1
 

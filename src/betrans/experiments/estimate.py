@@ -95,7 +95,9 @@ def refresh_share(source: Any) -> float:
 
 
 def _population_update(trainer: Any, members: int) -> float:
-    """Seconds of one member's share of a stacked SAC update of ``members`` copies."""
+    """Seconds of one member's share of a stacked SAC update of ``members`` copies, and of
+    its own batch (sampled with its latents, as each member of a population samples its own:
+    what ``tr.sac_update`` times for a solo run)."""
     import copy
 
     import torch
@@ -105,7 +107,8 @@ def _population_update(trainer: Any, members: int) -> float:
     pop = PopulationSAC([copy.deepcopy(trainer.agent) for _ in range(members)])
     batches = [trainer.sample_batch() for _ in range(members)]
     stacked = [torch.stack(part) for part in zip(*batches, strict=True)]
-    return median_time(lambda: pop.update(*stacked), 3) / members
+    sampling = median_time(trainer.sample_batch, 3)
+    return median_time(lambda: pop.update(*stacked), 3) / members + sampling
 
 
 def _late_latents(trainer: Any) -> float:
