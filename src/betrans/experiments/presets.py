@@ -149,7 +149,7 @@ PAPER = Profile(
     train={"steps": 50_000, "update_every": 8},
     # noisy learns slower: run on from 50k, the Oracle's mean hit rate over seeds 0-2 was
     # 0.83 at 50k, 0.99 at 80k and 1.00 at 100k, while SAC stayed flat (docs/results.md,
-    # "The noisy budget")
+    # "Where `noisy` flattens, measured")
     per_experiment={"noisy": {"steps": 100_000}},
     # BeTrans at a third of the paper's width: ~3.3x less CPU time per run (pre-training
     # ~217 s against ~810 s, docs/reproduce.md; the paper's n_embd=192 n_head=12 are the
