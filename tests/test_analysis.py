@@ -227,6 +227,31 @@ def test_the_optimum_is_every_pass_intercepted_not_the_oracles_mean(tmp_path):
     assert m.time(runs.group("fixed", "sac")).point == np.inf
 
 
+def test_a_groups_intervals_do_not_move_when_other_groups_arrive(tmp_path):
+    """The bootstrap of a group is seeded by what the group is, so a finished experiment's
+    numbers stay the same when a later session adds another method or experiment."""
+    rng = np.random.default_rng(0)
+    for s in range(6):
+        make_run(
+            tmp_path,
+            "fixed",
+            "sac",
+            s,
+            rise(4000, top=0.6 + 0.3 * rng.random(), noise=0.05, seed=s),
+        )
+    m = Measures(load_runs(tmp_path), reps=200)
+    g = m.runs.group("fixed", "sac")
+    before = (m.final(g), m.time(g))
+    for s in range(6):  # groups that sort before and after it
+        make_run(tmp_path, "fixed", "betrans", s, rise(3000, top=0.9))
+        make_run(tmp_path, "changing", "oracle", s, rise(2000))
+    m = Measures(load_runs(tmp_path), reps=200)
+    assert len(m.runs.groups) == 3
+    g = m.runs.group("fixed", "sac")
+    assert (m.final(g), m.time(g)) == before
+    assert before[0].lo < before[0].hi  # a real interval, not a degenerate one
+
+
 def test_variant_label_separates_betrans_groups(tmp_path):
     make_run(tmp_path, "latent", "betrans", 0, np.full(10, 1.0), latent="discrete")
     make_run(tmp_path, "latent", "betrans", 0, np.full(10, 0.5), latent="continuous")

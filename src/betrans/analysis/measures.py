@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,8 +127,13 @@ class Measures:
         return Interval(point, *stats.percentile_interval(self.time_distribution(g)))
 
     def _group_seed(self, g: Group) -> int:
-        """A bootstrap seed of its own per group, so groups are resampled independently."""
-        return self.seed + 1 + self.runs.groups.index(g)
+        """A bootstrap seed of its own per group, so groups are resampled independently.
+
+        It comes from what the group is (experiment, variant, method, label), not from where
+        it stands among the others, so a group's intervals stay put when runs of other
+        groups are added to the root."""
+        key = repr((g.experiment, tuple(g.variant), g.method, g.variant_label))
+        return self.seed + 1 + zlib.crc32(key.encode())
 
     def time_distribution(self, g: Group) -> np.ndarray:
         """Bootstrap distribution of the time to converge (inf where a resample never does)."""
