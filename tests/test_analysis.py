@@ -337,6 +337,28 @@ def test_sweep_claims_follow_the_data(tmp_path):
     assert any("oracle, sac, lili, rnn-lili" in line for line in claims[6].measured)
 
 
+def test_claim7_takes_the_continuous_arm_from_fixed_only_where_it_is_the_same_run(tmp_path):
+    """The `latent` experiment's continuous arm is `fixed`'s BeTrans run but for the
+    experiment's name, so its runs stand in where only the discrete arm has run; a run of
+    another config does not."""
+    fine = np.arange(1, 101) * 100.0
+    for s in range(5):
+        curve = rise(2000 + 50 * s, 1.0, 0.0, s, fine)
+        make_run(tmp_path, "latent", "betrans", s, curve, latent="discrete", steps=fine)
+        d = make_run(
+            tmp_path, "fixed", "betrans", s, rise(4000 + 50 * s, 1.0, 0.0, s, fine), steps=fine
+        )
+    (c7,) = [c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200)) if c.number == 7]
+    assert c7.verdict == "holds", c7.measured
+    assert "(the `fixed` experiment's runs)" in c7.measured[0]
+    # one stand-in run of another config (a wider transformer): no stand-in at all
+    cfg = json.loads((d / "config.json").read_text())
+    cfg["train"]["latent"] = {"n_embd": 192}
+    (d / "config.json").write_text(json.dumps(cfg))
+    (c7,) = [c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200)) if c.number == 7]
+    assert c7.verdict == "inconclusive (runs missing)", c7.measured
+
+
 # one grid per claim where it does not hold: the paper's grid with one result changed
 BREAKS = {
     1: {"tops": {"fixed": {"sac": 1.0}}},  # SAC reaches the optimum in fixed

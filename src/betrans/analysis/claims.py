@@ -383,7 +383,9 @@ def claim7(m: Measures) -> Claim:
         "Experiment `latent`, BeTrans: speed-up = 1 - T(discrete) / T(continuous) of the times "
         "to converge, per variant. Holds when the point estimate is in [24%, 46%] and the "
         "interval is > 0; does not hold when the interval misses that range (or discrete "
-        "never converges); else inconclusive.",
+        "never converges); else inconclusive. Where `latent` has only discrete runs, the "
+        "continuous BeTrans runs of another experiment with the same config but for its name "
+        "stand in.",
     )
     groups = m.runs.select("latent", "betrans")
     variants = sorted({g.variant for g in groups}, key=str)
@@ -391,6 +393,8 @@ def claim7(m: Measures) -> Claim:
     for v in variants:
         d = m.runs.group("latent", "betrans", v, label="discrete")
         k = m.runs.group("latent", "betrans", v, label="continuous")
+        if d is not None and k is None:
+            k = continuous_stand_in(m, d)
         if d is not None and k is not None:
             pairs.append((v, d, k))
     if not pairs:
@@ -399,9 +403,11 @@ def claim7(m: Measures) -> Claim:
     for v, d, k in pairs:
         c.uses(d, k)
         point, lo, hi, excl = _ratio_interval(m, d, k, lambda a, b: 1 - a / b)
+        where = "" if k.experiment == "latent" else f" (the `{k.experiment}` experiment's runs)"
         line = (
             f"{describe_variant(v)}: T(discrete) {m.time(d).fmt(steps=True)}, T(continuous) "
-            f"{m.time(k).fmt(steps=True)} env steps; speed-up {Interval(point, lo, hi).fmt(2)}"
+            f"{m.time(k).fmt(steps=True)}{where} env steps; speed-up "
+            f"{Interval(point, lo, hi).fmt(2)}"
         )
         if np.isfinite(m.time(d).point) and not np.isfinite(m.time(k).point):
             c.add(UNCLEAR, f"{line}: continuous never converged, the speed-up is unmeasured")
@@ -411,6 +417,31 @@ def claim7(m: Measures) -> Claim:
             continue
         _in_band_part(c, point, lo, hi, excl, FASTER_24_46, line)
     return c
+
+
+def _arm(train: dict) -> dict:
+    """A run's config without what names its experiment, its seed and its latent kind."""
+    out = {k: v for k, v in train.items() if k not in ("experiment", "seed")}
+    out["latent"] = {k: v for k, v in (train.get("latent") or {}).items() if k != "kind"}
+    return out
+
+
+def continuous_stand_in(m: Measures, discrete: Group) -> Group | None:
+    """Where the `latent` experiment has discrete BeTrans runs but no continuous ones, the
+    continuous BeTrans runs of another experiment (e.g. `fixed`) stand in for them if they
+    are the same runs: every config equal to the discrete ones' but for the experiment's
+    name, the seed and the latent kind (continuous, BeTrans's default)."""
+    want = [_arm(r.train) for r in discrete.runs]
+    if any(a != want[0] for a in want):
+        return None
+    for g in m.runs.groups:
+        if (g.method, g.variant_label, g.variant) != ("betrans", "continuous", discrete.variant):
+            continue
+        if g.experiment == "latent":
+            continue
+        if all(_arm(r.train) == want[0] for r in g.runs):
+            return g
+    return None
 
 
 CLAIMS = (claim1, claim2, claim3, claim4, claim5, claim6, claim7)
