@@ -109,6 +109,23 @@ def test_a_garbled_grid_summary_does_not_stop_the_grid(tmp_path, garbage):
     assert [e["status"] for e in doc["runs"]] == ["done"]
 
 
+def test_the_summary_counts_every_run_it_lists_and_this_grids_apart(tmp_path):
+    """Two grids of one root share grid-summary.json: its counts cover both grids' runs."""
+    from tiny_runs import tiny
+
+    from betrans.experiments import run_grid
+
+    summary = tmp_path / "grid-summary.json"
+    other = {"key": "other/v/run", "status": "failed", "owner": "elsewhere:1"}
+    summary.write_text(json.dumps({"counts": {"failed": 1}, "runs": [other]}))
+    result = run_grid([(tiny(steps=200), tmp_path / "exp" / "v")], progress=False, summary=summary)
+    assert result.ok
+    doc = json.loads(summary.read_text())
+    assert sorted(e["status"] for e in doc["runs"]) == ["done", "failed"]
+    assert doc["counts"] == {"failed": 1, "done": 1}
+    assert doc["grid"]["counts"] == {"done": 1}
+
+
 def test_a_sweep_axis_that_does_not_apply_to_a_method_runs_it_once(capsys):
     argv = ["sweep", "--param", "latent.kind=continuous,discrete", "--method", "betrans,sac"]
     assert main([*argv, "--seeds", "1", "--dry-run"]) == 0

@@ -14,7 +14,8 @@ progress=False)``:
   another process is training: ``train`` refuses it, naming that process's pid);
 * ``<root>/grid-summary.json`` (root: the runs' common folder, or ``summary``) is rewritten
   atomically whenever a run changes state, with the status of every run (entries of other
-  grids in the same root are kept).
+  grids in the same root are kept; ``counts`` counts every entry, ``grid.counts`` this
+  grid's own; ``started`` and ``wall_s`` are the last writer's).
 
 Backends: ``local`` -- a ``ProcessPoolExecutor`` ("spawn") of ``workers`` processes (default
 ``os.cpu_count()``), each with one torch thread; nothing to start. ``ray`` -- the optional
@@ -268,6 +269,13 @@ def _common_root(specs: Sequence[RunSpec]) -> Path:
     return Path(os.path.commonpath([str(s.out.resolve()) for s in specs]))
 
 
+def _count(statuses: Iterable[Any]) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for status in statuses:
+        counts[str(status)] = counts.get(str(status), 0) + 1
+    return counts
+
+
 def _owner_dead(owner: Any) -> bool:
     """Whether the grid process ``owner`` ("host:pid") of a summary entry is gone: only
     knowable for a process of this host on POSIX (else False: the entry is left as it is)."""
@@ -382,15 +390,14 @@ class _Tracker:
                 e["status"] = "interrupted"
         for r in self.results:
             entries[r.key] = {**r.to_json(self.root), "owner": self.owner}
-        counts: dict[str, int] = {}
-        for r in self.results:
-            counts[r.status] = counts.get(r.status, 0) + 1
         doc = {
             **self.meta,
             "started": self.started,
             "updated": datetime.now(UTC).isoformat(timespec="seconds"),
             "wall_s": round(time.perf_counter() - self.t0, 1),
-            "counts": counts,
+            # every run the file lists (other grids' too), and this grid's own
+            "counts": _count(e.get("status") for e in entries.values()),
+            "grid": {"owner": self.owner, "counts": _count(r.status for r in self.results)},
             "runs": list(entries.values()),
         }
         atomic_write_text(self.summary, json.dumps(doc, indent=2))
