@@ -37,6 +37,7 @@ import socket
 import threading
 import time
 import traceback
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -120,10 +121,7 @@ class GridResult:
         return all(r.status in ("done", "skipped") for r in self.runs)
 
     def counts(self) -> dict[str, int]:
-        out: dict[str, int] = {}
-        for r in self.runs:
-            out[r.status] = out.get(r.status, 0) + 1
-        return out
+        return _count(r.status for r in self.runs)
 
 
 # ---------------------------------------------------------------------------- one task
@@ -270,10 +268,8 @@ def _common_root(specs: Sequence[RunSpec]) -> Path:
 
 
 def _count(statuses: Iterable[Any]) -> dict[str, int]:
-    counts: dict[str, int] = {}
-    for status in statuses:
-        counts[str(status)] = counts.get(str(status), 0) + 1
-    return counts
+    """How many of each status, in order of first appearance."""
+    return dict(Counter(str(s) for s in statuses))
 
 
 def _owner_dead(owner: Any) -> bool:
