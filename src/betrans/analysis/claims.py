@@ -27,6 +27,7 @@ from betrans.analysis.measures import (
 )
 from betrans.analysis.runs import Group
 from betrans.experiments.presets import paper_methods
+from betrans.rundir import cell_key
 
 
 def baselines() -> list[str]:
@@ -419,10 +420,14 @@ def claim7(m: Measures) -> Claim:
     return c
 
 
-def _arm(train: dict) -> dict:
-    """A run's config without what names its experiment, its seed and its latent kind."""
-    out = {k: v for k, v in train.items() if k not in ("experiment", "seed")}
-    out["latent"] = {k: v for k, v in (train.get("latent") or {}).items() if k != "kind"}
+def _arms(g: Group) -> set[str]:
+    """The cell keys (``rundir.cell_key``: configs without the seed) of a group's runs, also
+    without the experiment's name and the latent kind."""
+    out = set()
+    for r in g.runs:
+        train = {k: v for k, v in r.train.items() if k != "experiment"}
+        train["latent"] = {k: v for k, v in (r.train.get("latent") or {}).items() if k != "kind"}
+        out.add(cell_key(train))
     return out
 
 
@@ -431,15 +436,12 @@ def continuous_stand_in(m: Measures, discrete: Group) -> Group | None:
     continuous BeTrans runs of another experiment (e.g. `fixed`) stand in for them if they
     are the same runs: every config equal to the discrete ones' but for the experiment's
     name, the seed and the latent kind (continuous, BeTrans's default)."""
-    want = [_arm(r.train) for r in discrete.runs]
-    if any(a != want[0] for a in want):
+    arms = _arms(discrete)
+    if len(arms) != 1:
         return None
     for g in m.runs.groups:
-        if (g.method, g.variant_label, g.variant) != ("betrans", "continuous", discrete.variant):
-            continue
-        if g.experiment == "latent":
-            continue
-        if all(_arm(r.train) == want[0] for r in g.runs):
+        same = (g.method, g.variant_label, g.variant) == ("betrans", "continuous", discrete.variant)
+        if same and g.experiment != "latent" and _arms(g) == arms:
             return g
     return None
 
