@@ -265,21 +265,24 @@ LEARN_LATENT = dict(
 )
 
 
-def learn_config(method: str, seed: int = 0, **latent):
-    """The learning test's run (also used by benchmarks/bench_staleness.py)."""
+def learn_config(
+    method: str, seed: int = 0, steps: int = LEARN_STEPS, drift: bool = False, **latent
+):
+    """The learning test's run (also used by benchmarks/bench_staleness.py); ``drift`` and
+    ``steps`` make the slow test's run on the drifting human."""
     from betrans.training import TrainConfig
 
     return TrainConfig(
         method=method,
         preset="changing",
         seed=seed,
-        steps=LEARN_STEPS,
+        steps=steps,
         travel_steps=2,
         n_targets=9,
-        env={"passes": 5, "drift": False},  # the first-wave human: see the test below
+        env={"passes": 5, "drift": drift},  # the first-wave human by default: see the tests
         num_envs=4,
         learning_starts=1000,
-        eval_every=LEARN_STEPS,
+        eval_every=steps,
         eval_envs=16,
         eval_episodes=4,
         buffer_size=20_000,
@@ -289,11 +292,11 @@ def learn_config(method: str, seed: int = 0, **latent):
     )
 
 
-def learn(method: str, tmp_path, seed: int = 0, **latent) -> float:
+def learn(method: str, tmp_path, seed: int = 0, **kw) -> float:
     from betrans.training import Trainer
 
-    cfg = learn_config(method, seed, **latent)
-    run = tmp_path / f"{method}-s{seed}-{len(latent)}"
+    cfg = learn_config(method, seed, **kw)
+    run = tmp_path / f"{method}-s{seed}-{len(kw)}"
     run.mkdir()
     return Trainer(cfg, run).run(progress=False)["eval_hit_rate"]
 
@@ -324,6 +327,28 @@ def test_betrans_beats_plain_sac_and_its_untrained_encoder(seed, tmp_path):
     bt = learn("betrans", tmp_path, seed)
     untrained = learn("betrans", tmp_path, seed, **UNTRAINED)
     assert bt > sac + 0.1, (sac, bt)
+    assert bt > untrained, (untrained, bt)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_on_the_drifting_human_betrans_beats_sac_and_its_untrained_encoder(seed, tmp_path):
+    """Opt-in (``pytest -m slow``; ~7 min of a core per seed): the test above on the drifting
+    human (the default since 0.2.0), where 8k env steps are too few for BeTrans's greedy
+    policy to settle (docs/betrans.md, "Why the swing"), so at 24k env steps.
+
+    Measured (``benchmarks/bench_learning.py --config betrans --humans drifting --steps
+    24000``, plus ``--latent-opt updates_per_round=0 --latent-opt pretrain_updates=0`` for the
+    untrained encoder), seeds 0/1/2: SAC 0.738 / 0.791 / 0.903 (mean 0.811), BeTrans 0.956 /
+    0.959 / 0.969 (mean 0.961), untrained encoder 0.909 / 0.666 / 0.881 (mean 0.819).
+    Required on every seed: BeTrans ahead of SAC by 0.05 (the mean margin is 0.15) and ahead
+    of its untrained encoder.
+    """
+    kw = {"steps": 24_000, "drift": True}
+    sac = learn("sac", tmp_path, seed, **kw)
+    bt = learn("betrans", tmp_path, seed, **kw)
+    untrained = learn("betrans", tmp_path, seed, **kw, **UNTRAINED)
+    assert bt > sac + 0.05, (sac, bt)
     assert bt > untrained, (untrained, bt)
 
 
