@@ -360,6 +360,14 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
     assert capsys.readouterr().out.strip().endswith(f"{5 * 10} runs")
     assert main(["reproduce", "--profile", "quick", "--dry-run", "--out", str(tmp_path)]) == 0
     assert capsys.readouterr().out.strip().endswith("76 runs")
+    # the points of a sweep one claim needs: sweep-targets at K = 5 and 8, every method
+    argv = ["reproduce", "--profile", "paper", "--dry-run", "--experiments", "sweep-targets"]
+    argv += ["--variant", "n_targets=5", "--variant", "n_targets=8", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert out.strip().endswith(f"{2 * 5 * 10} runs")
+    assert f"{tmp_path}/sweep-targets/n_targets=8/fixed-rnn-lili-s9" in out
+    assert "n_targets=15" not in out and "n_targets=25" not in out
     sweep = ["sweep", "--param", "travel_steps=5,10", "--param", "obs_noise=0,1"]
     sweep += ["--method", "betrans,sac", "--seeds", "2", "--dry-run", "--out", str(tmp_path)]
     assert main(sweep) == 0
@@ -368,6 +376,10 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
     assert f"{tmp_path}/sweep/travel_steps=10,obs_noise=1/fixed-sac-s1" in out
     for argv, msg in [
         (["reproduce", "--experiments", "fixd", "--dry-run"], "unknown experiment"),
+        (
+            ["reproduce", "--experiments", "sweep-targets", "--variant", "n_targets=7"],
+            "variant: unknown point(s) ['n_targets=7']",
+        ),
         (["reproduce", "--quick", "--profile", "paper", "--dry-run"], "--quick and --profile"),
         (["sweep", "--param", "bogus=1", "--dry-run"], "unknown sweep parameter"),
         (["sweep", "--param", "sac.nope=1", "--dry-run"], "unknown SAC option"),

@@ -737,6 +737,14 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         "--seeds", type=int, default=None, help="seeds 0..S-1 per point (default: the profile's)"
     )
     p.add_argument("--methods", default=None, help="comma-separated methods to keep (default: all)")
+    p.add_argument(
+        "--variant",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="run only this point of the experiments (repeatable; default: every point), e.g. "
+        "--variant n_targets=5 --variant n_targets=8 of sweep-targets; --dry-run lists them",
+    )
     p.add_argument("--no-report", action="store_true", help="run the grid only")
     p.add_argument(
         "--no-estimate",
@@ -843,6 +851,7 @@ def _reproduce(args: argparse.Namespace) -> int:
         root=out,
         methods=_split(args.methods),
         overrides=_grid_overrides(args),
+        variants=args.variant,
     )
     est = None if args.no_estimate or args.dry_run else _print_estimate(specs, args)
     rc = _run_specs(specs, args, cost=est.run_cost if est else None)

@@ -363,11 +363,13 @@ def expand(
     root: str | Path = "runs",
     methods: Iterable[str] | None = None,
     overrides: dict[str, Any] | None = None,
+    variants: Iterable[str] | None = None,
 ) -> list[RunSpec]:
     """RunSpecs of the named experiments (default: all) under ``root``.
 
     ``seeds``: a count (seeds 0..S-1) or explicit seeds; default the profile's. ``methods``:
-    keep only these methods (default: each experiment's own). ``overrides``: TrainConfig
+    keep only these methods (default: each experiment's own). ``variants``: keep only the
+    points of these names (e.g. ``n_targets=5``; default: every point). ``overrides``: TrainConfig
     fields set in every run (``partner``, ``partner_options``: who plays the human); a dict
     field is merged into each variant's."""
     p = PROFILES[profile] if isinstance(profile, str) else profile
@@ -379,18 +381,27 @@ def expand(
         bad = sorted(keep - set(registry.names()))
         if bad:
             raise ValueError(f"unknown method(s) {bad}; known: {registry.names()}")
+    points = [(name, v) for name in parse_experiments(names) for v in EXPERIMENTS[name][1](p)]
+    if variants is not None:
+        wanted = set(variants)
+        known = list(dict.fromkeys(v.name for _, v in points))
+        bad = sorted(wanted - set(known))
+        if bad or not wanted:
+            raise ValueError(
+                f"variant: unknown point(s) {bad or '(none given)'} of the chosen experiments; "
+                f"known: {known}"
+            )
+        points = [(name, v) for name, v in points if v.name in wanted]
     specs: list[RunSpec] = []
-    for name in parse_experiments(names):
-        _, variants = EXPERIMENTS[name]
-        for v in variants(p):
-            out = Path(root) / name / v.name
-            for method in v.methods:
-                if keep is not None and method not in keep:
-                    continue
-                over = _merge(v.overrides, overrides or {})
-                for seed in seed_list:
-                    cfg = make_config(p, method, seed, over, name)
-                    specs.append(RunSpec(cfg, out, name, v.name))
+    for name, v in points:
+        out = Path(root) / name / v.name
+        for method in v.methods:
+            if keep is not None and method not in keep:
+                continue
+            over = _merge(v.overrides, overrides or {})
+            for seed in seed_list:
+                cfg = make_config(p, method, seed, over, name)
+                specs.append(RunSpec(cfg, out, name, v.name))
     return specs
 
 
