@@ -6,7 +6,7 @@ docstrings and docs/methods.md quote).
         [--humans drifting first-wave] [--workers 2] [--latent-opt history=2]
         [--partners biased lagged-follower alternator miss-seeker]
         [--sac-opt latent_init=zero] [--methods betrans] [--steps 24000]
-        [--experiment changing]
+        [--experiment changing] [--keep DIR]
 
 Configurations (from the tests, so they cannot drift apart):
 
@@ -89,16 +89,22 @@ def config(
     return TrainConfig.from_dict(d)
 
 
-def run(args: tuple) -> tuple:
+def run(args: tuple, keep: str | None = None) -> tuple:
+    """Train one job; its run folder goes to ``keep``/<config>-<partner>-<method>-s<seed>
+    (its metrics.csv has every evaluation) when given, else to a temporary folder."""
     import torch
 
     torch.set_num_threads(1)
     from betrans.training import Trainer
 
     cfg = config(*args)
+    name, method, seed, drift, _, partner, *_ = args
+    who = partner if partner != "biased" else ("drifting" if drift else "first-wave")
     with tempfile.TemporaryDirectory() as tmp:
+        out = Path(keep) / f"{name}-{who}-{method}-s{seed}" if keep else Path(tmp)
+        out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        hit = Trainer(cfg, Path(tmp)).run(progress=False)["eval_hit_rate"]
+        hit = Trainer(cfg, out).run(progress=False)["eval_hit_rate"]
     return args, hit, time.perf_counter() - t0
 
 
@@ -132,6 +138,12 @@ def main() -> None:
         default=["biased"],
         help="who plays the human (betrans partners); --humans applies to biased only",
     )
+    p.add_argument(
+        "--keep",
+        default=None,
+        metavar="DIR",
+        help="keep each run's folder under DIR (its metrics.csv has every evaluation)",
+    )
     args = p.parse_args()
     latent, sac = {}, {}
     for opts, given in ((latent, args.latent_opt), (sac, args.sac_opt)):
@@ -155,7 +167,7 @@ def main() -> None:
     t0 = time.perf_counter()
     results = []
     with ProcessPoolExecutor(args.workers) as ex:
-        for job in as_completed([ex.submit(run, j) for j in jobs]):
+        for job in as_completed([ex.submit(run, j, args.keep) for j in jobs]):
             results.append(job.result())
             (name, m, s, d, _, pa, *_), hit, wall = results[-1]
             who = pa if pa != "biased" else ("drifting" if d else "first-wave")
