@@ -89,6 +89,11 @@ def config(
     return TrainConfig.from_dict(d)
 
 
+def who(partner: str, drift: bool) -> str:
+    """The partner's name, or which biased human (drifting / first-wave)."""
+    return partner if partner != "biased" else ("drifting" if drift else "first-wave")
+
+
 def run(args: tuple, keep: str | None = None) -> tuple:
     """Train one job; its run folder goes to ``keep``/<config>-<partner>-<method>-s<seed>
     (its metrics.csv has every evaluation) when given, else to a temporary folder."""
@@ -99,9 +104,8 @@ def run(args: tuple, keep: str | None = None) -> tuple:
 
     cfg = config(*args)
     name, method, seed, drift, _, partner, *_ = args
-    who = partner if partner != "biased" else ("drifting" if drift else "first-wave")
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(keep) / f"{name}-{who}-{method}-s{seed}" if keep else Path(tmp)
+        out = Path(keep) / f"{name}-{who(partner, drift)}-{method}-s{seed}" if keep else Path(tmp)
         out.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         hit = Trainer(cfg, out).run(progress=False)["eval_hit_rate"]
@@ -170,17 +174,16 @@ def main() -> None:
         for job in as_completed([ex.submit(run, j, args.keep) for j in jobs]):
             results.append(job.result())
             (name, m, s, d, _, pa, *_), hit, wall = results[-1]
-            who = pa if pa != "biased" else ("drifting" if d else "first-wave")
             n = f"{len(results)}/{len(jobs)}"
-            print(f"  run {n}: {name} {who} {m} s{s}: {hit:.3f} ({wall:.0f} s)", flush=True)
+            print(f"  run {n}: {name} {who(pa, d)} {m} s{s}: {hit:.3f} ({wall:.0f} s)", flush=True)
     print(f"{len(jobs)} runs in {time.perf_counter() - t0:.0f} s with {args.workers} workers")
     results.sort(key=lambda r: jobs.index(r[0]))
     for name in names:
         for pa, h in cases:
-            who = f"{h} human" if pa == "biased" else f"partner {pa}"
+            case = f"{h} human" if pa == "biased" else f"partner {pa}"
             what = f"{name} test config" if name in TESTS_CONFIGS else f"{name} {args.experiment}"
             rule = scripted(name, h == "drifting", pa, args.experiment)
-            print(f"[{what}, {who}] scripted: {rule}")
+            print(f"[{what}, {case}] scripted: {rule}")
             for m in chosen[name]:
                 key = (name, m, h == "drifting", pa)
                 hits = [hit for (n, mm, _, d, _, q, *_), hit, _ in results if (n, mm, d, q) == key]

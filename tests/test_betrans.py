@@ -333,7 +333,8 @@ def test_betrans_beats_plain_sac_and_its_untrained_encoder(seed, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_on_the_drifting_human_betrans_beats_sac_and_its_untrained_encoder(seed, tmp_path):
-    """Opt-in (``pytest -m slow``; ~7 min of a core per seed): the test above on the drifting
+    """Opt-in (``pytest -m slow``; 70 + 209 + 106 s per seed on a 2-core Xeon under load): the
+    test above on the drifting
     human (the default since 0.2.0), where 8k env steps are too few for BeTrans's greedy
     policy to settle (docs/betrans.md, "Why the swing"), so at 24k env steps.
 
