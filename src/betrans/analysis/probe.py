@@ -493,37 +493,54 @@ def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     return lines
 
 
+PROBE_BARS = (("trained", "trained encoder, linear"), ("untrained", "untrained encoder, linear"),
+              ("trained_knn", "trained encoder, kNN"),
+              ("untrained_knn", "untrained encoder, kNN"),
+              ("previous", "previous pass's target"))  # fmt: skip
+
+
 def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Path]:
-    """probe.{png,svg}: grouped bars (trained, untrained, previous-target rule) per group,
-    chance as a black tick; [] when nothing was probed."""
+    """probe.{png,svg}: one panel per experiment and variant, grouped bars per method
+    (trained, untrained, previous-target rule), chance as a black tick; [] when nothing was
+    probed."""
     from matplotlib.figure import Figure
+
+    from betrans.analysis.measures import describe_variant
 
     rows = _rows(runs, results)
     if not rows:
         return []
-    fig = Figure(figsize=(max(5.0, 1.1 * len(rows) + 2), 3.6))
-    ax = fig.add_subplot()
-    x = np.arange(len(rows))
-    bars = [("trained", "trained encoder, linear"), ("untrained", "untrained encoder, linear"),
-            ("trained_knn", "trained encoder, kNN"),
-            ("untrained_knn", "untrained encoder, kNN"),
-            ("previous", "previous pass's target")]  # fmt: skip
-    width = 0.8 / len(bars)
-    for i, (c, label) in enumerate(bars):
-        off = (i - (len(bars) - 1) / 2) * width
-        ax.bar(x + off, [m[f"all:{c}"] for _, m, _ in rows], width, label=label)
-    chance = [m["all:chance"] for _, m, _ in rows]
-    ax.hlines(chance, x - 0.45, x + 0.45, colors="k", label="chance (majority)")
-    names = []
-    for g, _, n in rows:
-        p = dict(g.variant)
-        names.append(f"{g.experiment}\n{g.label}\nN={p.get('travel_steps')}, "
-                     f"K={p.get('n_targets')}\n({n} seed{'s' * (n > 1)})")  # fmt: skip
-    ax.set_xticks(x, names, fontsize=7)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel("next-target accuracy (held-out)")
-    ax.set_title("What each latent knows: probes of the next target", fontsize=10)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    panels: dict[tuple[str, str], list] = {}
+    for row in rows:
+        g = row[0]
+        panels.setdefault((g.experiment, describe_variant(g.variant)), []).append(row)
+    ncols = min(4, len(panels))
+    nrows = -(-len(panels) // ncols)
+    widest = max(len(p) for p in panels.values())
+    fig = Figure(figsize=(ncols * (0.9 * widest + 1.2), 2.9 * nrows), layout="constrained")
+    axes = fig.subplots(nrows, ncols, sharey=True, squeeze=False).ravel()
+    width = 0.8 / len(PROBE_BARS)
+    for ax, ((experiment, variant), prow) in zip(axes, panels.items(), strict=False):
+        x = np.arange(len(prow))
+        for i, (c, label) in enumerate(PROBE_BARS):
+            off = (i - (len(PROBE_BARS) - 1) / 2) * width
+            ax.bar(x + off, [m[f"all:{c}"] for _, m, _ in prow], width, label=label,
+                   color=f"C{i}")  # fmt: skip
+        chance = [m["all:chance"] for _, m, _ in prow]
+        ax.hlines(chance, x - 0.45, x + 0.45, colors="k", label="chance (majority)")
+        names = [f"{g.label}\n({n} seed{'s' * (n > 1)})" for g, _, n in prow]
+        ax.set_xticks(x, names, fontsize=7)
+        ax.set_xlim(-0.6, widest - 0.4)
+        variant = variant.removeprefix(f"{experiment}, ")  # "fixed\nfixed, N=5" reads twice
+        ax.set_title(f"{experiment}\n{variant}", fontsize=8)
+        ax.set_ylim(0, 1.05)
+    for ax in axes[len(panels) :]:
+        ax.set_axis_off()
+    for ax in axes[::ncols]:
+        ax.set_ylabel("next-target accuracy\n(held-out)", fontsize=8)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncols=len(labels))
+    fig.suptitle("What each latent knows: probes of the next target", fontsize=10)
     paths = [out_dir / "probe.png", out_dir / "probe.svg"]
     fig.savefig(paths[0], dpi=130, bbox_inches="tight")
     fig.savefig(paths[1], bbox_inches="tight")
