@@ -337,6 +337,46 @@ def test_sweep_claims_follow_the_data(tmp_path):
     assert any("oracle, sac, lili, rnn-lili" in line for line in claims[6].measured)
 
 
+def test_late_gain_by_hand():
+    steps = np.arange(1, 11) * 5000.0  # 5k .. 50k: the last 20% is 45k, 50k; before: 35k, 40k
+    curves = np.array([np.linspace(0, 0.9, 10), np.linspace(0, 0.5, 10)])
+    gain = stats.late_gain(steps)([curves])
+    mean = curves.mean(axis=0)
+    assert gain == pytest.approx(mean[8:].mean() - mean[6:8].mean())
+    assert stats.late_gain(steps)([np.full((2, 10), 0.4)]) == pytest.approx(0.0)
+    assert np.isnan(stats.late_gain(np.array([50_000.0]))([np.ones((2, 1))]))
+
+
+def test_a_group_still_rising_at_its_budget_end_is_not_counted_as_never_converging(tmp_path):
+    """BeTrans below the optimum at the end of both sweep points: climbing steeply there ->
+    claim 5 inconclusive and "reaches" unclear; flat at the same final level -> claim 5
+    does not hold and "reaches" no. The Oracle converges in both."""
+    fine = np.arange(1, 101) * 100.0
+    late = np.clip((fine - 6000) / 4000, 0, 1) * 0.7  # 0 until 6k, then up to 0.7 at 10k
+    flat = np.minimum(fine / 2000, 1) * 0.7  # at 0.7 from 2k on
+    verdicts = {}
+    for name, curve in (("rising", late), ("flat", flat)):
+        root = tmp_path / name
+        for n in (5, 10):
+            for s in range(5):
+                noisy = np.clip(curve + 0.01 * np.random.default_rng(s).normal(size=100), 0, 1)
+                kw = dict(travel_steps=n, n_targets=25, steps=fine)
+                make_run(root, "sweep-travel-steps", "betrans", s, noisy, **kw)
+                oracle = rise(2000, seed=s, steps=fine)
+                make_run(root, "sweep-travel-steps", "oracle", s, oracle, **kw)
+        m = Measures(load_runs(root), reps=200)
+        (c5,) = [c for c in evaluate_claims(m) if c.number == 5]
+        (g,) = [
+            g
+            for g in m.runs.select("sweep-travel-steps", "betrans")
+            if g.params["travel_steps"] == 5
+        ]
+        verdicts[name] = (c5.verdict, m.reaches(g), m.still_rising(g), c5.measured)
+    assert verdicts["rising"][:3] == ("inconclusive", "unclear", True), verdicts["rising"]
+    assert "still rising" in verdicts["rising"][3][0]
+    assert verdicts["flat"][:3] == ("does not hold", "no", False), verdicts["flat"]
+
+
 def test_claim7_takes_the_continuous_arm_from_fixed_only_where_it_is_the_same_run(tmp_path):
     """The `latent` experiment's continuous arm is `fixed`'s BeTrans run but for the
     experiment's name, so its runs stand in where only the discrete arm has run; a run of

@@ -18,7 +18,9 @@ import numpy as np
 from betrans import methods as registry
 from betrans.analysis import stats
 from betrans.analysis.measures import (
+    LATE,
     OPTIMUM,
+    RISING,
     TOL,
     Interval,
     Measures,
@@ -96,10 +98,20 @@ def _expect_reach(m: Measures, claim: Claim, g: Group | None, name: str, want: b
     )
     if not m.optimum_shown_reachable(g):
         line += " (the Oracle is below the band too: the runs are too short to tell)"
+    elif m.still_rising(g) and m.final(g).hi < (1 - TOL) * OPTIMUM:
+        line += f" (still rising: {_rising(m, g)})"
     if r == "unclear":
         claim.add(UNCLEAR, line)
     else:
         claim.add(HOLDS if (r == "yes") == want else FAILS, line)
+
+
+def _rising(m: Measures, g: Group) -> str:
+    """Why a group that has not converged is not counted as never converging."""
+    return (
+        f"its mean curve rose {m.late_gain(g).fmt()} over the last {LATE:.0%} of its budget, "
+        f"more than {RISING:.2f}: the budget was too short to tell"
+    )
 
 
 def _faster(m: Measures, claim: Claim, a: Group, b: Group | None, a_name: str, b_name: str):
@@ -330,12 +342,16 @@ def claim5(m: Measures) -> Claim:
     c.uses(g5, g10)
     never = [n for n, g in ((a, g5), (b, g10)) if not np.isfinite(m.time(g).point)]
     short = [n for n, g in ((a, g5), (b, g10)) if not m.optimum_shown_reachable(g)]
+    times = f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)}"
     if never and short:
-        times = f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)}"
         c.add(UNCLEAR, f"{times}: the Oracle is below the optimum band at {', '.join(short)}")
         return c
+    rising = [f"{n}: {_rising(m, g)}" for n, g in ((a, g5), (b, g10)) if m.still_rising(g)]
+    if never and rising:
+        c.add(UNCLEAR, f"{times}: BeTrans does not converge at {', '.join(never)} but is "
+              f"still rising ({'; '.join(rising)})")  # fmt: skip
+        return c
     if never:
-        times = f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)}"
         c.add(FAILS, f"{times}: BeTrans does not converge at {', '.join(never)}")
         return c
     point, lo, hi, excl = _ratio_interval(m, g10, g5, lambda a, b: a / b - 1)
@@ -415,6 +431,10 @@ def claim7(m: Measures) -> Claim:
             continue
         if not np.isfinite(m.time(d).point) and not m.optimum_shown_reachable(d):
             c.add(UNCLEAR, f"{line}: the Oracle is below the optimum band: runs too short")
+            continue
+        if not np.isfinite(m.time(d).point) and m.still_rising(d):
+            why = _rising(m, d)
+            c.add(UNCLEAR, f"{line}: discrete never converged but is still rising ({why})")
             continue
         _in_band_part(c, point, lo, hi, excl, FASTER_24_46, line)
     return c

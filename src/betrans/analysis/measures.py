@@ -11,7 +11,12 @@
 - reaches the optimum: "yes" when the final IQM's interval lies wholly in the optimum band,
   "no" when it lies wholly below, "unclear" when it straddles;
 - time to converge: ``stats.time_to_converge`` of the seed-mean curve (moving average over
-  ``WINDOW`` evaluations, into the optimum band), with a bootstrap interval over seeds.
+  ``WINDOW`` evaluations, into the optimum band), with a bootstrap interval over seeds;
+- late gain: how much the seed-mean curve rose over the last ``LATE`` of the budget
+  (``stats.late_gain``), with a bootstrap interval over seeds. A group is *still rising*
+  when that interval lies wholly above ``RISING``: where such a group has not reached the
+  optimum, its budget was too short to say it never does, so "reaches" is "unclear" rather
+  than "no" (and a claim that needs its time to converge is inconclusive, not contradicted).
 """
 
 from __future__ import annotations
@@ -31,6 +36,11 @@ OPTIMUM = 1.0
 TOL = 0.05
 #: evaluations in the trailing moving average used for convergence
 WINDOW = 3
+#: share of the budget over which the late gain is measured (and the share before it)
+LATE = 0.2
+#: a group whose late gain's whole interval is above this is still rising (as much as the
+#: optimum band is wide: more than noise, and enough to change where it ends)
+RISING = TOL
 
 
 @dataclass(frozen=True)
@@ -118,8 +128,29 @@ class Measures:
         if f.lo >= threshold:
             return "yes"
         if f.hi < threshold:
-            return "no"
+            return "unclear" if self.still_rising(g) else "no"
         return "unclear"
+
+    def late_gain(self, g: Group) -> Interval:
+        """Rise of the seed-mean curve over the last ``LATE`` of the budget, with its
+        bootstrap interval over seeds (NaN where the curve is too short to tell)."""
+        stat = stats.late_gain(g.steps, LATE)
+        dist = self._cached(
+            ("late_dist", id(g)),
+            lambda: stats.bootstrap_distribution(
+                stat, [g.curves], reps=self.reps, seed=self._group_seed(g)
+            ),
+        )
+        point = stat([g.curves])
+        if not np.isfinite(point):
+            return Interval(point, np.nan, np.nan)
+        return Interval(point, *stats.percentile_interval(dist))
+
+    def still_rising(self, g: Group) -> bool:
+        """True when the late gain's whole interval is above ``RISING``: the group was still
+        learning when its budget ended."""
+        lo = self.late_gain(g).lo
+        return bool(np.isfinite(lo) and lo > RISING)
 
     def time(self, g: Group) -> Interval:
         """Time to converge (env steps) with its bootstrap interval; inf = not reached."""

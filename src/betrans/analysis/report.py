@@ -9,7 +9,16 @@ import numpy as np
 from betrans import methods as registry
 from betrans.analysis import figures, probe, stats
 from betrans.analysis.claims import MIN_SEEDS, Claim, evaluate_claims
-from betrans.analysis.measures import OPTIMUM, TOL, WINDOW, Interval, Measures, describe_variant
+from betrans.analysis.measures import (
+    LATE,
+    OPTIMUM,
+    RISING,
+    TOL,
+    WINDOW,
+    Interval,
+    Measures,
+    describe_variant,
+)
 from betrans.analysis.robot_figures import robot_figures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet, load_runs
 from betrans.rundir import atomic_write_text
@@ -35,6 +44,11 @@ DEFINITIONS = f"""\
   {WINDOW} evaluations) of the seed-mean hit-rate curve stays in the optimum band until the
   end of training; "not reached" if it never does. Interval: bootstrap over seeds (resample,
   recompute the mean curve and its time).
+- **Late gain**: how much the seed-mean curve rose over the last {LATE:.0%} of the budget
+  (its mean over the evaluations there minus its mean over the {LATE:.0%} before), with a
+  bootstrap interval over seeds. **Still rising**: that whole interval above {RISING:.2f}.
+  A group still rising that has not reached the optimum band is "unclear", not "no": its
+  budget was too short to say it never converges.
 - **Sooner**: A converges sooner than B when A's time is smaller in at least
   {(1 + stats.CONFIDENCE) / 2:.1%} of the independent bootstrap resamples.
 - **Probability of improvement** P(X > Y): chance that a random seed of X has a higher
@@ -113,15 +127,16 @@ def _claim_section(c: Claim) -> list[str]:
 def _final_table(runs: RunSet, m: Measures) -> list[str]:
     lines = [
         "| experiment | variant | method | seeds | final IQM [95% CI] | mean ± SE "
-        "| reaches optimum | time to converge [95% CI] (env steps) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| reaches optimum | time to converge [95% CI] (env steps) | late gain [95% CI] |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for g in runs.groups:
         mean, se = m.final_mean_se(g)
         lines.append(
             f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} | {len(g.runs)} "
             f"| {m.final(g).fmt()} | {mean:.3f} ± {se:.3f} | {m.reaches(g)} "
-            f"| {m.time(g).fmt(steps=True)} |"
+            f"| {m.time(g).fmt(steps=True)} | {m.late_gain(g).fmt()}"
+            f"{' (still rising)' if m.still_rising(g) else ''} |"
         )
     return lines
 

@@ -171,6 +171,27 @@ def mean_curve_time(
     return stat
 
 
+def late_gain(steps: np.ndarray, tail: float = 0.2) -> Callable[[Tasks], float]:
+    """Statistic: how much the seed-mean curve of one task of (seeds, evals) curves rose over
+    the last ``tail`` of the budget: its mean over the evaluations after ``(1 - tail)`` of
+    the last step, minus its mean over those in the ``tail`` before that (e.g. at 50k steps,
+    evaluations every 5k: the mean of 45k and 50k minus that of 35k and 40k). NaN when either
+    span has no evaluation."""
+    steps = np.asarray(steps, dtype=float)
+    end = steps[-1] if len(steps) else 0.0
+    last = steps > (1 - tail) * end
+    before = (steps > (1 - 2 * tail) * end) & ~last
+
+    def stat(tasks: Tasks) -> float:
+        (curves,) = tasks
+        c = np.asarray(curves, dtype=float).mean(axis=0)
+        if not last.any() or not before.any():
+            return float("nan")
+        return float(c[last].mean() - c[before].mean())
+
+    return stat
+
+
 def convergence_ci(
     steps: np.ndarray,
     curves: np.ndarray,
