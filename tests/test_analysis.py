@@ -350,14 +350,15 @@ def test_late_gain_by_hand():
 def test_a_group_still_rising_at_its_budget_end_is_not_counted_as_never_converging(tmp_path):
     """BeTrans below the optimum at the end of both sweep points: climbing steeply there ->
     claim 5 inconclusive and "reaches" unclear; flat at the same final level -> claim 5
-    does not hold and "reaches" no. The Oracle converges in both."""
+    does not hold and "reaches" no; N=5 climbing but N=10 stalled -> does not hold (a
+    point that stopped below the band contradicts). The Oracle converges everywhere."""
     fine = np.arange(1, 101) * 100.0
     late = np.clip((fine - 6000) / 4000, 0, 1) * 0.7  # 0 until 6k, then up to 0.7 at 10k
     flat = np.minimum(fine / 2000, 1) * 0.7  # at 0.7 from 2k on
     verdicts = {}
-    for name, curve in (("rising", late), ("flat", flat)):
+    for name, curves in (("rising", (late, late)), ("flat", (flat, flat)), ("mixed", (late, flat))):
         root = tmp_path / name
-        for n in (5, 10):
+        for n, curve in zip((5, 10), curves, strict=True):
             for s in range(5):
                 noisy = np.clip(curve + 0.01 * np.random.default_rng(s).normal(size=100), 0, 1)
                 kw = dict(travel_steps=n, n_targets=25, steps=fine)
@@ -375,6 +376,8 @@ def test_a_group_still_rising_at_its_budget_end_is_not_counted_as_never_convergi
     assert verdicts["rising"][:3] == ("inconclusive", "unclear", True), verdicts["rising"]
     assert "still rising" in verdicts["rising"][3][0]
     assert verdicts["flat"][:3] == ("does not hold", "no", False), verdicts["flat"]
+    assert verdicts["mixed"][:3] == ("does not hold", "unclear", True), verdicts["mixed"]
+    assert "does not converge at N=10 " in verdicts["mixed"][3][0], verdicts["mixed"]
 
 
 def test_claim7_takes_the_continuous_arm_from_fixed_only_where_it_is_the_same_run(tmp_path):

@@ -346,13 +346,15 @@ def claim5(m: Measures) -> Claim:
     if never and short:
         c.add(UNCLEAR, f"{times}: the Oracle is below the optimum band at {', '.join(short)}")
         return c
-    rising = [f"{n}: {_rising(m, g)}" for n, g in ((a, g5), (b, g10)) if m.still_rising(g)]
-    if never and rising:
-        c.add(UNCLEAR, f"{times}: BeTrans does not converge at {', '.join(never)} but is "
-              f"still rising ({'; '.join(rising)})")  # fmt: skip
+    # not converged and no longer rising: contradicts; not converged but still rising: undecided
+    stalled = [n for n, g in ((a, g5), (b, g10)) if n in never and not m.still_rising(g)]
+    if stalled:
+        c.add(FAILS, f"{times}: BeTrans does not converge at {', '.join(stalled)}")
         return c
     if never:
-        c.add(FAILS, f"{times}: BeTrans does not converge at {', '.join(never)}")
+        rising = "; ".join(f"{n}: {_rising(m, g)}" for n, g in ((a, g5), (b, g10)) if n in never)
+        c.add(UNCLEAR, f"{times}: BeTrans does not converge at {', '.join(never)} but is "
+              f"still rising ({rising})")  # fmt: skip
         return c
     point, lo, hi, excl = _ratio_interval(m, g10, g5, lambda a, b: a / b - 1)
     line = (
