@@ -29,7 +29,8 @@ from betrans.play.partner import BrowserPartner, ChoiceTimeout, PageGone
 from betrans.play.robot import pretrained_names, pretrained_root, resolve_robot
 from betrans.play.server import PlayServer, bind, make_uvicorn, url_of
 
-WAIT = 10.0  # seconds: the bound on every wait of these tests
+WAIT = 60.0  # seconds: the bound on every wait of these tests (a slow 2-core machine under
+# load took more than 10 s for a browser step); each wait ends as soon as its condition holds
 
 
 @pytest.fixture(scope="module")
