@@ -98,7 +98,7 @@ def _expect_reach(m: Measures, claim: Claim, g: Group | None, name: str, want: b
     )
     if not m.optimum_shown_reachable(g):
         line += " (the Oracle is below the band too: the runs are too short to tell)"
-    elif m.still_rising(g) and m.final(g).hi < (1 - TOL) * OPTIMUM:
+    elif m.cut_short(g):
         line += f" (still rising: {_rising(m, g)})"
     if r == "unclear":
         claim.add(UNCLEAR, line)

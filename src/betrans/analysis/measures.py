@@ -128,8 +128,13 @@ class Measures:
         if f.lo >= threshold:
             return "yes"
         if f.hi < threshold:
-            return "unclear" if self.still_rising(g) else "no"
+            return "unclear" if self.cut_short(g) else "no"
         return "unclear"
+
+    def cut_short(self, g: Group) -> bool:
+        """Wholly below the optimum band at its end but still rising: its budget ended too
+        soon to say that it never gets there."""
+        return self.final(g).hi < (1 - TOL) * OPTIMUM and self.still_rising(g)
 
     def late_gain(self, g: Group) -> Interval:
         """Rise of the seed-mean curve over the last ``LATE`` of the budget, with its
