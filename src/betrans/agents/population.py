@@ -33,7 +33,17 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from betrans.agents.sac import LOSS_KEYS, DiscreteSAC, _adam, autocast, mlp_bmm, on, sac_step
+from betrans.agents.sac import (
+    LOSS_KEYS,
+    DiscreteSAC,
+    _adam,
+    autocast,
+    mlp_bmm,
+    on,
+    policy_losses,
+    sac_step,
+    soft_target,
+)
 
 _OPTIMIZERS = ("q_optimizer", "actor_optimizer", "alpha_optimizer")
 
@@ -261,11 +271,8 @@ class PopulationSAC(nn.Module):
         alpha = self.alpha.view(m, 1, 1)
         with torch.no_grad():
             logits_n = self._actor_forward(x_next)  # (M, B, A)
-            pi_n = F.softmax(logits_n, dim=-1)
-            logpi_n = F.log_softmax(logits_n, dim=-1)
             q_targ_n = self._q_forward(self._q_target_params, x_next).amin(dim=1)  # (M, B, A)
-            v_n = (pi_n * (q_targ_n - alpha * logpi_n)).sum(dim=-1)  # (M, B)
-            y = self.cfg.reward_scale * r + self.cfg.gamma * (1.0 - terminated) * v_n
+            y = soft_target(self.cfg, logits_n, q_targ_n, alpha, r, terminated)  # (M, B)
         q = self._q_forward(self._q_params, x)  # (M, 2, B, A)
         q_a = q.gather(3, a.view(m, 1, b, 1).expand(m, 2, b, 1)).squeeze(3)  # (M, 2, B)
         losses = (q_a - y.unsqueeze(1)).square().mean(dim=2).sum(dim=1)  # (M,)
@@ -278,19 +285,11 @@ class PopulationSAC(nn.Module):
         m = x.shape[0]
         alpha = self.alpha
         logits = self._actor_forward(x)  # (M, B, A)
-        pi = F.softmax(logits, dim=-1)
-        logpi = F.log_softmax(logits, dim=-1)
         with torch.no_grad():
             min_q = self._q_forward(self._q_params, x).amin(dim=1)  # (M, B, A)
-        actor = (pi * (alpha.view(m, 1, 1) * logpi - min_q)).sum(dim=-1).mean(dim=-1)
-        pi_d, logpi_d = pi.detach(), logpi.detach()
-        entropy = -(pi_d * logpi_d).sum(dim=-1).mean(dim=-1)
-        if self.cfg.alpha_autotune:
-            la = self.log_alpha.view(m, 1, 1)
-            alpha_loss = (pi_d * (-la * (logpi_d + self.target_entropy))).sum(dim=-1).mean(dim=-1)
-        else:
-            alpha_loss = torch.zeros(m, dtype=torch.float32, device=x.device)
-        return actor, alpha_loss, entropy, alpha
+        a, la = alpha.view(m, 1, 1), self.log_alpha.view(m, 1, 1)
+        losses = policy_losses(self.cfg, logits, min_q, a, la, self.target_entropy)
+        return (*losses, alpha)
 
     def _check_batch(self, x, a, r, x_next, terminated) -> None:
         self._check_x("x", x)

@@ -202,6 +202,47 @@ def sac_step(
     )
 
 
+def soft_target(
+    cfg: SACConfig,
+    logits_n: torch.Tensor,
+    min_q_targ_n: torch.Tensor,
+    alpha: torch.Tensor,
+    r: torch.Tensor,
+    terminated: torch.Tensor,
+) -> torch.Tensor:
+    """The soft Bellman target y = scale r + gamma (1 - terminated) V(x') of a batch, V(x') =
+    sum_a pi(a|x') (min of the twin target critics - alpha log pi(a|x')): ``logits_n`` and
+    ``min_q_targ_n`` (..., B, A), ``alpha`` broadcastable to them, ``r``, ``terminated``
+    (..., B). One agent's batch or every member's at once (a leading member axis)."""
+    pi_n = F.softmax(logits_n, dim=-1)
+    logpi_n = F.log_softmax(logits_n, dim=-1)
+    v_n = (pi_n * (min_q_targ_n - alpha * logpi_n)).sum(dim=-1)
+    return cfg.reward_scale * r + cfg.gamma * (1.0 - terminated) * v_n
+
+
+def policy_losses(
+    cfg: SACConfig,
+    logits: torch.Tensor,
+    min_q: torch.Tensor,
+    alpha: torch.Tensor,
+    log_alpha: torch.Tensor,
+    target_entropy: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Discrete SAC's actor loss (Q detached), temperature loss and mean policy entropy,
+    each averaged over the batch axis: ``logits``, ``min_q`` (..., B, A); ``alpha`` and
+    ``log_alpha`` broadcastable to them. Each result has the leading shape ``...``."""
+    pi = F.softmax(logits, dim=-1)
+    logpi = F.log_softmax(logits, dim=-1)
+    actor = (pi * (alpha * logpi - min_q)).sum(dim=-1).mean(dim=-1)
+    pi_d, logpi_d = pi.detach(), logpi.detach()
+    entropy = -(pi_d * logpi_d).sum(dim=-1).mean(dim=-1)
+    if cfg.alpha_autotune:
+        alpha_loss = (pi_d * (-log_alpha * (logpi_d + target_entropy))).sum(dim=-1).mean(dim=-1)
+    else:
+        alpha_loss = torch.zeros(logits.shape[:-2], dtype=torch.float32, device=logits.device)
+    return actor, alpha_loss, entropy
+
+
 def autocast(cfg: SACConfig, x: torch.Tensor) -> Any:
     """The bfloat16 autocast of ``cfg.bf16`` on ``x``'s device (a no-op context if off)."""
     return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
@@ -343,14 +384,10 @@ class DiscreteSAC(nn.Module):
         terminated: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Sum over the two critics of the MSE to the soft Bellman target; also mean Q(x, a)."""
-        alpha = self.alpha
         with torch.no_grad():
             logits_n = self.actor(x_next).float()  # (B, A)
-            pi_n = F.softmax(logits_n, dim=-1)  # (B, A)
-            logpi_n = F.log_softmax(logits_n, dim=-1)  # (B, A)
             q_targ_n = self.q_target(x_next).float().amin(dim=0)  # (B, A) min over the twin targets
-            v_n = (pi_n * (q_targ_n - alpha * logpi_n)).sum(dim=-1)  # (B,)
-            y = self.cfg.reward_scale * r + self.cfg.gamma * (1.0 - terminated) * v_n  # (B,)
+            y = soft_target(self.cfg, logits_n, q_targ_n, self.alpha, r, terminated)  # (B,)
         q = self.q(x).float()  # (2, B, A)
         q_a = q.gather(2, a.view(1, -1, 1).expand(2, -1, 1)).squeeze(2)  # (2, B)
         loss = (q_a - y).square().mean(dim=1).sum()  # qf1_loss + qf2_loss
@@ -362,20 +399,10 @@ class DiscreteSAC(nn.Module):
         """Actor loss (Q detached), temperature loss, mean policy entropy, alpha used."""
         alpha = self.alpha
         logits = self.actor(x).float()  # (B, A)
-        pi = F.softmax(logits, dim=-1)  # (B, A)
-        logpi = F.log_softmax(logits, dim=-1)  # (B, A)
         with torch.no_grad():
             min_q = self.q(x).float().amin(dim=0)  # (B, A)
-        actor_loss = (pi * (alpha * logpi - min_q)).sum(dim=-1).mean()
-        pi_d, logpi_d = pi.detach(), logpi.detach()
-        entropy = -(pi_d * logpi_d).sum(dim=-1).mean()
-        if self.cfg.alpha_autotune:
-            alpha_loss = (
-                (pi_d * (-self.log_alpha * (logpi_d + self.target_entropy))).sum(dim=-1).mean()
-            )
-        else:
-            alpha_loss = torch.zeros((), dtype=torch.float32, device=x.device)
-        return actor_loss, alpha_loss, entropy, alpha
+        losses = policy_losses(self.cfg, logits, min_q, alpha, self.log_alpha, self.target_entropy)
+        return (*losses, alpha)
 
     def compute_losses(
         self,
