@@ -526,6 +526,33 @@ def test_the_estimate_counts_lilis_encoding_late_in_a_run(monkeypatch, tmp_path)
     assert build_robot(TrainConfig(method="sac"))[0].late_sac_latents(256) is None
 
 
+def test_the_estimate_counts_pre_training_data_once_and_each_update(monkeypatch):
+    """Pre-training is its data collected once, then its updates: a probe that timed both
+    together and scaled them by the update count overcounted the collection that many times."""
+    from betrans.experiments import estimate as est
+    from betrans.latents.betrans.source import BeTransLatent
+    from betrans.training import TrainConfig
+
+    collect, per_update = 0.2, 0.01
+
+    def slow_collect(*a, **kw):
+        time.sleep(collect)
+        return None
+
+    def slow_pretrain(self, buffer, progress=False):
+        time.sleep(per_update * self.cfg.pretrain_updates)
+        return {}
+
+    monkeypatch.setattr("betrans.training.collect_random", slow_collect)
+    monkeypatch.setattr(BeTransLatent, "pretrain", slow_pretrain)
+    latent = {"n_layer": 1, "n_embd": 16, "n_head": 2, "pretrain_updates": 50}
+    got = est._pretrain_seconds(TrainConfig(method="betrans", latent=latent))
+    assert collect + 50 * per_update <= got < collect + 50 * per_update + 0.1, got
+    off = {**latent, "pretrain_updates": 0}
+    assert est._pretrain_seconds(TrainConfig(method="betrans", latent=off)) == 0.0
+    assert est._pretrain_seconds(TrainConfig(method="sac")) == 0.0
+
+
 def test_reproduce_prints_its_estimate_before_it_starts(tmp_path, capsys):
     import argparse
 

@@ -3,8 +3,9 @@
 For every distinct run configuration of a grid (seeds aside), ``unit_costs`` builds the
 run's own ``Trainer`` and times, on this machine and its current load, the pieces a run is
 made of: one collection step (the env, the latent source acting, the policy), one SAC update,
-one round of the latent source's own training and one pre-training update (sources with a
-``pretrain_updates`` option, BeTrans), and one evaluation. ``estimate`` multiplies them by
+one round of the latent source's own training, its pre-training (sources with a
+``pretrain_updates`` option, BeTrans: the random-action data collected once, then one warm
+update times the run's count), and one evaluation. ``estimate`` multiplies them by
 the run's counts (env steps, SAC updates from the update schedule, source rounds,
 evaluations) and sums over the grid. Where a source's work per SAC batch grows with what is
 stored (LILI's and RNN-LILI's encoders read one history per distinct episode of a batch), its
@@ -45,7 +46,7 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
     the env steps between the source's rounds (0: it has none). With ``members`` > 1 the SAC
     update is a member's share of one stacked update of a population that size
     (``betrans.populations``)."""
-    from betrans.training import Trainer, build_robot, evaluate, pretrain
+    from betrans.training import Trainer, evaluate
 
     with tempfile.TemporaryDirectory() as tmp:
         tr = Trainer(cfg, Path(tmp))
@@ -64,13 +65,7 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
             t0 = time.perf_counter()
             tr.source.refresh(tr.buffer, 1.0)
             refresh_step = (time.perf_counter() - t0) / tr.buffer.size
-        pre = 0.0
-        probe = _pretrain_probe(cfg)
-        if probe is not None:
-            probe_cfg, probe_updates, real_updates = probe
-            t0 = time.perf_counter()
-            pretrain(build_robot(probe_cfg)[0], probe_cfg.env_config())
-            pre = (time.perf_counter() - t0) / probe_updates * real_updates
+        pre = _pretrain_seconds(cfg)
         one = dataclasses.replace(cfg, eval_episodes=1)
         per_episode = median_time(lambda: evaluate(one, tr.agent, tr.source), 1)
         episodes = cfg.eval_episodes or cfg.env_config().session_episodes
@@ -125,18 +120,26 @@ def _late_latents(trainer: Any) -> float:
     return max(0.0, median_time(late, 3) - now)
 
 
-def _pretrain_probe(cfg: Any) -> tuple[Any, int, int] | None:
-    """A copy of ``cfg`` whose source pre-trains for 2 updates, and the run's own count."""
+def _pretrain_seconds(cfg: Any) -> float:
+    """Seconds of a run's pre-training (sources with a ``pretrain_updates`` option): its
+    random-action data collected once, then its updates, each at the median cost of a warm
+    update of a copy whose source makes one per call (3 calls; the first warms up)."""
     from betrans import methods
+    from betrans.training import build_robot, collect_random
 
     table = methods.get(cfg.method).option_table()
     if "pretrain_updates" not in table:
-        return None
-    real = cfg.latent.get("pretrain_updates", table["pretrain_updates"].default)
-    if not real:
-        return None
-    latent = {**cfg.latent, "pretrain_updates": 2}
-    return dataclasses.replace(cfg, latent=latent), 2, int(real)
+        return 0.0
+    real = int(cfg.latent.get("pretrain_updates", table["pretrain_updates"].default) or 0)
+    probe = dataclasses.replace(cfg, latent={**cfg.latent, "pretrain_updates": 1})
+    source = build_robot(probe)[0]
+    request = source.pretrain_data()
+    if not real or request is None:
+        return 0.0
+    t0 = time.perf_counter()
+    buffer = collect_random(probe.env_config(), request.steps, request.envs, request.seed)
+    collect = time.perf_counter() - t0
+    return collect + real * median_time(lambda: source.pretrain(buffer), 2)
 
 
 def run_seconds(cfg: Any, costs: dict[str, float], start: int = 0) -> float:
