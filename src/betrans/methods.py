@@ -180,7 +180,8 @@ BETRANS = Method(
     "betrans",
     "betrans.latents.betrans:BeTransLatent",
     display="BeTrans",
-    summary="causal transformer over the last 25 steps (the paper's method)",
+    summary="causal transformer over the recent steps, a look-back that spans the human's "
+    "history (the paper's method)",
     order=40,
     colour="tab:red",
     options="betrans.latents.betrans:BeTransConfig",

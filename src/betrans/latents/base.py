@@ -10,7 +10,8 @@ sac        nothing (dim 0)                                      --
 oracle     one-hot of the human's true target (``info``)        --
 lili       MLP VAE over the previous episode's transitions      reconstruction + KL
 rnn-lili   the same with a recurrent encoder                    reconstruction + KL
-betrans    causal transformer over the last 25 steps            pre-training, J_sr (+KL)
+betrans    causal transformer over the steps the human's        pre-training, J_sr (+KL)
+           history spans (paper: the last 25)
 =========  ===================================================  =======================
 
 A source answers two questions: the latent of the live environments (``act``, once per step
