@@ -368,6 +368,15 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
     assert out.strip().endswith(f"{2 * 5 * 10} runs")
     assert f"{tmp_path}/sweep-targets/n_targets=8/fixed-rnn-lili-s9" in out
     assert "n_targets=15" not in out and "n_targets=25" not in out
+    # seeds as a range: the other half of a grid split by seeds between two machines
+    assert main([*argv, "--seeds", "5-9"]) == 0
+    out = capsys.readouterr().out
+    assert out.strip().endswith(f"{2 * 5 * 5} runs")
+    assert "fixed-sac-s5" in out and "fixed-sac-s9" in out and "fixed-sac-s4" not in out
+    sweep = ["sweep", "--param", "travel_steps=2", "--method", "sac", "--dry-run"]
+    assert main([*sweep, "--seeds", "3,7", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "fixed-sac-s3" in out and "fixed-sac-s7" in out and out.strip().endswith("2 runs")
     sweep = ["sweep", "--param", "travel_steps=5,10", "--param", "obs_noise=0,1"]
     sweep += ["--method", "betrans,sac", "--seeds", "2", "--dry-run", "--out", str(tmp_path)]
     assert main(sweep) == 0
@@ -385,6 +394,9 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
         (["sweep", "--param", "sac.nope=1", "--dry-run"], "unknown SAC option"),
         (["sweep", "--param", "travel_steps=99", "--dry-run"], "travel_steps"),
         (["sweep", "--method", "nope", "--dry-run"], "unknown method"),
+        (["reproduce", "--quick", "--seeds", "0", "--dry-run"], "--seeds must be a count >= 1"),
+        (["reproduce", "--quick", "--seeds", "9-5", "--dry-run"], "--seeds: the range 9-5"),
+        (["sweep", "--seeds", "x", "--dry-run"], "--seeds must be seeds like 0-9"),
         (["sweep", "--backend", "local", "--address", "auto"], "ray backend only"),
         (["report", str(tmp_path / "missing")], "no such folder"),
         # bad co-pass options end in one line and exit status 2, before anything runs

@@ -734,7 +734,10 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         help="comma-separated experiments to run (default: all), e.g. fixed,noisy",
     )
     p.add_argument(
-        "--seeds", type=int, default=None, help="seeds 0..S-1 per point (default: the profile's)"
+        "--seeds",
+        default=None,
+        help="seeds per point: a count S (seeds 0..S-1) or the seeds themselves, e.g. 5-9 or "
+        "0,3,5 (default: the profile's 0..9); a grid split by seeds runs on several machines",
     )
     p.add_argument("--methods", default=None, help="comma-separated methods to keep (default: all)")
     p.add_argument(
@@ -838,6 +841,20 @@ def _split(text: str | None) -> list[str] | None:
     return None if text is None else [s.strip() for s in text.split(",") if s.strip()]
 
 
+def _grid_seeds(text: str | None) -> int | list[int] | None:
+    """--seeds of a grid: a count ("10": seeds 0..9) or seeds ("5-9", "0,3,5")."""
+    if text is None:
+        return None
+    text = str(text).strip()
+    if text.isdigit():
+        if int(text) < 1:
+            raise ValueError(f"--seeds must be a count >= 1 or seeds like 5-9, got {text!r}")
+        return int(text)
+    from betrans.populations import parse_seeds
+
+    return parse_seeds(text, "--seeds")
+
+
 def _reproduce(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -847,7 +864,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     specs = expand(
         args.experiments,
         _profile_name(args),
-        seeds=args.seeds,
+        seeds=_grid_seeds(args.seeds),
         root=out,
         methods=_split(args.methods),
         overrides=_grid_overrides(args),
@@ -869,10 +886,11 @@ def _sweep_specs(args: argparse.Namespace) -> list:
 
     from betrans import methods
     from betrans.envs.config import CoPassConfig
-    from betrans.experiments.presets import PROFILES, RunSpec, make_config
+    from betrans.experiments.presets import PROFILES, RunSpec, make_config, seed_list
     from betrans.rundir import config_key
     from betrans.training import ENV_SET_DIRECTLY, TrainConfig
 
+    seeds = seed_list(_grid_seeds(args.seeds))
     meths = _split(args.method) or ["betrans"]
     bad = [m for m in meths if m not in methods.names()]
     if bad:
@@ -952,7 +970,7 @@ def _sweep_specs(args: argparse.Namespace) -> list:
                 over["env"][key] = value
         variant = ",".join(f"{k}={v}" for k, v in combo) or "default"
         for method in meths:
-            for seed in range(args.seeds):
+            for seed in seeds:
                 cfg = make_config(profile, method, seed, over, args.name)
                 same = config_key(cfg.to_dict())
                 if same not in seen:
@@ -986,7 +1004,11 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
         help="a swept parameter and its values; repeat for more axes",
     )
     p.add_argument("--method", default="betrans", help="comma-separated methods")
-    p.add_argument("--seeds", type=int, default=10, help="seeds 0..S-1 per point")
+    p.add_argument(
+        "--seeds",
+        default="10",
+        help="seeds per point: a count S (seeds 0..S-1, default 10) or the seeds, e.g. 5-9",
+    )
     p.add_argument("--preset", default="fixed", choices=sorted(PRESETS), help="paper experiment")
     p.add_argument(
         "--steps", type=int, default=None, help="env steps per run (None: the profile's)"
@@ -999,8 +1021,7 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    _grid_seeds(args.seeds)  # checked before anything else
     if not args.name or "/" in args.name or args.name in (".", ".."):
         raise ValueError(f"--name must be a plain folder name, got {args.name!r}")
     return _run_specs(_sweep_specs(args), args)

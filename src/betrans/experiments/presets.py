@@ -375,7 +375,7 @@ def expand(
     p = PROFILES[profile] if isinstance(profile, str) else profile
     if isinstance(profile, str) and profile not in PROFILES:
         raise ValueError(f"profile must be one of {sorted(PROFILES)}, got {profile!r}")
-    seed_list = _seed_list(p.seeds if seeds is None else seeds)
+    chosen = seed_list(p.seeds if seeds is None else seeds)
     keep = None if methods is None else set(methods)
     if keep is not None:
         bad = sorted(keep - set(registry.names()))
@@ -399,7 +399,7 @@ def expand(
             if keep is not None and method not in keep:
                 continue
             over = _merge(v.overrides, overrides or {})
-            for seed in seed_list:
+            for seed in chosen:
                 cfg = make_config(p, method, seed, over, name)
                 specs.append(RunSpec(cfg, out, name, v.name))
     return specs
@@ -412,7 +412,8 @@ def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _seed_list(seeds: int | Iterable[int]) -> list[int]:
+def seed_list(seeds: int | Iterable[int]) -> list[int]:
+    """Seeds from a count S (0..S-1) or an iterable of seeds (duplicates dropped, order kept)."""
     if isinstance(seeds, bool):
         raise ValueError(f"seeds must be a count >= 1 or a list of seeds, got {seeds!r}")
     if isinstance(seeds, int):
