@@ -397,6 +397,11 @@ def test_cli_dry_runs_and_errors(tmp_path, capsys):
         (["reproduce", "--quick", "--seeds", "0", "--dry-run"], "--seeds must be a count >= 1"),
         (["reproduce", "--quick", "--seeds", "9-5", "--dry-run"], "--seeds: the range 9-5"),
         (["sweep", "--seeds", "x", "--dry-run"], "--seeds must be seeds like 0-9"),
+        (["reproduce", "--seeds", "0-99999999", "--dry-run"], "--seeds: at most 1000 seeds"),
+        (["reproduce", "--seeds", "5000", "--dry-run"], "--seeds: at most 1000 seeds"),
+        (["reproduce", "--quick", "--workers", "0"], "--workers must be an integer >= 1"),
+        (["reproduce", "--quick", "--population", "0"], "--population must be an integer >= 1"),
+        (["sweep", "--population", "-1", "--dry-run"], "--population must be an integer >= 1"),
         (["sweep", "--backend", "local", "--address", "auto"], "ray backend only"),
         (["report", str(tmp_path / "missing")], "no such folder"),
         # bad co-pass options end in one line and exit status 2, before anything runs

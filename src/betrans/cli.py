@@ -841,18 +841,31 @@ def _split(text: str | None) -> list[str] | None:
     return None if text is None else [s.strip() for s in text.split(",") if s.strip()]
 
 
-def _grid_seeds(text: str | None) -> int | list[int] | None:
-    """--seeds of a grid: a count ("10": seeds 0..9) or seeds ("5-9", "0,3,5")."""
-    if text is None:
-        return None
-    text = str(text).strip()
-    if text.isdigit():
-        if int(text) < 1:
-            raise ValueError(f"--seeds must be a count >= 1 or seeds like 5-9, got {text!r}")
-        return int(text)
-    from betrans.populations import parse_seeds
+#: the most seeds a grid's point may have (--seeds of reproduce and sweep)
+MAX_GRID_SEEDS = 1000
 
-    return parse_seeds(text, "--seeds")
+
+def _grid_seeds(args: argparse.Namespace) -> int | list[int] | None:
+    """--seeds of a grid: a count ("10": seeds 0..9) or seeds ("5-9", "0,3,5"); also checks
+    --workers and --population, before anything is measured or run."""
+    _positive("--workers", args.workers)
+    _positive("--population", args.population)
+    if args.seeds is None:
+        return None
+    text = str(args.seeds).strip()
+    if text.isdigit():
+        seeds: int | list[int] = int(text)
+        n = int(text)
+        if n < 1:
+            raise ValueError(f"--seeds must be a count >= 1 or seeds like 5-9, got {text!r}")
+    else:
+        from betrans.populations import parse_seeds
+
+        seeds = parse_seeds(text, "--seeds", most=MAX_GRID_SEEDS)
+        n = len(seeds)
+    if n > MAX_GRID_SEEDS:
+        raise ValueError(f"--seeds: at most {MAX_GRID_SEEDS} seeds, got {text!r}")
+    return seeds
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -864,7 +877,7 @@ def _reproduce(args: argparse.Namespace) -> int:
     specs = expand(
         args.experiments,
         _profile_name(args),
-        seeds=_grid_seeds(args.seeds),
+        seeds=_grid_seeds(args),
         root=out,
         methods=_split(args.methods),
         overrides=_grid_overrides(args),
@@ -890,7 +903,7 @@ def _sweep_specs(args: argparse.Namespace) -> list:
     from betrans.rundir import config_key
     from betrans.training import ENV_SET_DIRECTLY, TrainConfig
 
-    seeds = seed_list(_grid_seeds(args.seeds))
+    seeds = seed_list(_grid_seeds(args))
     meths = _split(args.method) or ["betrans"]
     bad = [m for m in meths if m not in methods.names()]
     if bad:
@@ -1021,7 +1034,7 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    _grid_seeds(args.seeds)  # checked before anything else
+    _grid_seeds(args)  # checked before anything else
     if not args.name or "/" in args.name or args.name in (".", ".."):
         raise ValueError(f"--name must be a plain folder name, got {args.name!r}")
     return _run_specs(_sweep_specs(args), args)

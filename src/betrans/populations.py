@@ -51,8 +51,9 @@ from betrans.training import TrainConfig, Trainer, config_of, finish_run, open_r
 MAX_MEMBERS = 1024
 
 
-def parse_seeds(text: str, name: str = "--seeds") -> list[int]:
-    """Seeds from "0-9", "0,3,5", "2" or a mix ("0-4,7"); ValueError naming ``name``."""
+def parse_seeds(text: str, name: str = "--seeds", most: int | None = None) -> list[int]:
+    """Seeds from "0-9", "0,3,5", "2" or a mix ("0-4,7"); ValueError naming ``name``, also
+    when there are more than ``most`` (checked before a long range is spelled out)."""
     from betrans.training import MAX_SEED
 
     seeds: list[int] = []
@@ -67,6 +68,8 @@ def parse_seeds(text: str, name: str = "--seeds") -> list[int]:
             raise ValueError(f"{name}: the range {part} is empty (write it low-high: {hi}-{lo})")
         if hi > MAX_SEED:
             raise ValueError(f"{name}: seeds must be in 0..{MAX_SEED}, got {hi}")
+        if most is not None and len(seeds) + hi - lo + 1 > most:
+            raise ValueError(f"{name}: at most {most} seeds, got {text!r}")
         seeds.extend(range(lo, hi + 1))
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"{name}: a seed is given twice in {text!r}")
