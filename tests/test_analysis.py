@@ -538,3 +538,19 @@ def test_copies_of_a_run_are_one_seed(tmp_path):
     assert lone in [r.path for r in runs.runs]  # another config (N=3): its own run
     report = build_report(root, tmp_path / "report", reps=50).read_text()
     assert "duplicate of" in report
+
+
+def test_a_sweep_of_one_point_is_drawn_inside_its_axes(tmp_path, monkeypatch):
+    """One point of sweep-targets (K = 5 alone): centred with a margin, not at the edge of an
+    axis stretched by the K/N < 2 band."""
+    from betrans.analysis import figures
+
+    for s in range(3):
+        make_run(tmp_path, "sweep-targets", "oracle", s, rise(2500, seed=s), n_targets=5)
+    drawn = []
+    monkeypatch.setattr(figures, "_save", lambda fig, out_dir, name: drawn.append(fig) or [])
+    runs = load_runs(tmp_path)
+    figures.sweep_targets(runs, Measures(runs, reps=50), tmp_path)
+    for ax in drawn[0].axes[:2]:
+        lo, hi = ax.get_xlim()
+        assert lo <= 4 and hi >= 6 and hi - lo <= 3, (lo, hi)

@@ -145,6 +145,9 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
     budget = max(g.steps[-1] for g in groups)
     xs = sorted({g.params[key] for g in groups})
     span = max(xs) - min(xs) + 1
+    # the points with a margin (a sweep of one point is not drawn at the axes' edge)
+    pad = max(1.0, 0.08 * span)
+    left, right = min(xs) - pad, max(xs) + pad
     for i, ((_method, _kind), gs) in enumerate(series.items()):
         gs = sorted(gs, key=lambda g: g.params[key])
         x = np.array([g.params[key] for g in gs], dtype=float)
@@ -185,6 +188,7 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
     for ax in (ax_t, ax_f):
         ax.set_xlabel(xlabel)
         ax.set_xticks(xs)
+        ax.set_xlim(left, right)
         ax.grid(alpha=0.3)
         if len(fixed) != 1:
             continue
@@ -192,18 +196,16 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
         if key == "n_targets":
             top = ax.secondary_xaxis("top", functions=(lambda k, c=c: k / c, lambda d, c=c: d * c))
             top.set_ticks([x / c for x in xs])
-            lo = min(xs) - 0.05 * span
-            if 2 * c > lo:
-                ax.axvspan(lo, 2 * c, color="0.92", zorder=0)
+            if 2 * c > left:
+                ax.axvspan(left, min(2 * c, right), color="0.92", zorder=0)
                 ax.text(
-                    lo,
+                    left,
                     0.02,
                     " K/N < 2",
                     transform=ax.get_xaxis_transform(),
                     fontsize=7,
                     color="0.4",
                 )
-            ax.set_xlim(left=lo)
         else:
             top = ax.secondary_xaxis("top", functions=(lambda n, c=c: c / n, lambda d, c=c: c / d))
             top.set_ticks([c / x for x in xs])
