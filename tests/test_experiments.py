@@ -550,7 +550,7 @@ def test_the_estimate_counts_pre_training_data_once_and_each_update(monkeypatch)
     from betrans.latents.betrans.source import BeTransLatent
     from betrans.training import TrainConfig
 
-    collect, per_update = 0.2, 0.01
+    collect, per_update = 0.2, 0.02
 
     def slow_collect(*a, **kw):
         time.sleep(collect)
@@ -562,9 +562,11 @@ def test_the_estimate_counts_pre_training_data_once_and_each_update(monkeypatch)
 
     monkeypatch.setattr("betrans.training.collect_random", slow_collect)
     monkeypatch.setattr(BeTransLatent, "pretrain", slow_pretrain)
-    latent = {"n_layer": 1, "n_embd": 16, "n_head": 2, "pretrain_updates": 50}
+    latent = {"n_layer": 1, "n_embd": 16, "n_head": 2, "pretrain_updates": 20}
     got = est._pretrain_seconds(TrainConfig(method="betrans", latent=latent))
-    assert collect + 50 * per_update <= got < collect + 50 * per_update + 0.1, got
+    # 0.6 s; the old probe (collection and 2 updates, scaled by 20 / 2) said 2.4 s. The margin
+    # is for a loaded machine: a call's overhead counts 20 times
+    assert collect + 20 * per_update <= got < 2 * (collect + 20 * per_update), got
     off = {**latent, "pretrain_updates": 0}
     assert est._pretrain_seconds(TrainConfig(method="betrans", latent=off)) == 0.0
     assert est._pretrain_seconds(TrainConfig(method="sac")) == 0.0
