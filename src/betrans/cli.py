@@ -853,19 +853,15 @@ def _grid_seeds(args: argparse.Namespace) -> int | list[int] | None:
     if args.seeds is None:
         return None
     text = str(args.seeds).strip()
-    if text.isdigit():
-        seeds: int | list[int] = int(text)
-        n = int(text)
-        if n < 1:
-            raise ValueError(f"--seeds must be a count >= 1 or seeds like 5-9, got {text!r}")
-    else:
+    if not text.isdigit():
         from betrans.populations import parse_seeds
 
-        seeds = parse_seeds(text, "--seeds", most=MAX_GRID_SEEDS)
-        n = len(seeds)
-    if n > MAX_GRID_SEEDS:
+        return parse_seeds(text, "--seeds", most=MAX_GRID_SEEDS)
+    if int(text) < 1:
+        raise ValueError(f"--seeds must be a count >= 1 or seeds like 5-9, got {text!r}")
+    if int(text) > MAX_GRID_SEEDS:
         raise ValueError(f"--seeds: at most {MAX_GRID_SEEDS} seeds, got {text!r}")
-    return seeds
+    return int(text)
 
 
 def _reproduce(args: argparse.Namespace) -> int:
@@ -1034,7 +1030,6 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    _grid_seeds(args)  # checked before anything else
     if not args.name or "/" in args.name or args.name in (".", ".."):
         raise ValueError(f"--name must be a plain folder name, got {args.name!r}")
     return _run_specs(_sweep_specs(args), args)

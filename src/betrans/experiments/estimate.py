@@ -131,10 +131,12 @@ def _pretrain_seconds(cfg: Any) -> float:
     if "pretrain_updates" not in table:
         return 0.0
     real = int(cfg.latent.get("pretrain_updates", table["pretrain_updates"].default) or 0)
+    if not real:
+        return 0.0
     probe = dataclasses.replace(cfg, latent={**cfg.latent, "pretrain_updates": 1})
     source = build_robot(probe)[0]
     request = source.pretrain_data()
-    if not real or request is None:
+    if request is None:  # no pre-training data asked for (pretrain_steps=0)
         return 0.0
     t0 = time.perf_counter()
     buffer = collect_random(probe.env_config(), request.steps, request.envs, request.seed)
