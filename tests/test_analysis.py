@@ -458,6 +458,75 @@ def test_a_target_figure_needs_its_point_in_the_band_and_the_interval_above_zero
         assert c.parts == [want], (point, lo, hi)
 
 
+class _Times:
+    """Just what the ratio parts read of ``Measures``: each group's time to converge and its
+    bootstrap distribution."""
+
+    def __init__(self, points, dists):
+        self.points, self.dists = points, dists
+
+    def time(self, g):
+        from betrans.analysis.measures import Interval
+
+        return Interval(self.points[g], np.nan, np.nan)
+
+    def time_distribution(self, g):
+        return np.asarray(self.dists[g], dtype=float)
+
+
+def test_a_ratio_keeps_the_resamples_where_one_time_is_not_reached():
+    """Claim 5's increase T(N=10) / T(N=5) - 1 where N=10 does not converge in 40% of the
+    resamples: those are an increase of +inf, not left out (left out, the other 60% alone,
+    an increase of 0.10, would miss the 21-41% band and say "does not hold"). Resamples where
+    neither converged have no ratio; more than 2.5% of them decide nothing. A time of 0 leaves
+    the ratio undefined."""
+    from betrans.analysis.claims import ABOUT_31, FAILS, HOLDS, UNCLEAR, Claim, _ratio_part
+
+    increase = lambda a, b: a / b - 1  # noqa: E731
+    cases = [
+        ({"n10": [5500] * 60 + [np.inf] * 40, "n5": [5000] * 100}, (6500, 5000), HOLDS),
+        ({"n10": [5500] * 100, "n5": [5000] * 100}, (5500, 5000), FAILS),
+        ({"n10": [6500] * 90 + [np.inf] * 10, "n5": [5000] * 90 + [np.inf] * 10}, (6500, 5000),
+         UNCLEAR),
+        ({"n10": [6500] * 100, "n5": [5000] * 100}, (6500, 0), UNCLEAR),
+    ]  # fmt: skip
+    lines = []
+    for dists, (t10, t5), want in cases:
+        c = Claim(5, "t", "q", "d")
+        _ratio_part(_Times({"n10": t10, "n5": t5}, dists), c, "n10", "n5", increase, ABOUT_31,
+                    lambda ci: f"increase {ci}")  # fmt: skip
+        assert c.parts == [want], c.measured
+        lines.append(c.measured[0])
+    assert lines[0].startswith("increase 0.30 [0.10, inf]"), lines[0]
+    assert "10% of resamples had neither time reached" in lines[2], lines[2]
+    assert "a time of 0" in lines[3], lines[3]
+
+
+def test_claim5_a_stalled_point_fails_though_the_other_points_oracle_is_short(tmp_path):
+    """BeTrans flat below the band at N=5, where the Oracle converges: does not hold, even
+    though at N=10 the Oracle is below the band too (that point decides nothing)."""
+    fine = np.arange(1, 101) * 100.0
+    for n, oracle_top in ((5, 1.0), (10, 0.8)):
+        for s in range(5):
+            kw = dict(travel_steps=n, n_targets=25, steps=fine)
+            flat = np.minimum(fine / 2000, 1) * (0.7 if n == 5 else 0.5)
+            make_run(tmp_path, "sweep-travel-steps", "betrans", s, flat, **kw)
+            oracle = rise(2000, top=oracle_top, seed=s, steps=fine)
+            make_run(tmp_path, "sweep-travel-steps", "oracle", s, oracle, **kw)
+    (c5,) = [c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200)) if c.number == 5]
+    assert c5.verdict == "does not hold", c5.measured
+    assert "does not converge at N=5" in c5.measured[0], c5.measured
+
+
+def test_claim4_a_gap_that_narrows_from_behind_does_not_hold(claims_of):
+    """BeTrans 0.1 behind the best baseline in `fixed` and 0.05 behind in `long-history`: the
+    gap widens (+0.05) but BeTrans never leads, so the discrepancy does not favour it."""
+    tops = {"fixed": {"betrans": 0.9}, "long-history": {"betrans": 0.5}}
+    c4 = claims_of("behind", tops=tops)[4]
+    assert c4.verdict == "does not hold", c4.measured
+    assert c4.parts == ["holds", "fails"], c4.measured
+
+
 # ------------------------------------------------------------------------------ bad runs
 def _rewrite_returns(d, change):
     with np.load(d / "returns.npz") as z:

@@ -138,16 +138,48 @@ def _faster(m: Measures, claim: Claim, a: Group, b: Group | None, a_name: str, b
 def _ratio_interval(
     m: Measures, num: Group, den: Group, fn: Callable[[np.ndarray, np.ndarray], np.ndarray]
 ) -> tuple[float, float, float, float]:
-    """``fn(t_num, t_den)`` of convergence times: point, interval over resamples where both
-    converged, and the fraction of resamples where one of them did not."""
+    """``fn(t_num, t_den)`` of convergence times: point, interval and the fraction of
+    resamples left out. A resample where one time is "not reached" (inf) keeps its limit
+    (``fn`` of inf, e.g. an increase of +inf or -1), so the interval is over every resample
+    but those where neither converged (nan: no ratio at all)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         point = float(fn(np.array([m.time(num).point]), np.array([m.time(den).point]))[0])
-    tn, td = m.time_distribution(num), m.time_distribution(den)
-    ok = np.isfinite(tn) & np.isfinite(td)
+        ratios = fn(m.time_distribution(num), m.time_distribution(den))
+    ok = ~np.isnan(ratios)
     if not ok.any():
         return point, np.nan, np.nan, 1.0
-    lo, hi = stats.percentile_interval(fn(tn[ok], td[ok]))
+    lo, hi = stats.percentile_interval(ratios[ok])
     return point, lo, hi, float(1 - ok.mean())
+
+
+def _fmt_ratio(point: float, lo: float, hi: float) -> str:
+    """A ratio and its interval (inf where a time was not reached: an unbounded ratio)."""
+    return f"{point:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _speed_up(t_discrete: np.ndarray, t_continuous: np.ndarray) -> np.ndarray:
+    """Claim 7's speed-up: 1 - T(discrete) / T(continuous)."""
+    return 1 - t_discrete / t_continuous
+
+
+def _ratio_part(
+    m: Measures,
+    claim: Claim,
+    num: Group,
+    den: Group,
+    fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    band: tuple[float, float],
+    line: Callable[[str], str],
+) -> None:
+    """A part on the ratio ``fn(T(num), T(den))`` of two times to converge against ``band``;
+    ``line(interval_text)`` words it."""
+    point, lo, hi, excluded = _ratio_interval(m, num, den, fn)
+    text = line(_fmt_ratio(point, lo, hi))
+    if 0 in (m.time(num).point, m.time(den).point):
+        claim.add(UNCLEAR, f"{text}: a time of 0 (in the band from the first evaluation) "
+                  "leaves the ratio undefined")  # fmt: skip
+        return
+    _in_band_part(claim, point, lo, hi, excluded, band, text)
 
 
 def _in_band_part(
@@ -160,17 +192,20 @@ def _in_band_part(
     line: str,
 ) -> None:
     """holds: the point estimate inside ``band`` and the interval excluding 0; fails: the
-    interval misses ``band``; else unclear (an interval that merely overlaps the band)."""
+    interval misses ``band``; else unclear (an interval that merely overlaps the band). Either
+    decision needs at most 2.5% of the resamples ``excluded`` (neither time reached there)."""
     if not np.isfinite(point):
         claim.add(FAILS, f"{line}: a convergence time is 'not reached'")
         return
-    if not (np.isfinite(lo) and np.isfinite(hi)):
+    if np.isnan(lo) or np.isnan(hi):
         claim.add(UNCLEAR, line)
         return
-    line = f"{line}; {excluded:.0%} of resamples had a 'not reached' time"
-    if hi < band[0] or lo > band[1]:
+    line = f"{line}; {excluded:.0%} of resamples had neither time reached (left out)"
+    if excluded > (1 - stats.CONFIDENCE) / 2:
+        claim.add(UNCLEAR, line)
+    elif hi < band[0] or lo > band[1]:
         claim.add(FAILS, line)
-    elif band[0] <= point <= band[1] and lo > 0 and excluded <= (1 - stats.CONFIDENCE) / 2:
+    elif band[0] <= point <= band[1] and lo > 0:
         claim.add(HOLDS, line)
     else:
         claim.add(UNCLEAR, line)
@@ -259,8 +294,9 @@ def claim4(m: Measures) -> Claim:
         "there was a greater discrepancy between the performance of the BeTrans and the "
         "baseline methods.",
         "gap = BeTrans's final IQM minus the best baseline's (LILI, RNN-LILI, SAC) final IQM; "
-        "widening = gap(`long-history`) - gap(`fixed`). Holds when the widening's interval "
-        "is wholly > 0, does not hold when wholly <= 0.",
+        "widening = gap(`long-history`) - gap(`fixed`). Holds when the intervals of the "
+        "widening and of gap(`long-history`) are both wholly > 0 (the discrepancy grows and "
+        "favours BeTrans); does not hold when either is wholly <= 0.",
     )
     names = ("betrans", *baselines())
     exps = ("fixed", "long-history")
@@ -274,7 +310,8 @@ def claim4(m: Measures) -> Claim:
 
     def gaps(*finals: list[np.ndarray]) -> tuple[float, float]:
         v = [stats.iqm_tasks(f) for f in finals]
-        return v[0] - max(v[1:4]), v[4] - max(v[5:8])
+        n = len(names)  # BeTrans, then the baselines, per experiment
+        return v[0] - max(v[1:n]), v[n] - max(v[n + 1 :])
 
     def widening(*finals: list[np.ndarray]) -> float:
         g1, g4 = gaps(*finals)
@@ -290,14 +327,17 @@ def claim4(m: Measures) -> Claim:
             + ", ".join(f"{k} {m.final(groups[e, k]).fmt()}" for k in names)
             + f"; gap {g1 if e == 'fixed' else g4:+.3f}"
         )
-    line = f"widening of the gap {Interval(g4 - g1, lo, hi).fmt()}"
-    if lo > 0:
-        c.add(HOLDS, line)
-    elif hi <= 0:
-        c.add(FAILS, line)
-    else:
-        c.add(UNCLEAR, line)
+    _sign_part(c, f"widening of the gap {Interval(g4 - g1, lo, hi).fmt()}", lo, hi)
+    # a gap that widens from behind (-0.05 to -0.01) is not BeTrans pulling ahead: it must lead
+    dist = stats.bootstrap_distribution(lambda *f: gaps(*f)[1], *finals, reps=m.reps, seed=m.seed)
+    lo, hi = stats.percentile_interval(dist)
+    _sign_part(c, f"gap in long-history {Interval(g4, lo, hi).fmt()}", lo, hi)
     return c
+
+
+def _sign_part(claim: Claim, line: str, lo: float, hi: float) -> None:
+    """A part: holds when the interval [lo, hi] is wholly > 0, fails when wholly <= 0."""
+    claim.add(HOLDS if lo > 0 else FAILS if hi <= 0 else UNCLEAR, line)
 
 
 def _pair(groups: list[Group], key: str, a, b) -> tuple[Group, Group] | None:
@@ -343,25 +383,27 @@ def claim5(m: Measures) -> Claim:
     never = [n for n, g in ((a, g5), (b, g10)) if not np.isfinite(m.time(g).point)]
     short = [n for n, g in ((a, g5), (b, g10)) if not m.optimum_shown_reachable(g)]
     times = f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)}"
-    if never and short:
-        c.add(UNCLEAR, f"{times}: the Oracle is below the optimum band at {', '.join(short)}")
-        return c
-    # not converged and no longer rising: contradicts; not converged but still rising: undecided
-    stalled = [n for n, g in ((a, g5), (b, g10)) if n in never and not m.still_rising(g)]
+    # not converged, no longer rising, where the Oracle shows the optimum reachable:
+    # contradicts; not converged where the Oracle is short too, or still rising: undecided
+    stalled = [
+        n for n, g in ((a, g5), (b, g10))
+        if n in never and n not in short and not m.still_rising(g)
+    ]  # fmt: skip
     if stalled:
         c.add(FAILS, f"{times}: BeTrans does not converge at {', '.join(stalled)}")
+        return c
+    if unknown := [n for n in never if n in short]:
+        c.add(UNCLEAR, f"{times}: the Oracle is below the optimum band at {', '.join(unknown)}")
         return c
     if never:
         rising = "; ".join(f"{n}: {_rising(m, g)}" for n, g in ((a, g5), (b, g10)) if n in never)
         c.add(UNCLEAR, f"{times}: BeTrans does not converge at {', '.join(never)} but is "
               f"still rising ({rising})")  # fmt: skip
         return c
-    point, lo, hi, excl = _ratio_interval(m, g10, g5, lambda a, b: a / b - 1)
-    line = (
-        f"T({a}) {m.time(g5).fmt(steps=True)}, T({b}) {m.time(g10).fmt(steps=True)} env "
-        f"steps; increase {Interval(point, lo, hi).fmt(2)} (paper 0.31)"
-    )
-    _in_band_part(c, point, lo, hi, excl, ABOUT_31, line)
+    _ratio_part(
+        m, c, g10, g5, lambda a, b: a / b - 1, ABOUT_31,
+        lambda ci: f"{times} env steps; increase {ci} (paper 0.31)",
+    )  # fmt: skip
     return c
 
 
@@ -421,13 +463,12 @@ def claim7(m: Measures) -> Claim:
         return c
     for v, d, k in pairs:
         c.uses(d, k)
-        point, lo, hi, excl = _ratio_interval(m, d, k, lambda a, b: 1 - a / b)
         where = "" if k.experiment == "latent" else f" (the `{k.experiment}` experiment's runs)"
-        line = (
+        head = (
             f"{describe_variant(v)}: T(discrete) {m.time(d).fmt(steps=True)}, T(continuous) "
-            f"{m.time(k).fmt(steps=True)}{where} env steps; speed-up "
-            f"{Interval(point, lo, hi).fmt(2)}"
+            f"{m.time(k).fmt(steps=True)}{where} env steps; speed-up"
         )
+        line = f"{head} {_fmt_ratio(*_ratio_interval(m, d, k, _speed_up)[:3])}"
         if np.isfinite(m.time(d).point) and not np.isfinite(m.time(k).point):
             c.add(UNCLEAR, f"{line}: continuous never converged, the speed-up is unmeasured")
             continue
@@ -438,7 +479,7 @@ def claim7(m: Measures) -> Claim:
             why = _rising(m, d)
             c.add(UNCLEAR, f"{line}: discrete never converged but is still rising ({why})")
             continue
-        _in_band_part(c, point, lo, hi, excl, FASTER_24_46, line)
+        _ratio_part(m, c, d, k, _speed_up, FASTER_24_46, lambda ci, h=head: f"{h} {ci}")
     return c
 
 

@@ -25,7 +25,8 @@ at window position ``start`` is described by its per-type inputs alone::
 - Actions are one-hot floats (B, n, n_actions) or integer indices (B, n); rewards and dones
   are (B, n). States are expected in [-1, 1].
 - Learned absolute positional embeddings cover ``block_size`` positions (paper: 125 = 25
-  timesteps). With a trailing state a window holds at most 24 full steps + s_t = 121 tokens.
+  timesteps). A window of the block scheme (``latents/betrans/windows.py``) holds C..2C-1 full
+  steps + s_t; at the paper's setting (``chunk=12``) at most 23 + s_t = 116 tokens.
 
 Read-outs (``state_positions``, ``action_positions``): the hidden state at s_t's token has
 seen everything up to s_t (latent v_t, prediction of a_t); at a_t's token it has also seen

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 from betrans.checks import check_int, is_real
 from betrans.latents.gpt import TOKENS_PER_STEP as P
 
-#: the paper's look-back (block 125 = 25 timesteps); used where the game gives no history
+#: the chunk nearest the paper's 25-step window (block 125): a look-back of 12..23 steps;
+#: used where the game gives no history
 PAPER_CHUNK = 12
 
 
