@@ -106,6 +106,23 @@ def test_terminated_cuts_bootstrap() -> None:
     )
 
 
+def test_a_batch_of_the_wrong_shape_is_one_clear_error() -> None:
+    """A (B, 1) reward or flag would broadcast the critic's target to (B, B) and train on
+    nonsense without a word; every tensor of the batch is checked against x."""
+    agent = DiscreteSAC(4, 3, SACConfig(hidden=8, n_hidden_layers=1))
+    x, a, r, x_next = _batch(4, 3, batch=3, seed=1)
+    term = torch.zeros(3)
+    for step in (agent.compute_losses, agent.update):
+        with pytest.raises(ValueError, match=r"r must be \(B\)=\(3,\) like x's leading axes"):
+            step(x, a, r[:, None], x_next, term)
+        with pytest.raises(ValueError, match=r"terminated must be \(B\)"):
+            step(x, a, r, x_next, term[:2])
+        with pytest.raises(ValueError, match=r"x must be \(B, input_dim=4\), got \(3, 5\)"):
+            step(torch.zeros(3, 5), a, r, x_next, term)
+        with pytest.raises(ValueError, match=r"x_next must be shaped like x"):
+            step(x, a, r, x_next[:2], term)
+
+
 # ---------------------------------------------------------------------------- stacked critics
 
 

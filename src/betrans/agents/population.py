@@ -38,6 +38,7 @@ from betrans.agents.sac import (
     DiscreteSAC,
     _adam,
     autocast,
+    check_batch,
     mlp_bmm,
     on,
     policy_losses,
@@ -293,14 +294,7 @@ class PopulationSAC(nn.Module):
 
     def _check_batch(self, x, a, r, x_next, terminated) -> None:
         self._check_x("x", x)
-        self._check_x("x_next", x_next)
-        mb = tuple(x.shape[:2])
-        for name, t in (("a", a), ("r", r), ("terminated", terminated)):
-            if tuple(t.shape) != mb or tuple(x_next.shape[:2]) != mb:
-                raise ValueError(
-                    f"{name} must be (M, B)={mb} like x's leading axes, got {tuple(t.shape)} "
-                    f"(x_next {tuple(x_next.shape)})"
-                )
+        check_batch(x, a, r, x_next, terminated, input_dim=self.input_dim, lead="M, B")
 
     def compute_losses(
         self,

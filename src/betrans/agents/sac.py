@@ -254,6 +254,24 @@ def on(device: torch.device, x, a, r, x_next, terminated) -> tuple[torch.Tensor,
     return floats[0], a.to(device), floats[1], floats[2], floats[3]
 
 
+def check_batch(x, a, r, x_next, terminated, *, input_dim: int, lead: str) -> None:
+    """A SAC batch's shapes: ``x`` and ``x_next`` (``lead``..., input_dim), ``a``, ``r`` and
+    ``terminated`` shaped like x's leading axes (``lead``: their names, e.g. "B"). A (B, 1)
+    reward would otherwise broadcast the critic's target to (B, B) without a word."""
+    shape = tuple(x.shape[:-1])
+    if x.dim() != len(lead.split(",")) + 1 or x.shape[-1] != input_dim:
+        raise ValueError(f"x must be ({lead}, input_dim={input_dim}), got {tuple(x.shape)}")
+    if tuple(x_next.shape) != tuple(x.shape):
+        raise ValueError(
+            f"x_next must be shaped like x {tuple(x.shape)}, got {tuple(x_next.shape)}"
+        )
+    for name, t in (("a", a), ("r", r), ("terminated", terminated)):
+        if tuple(t.shape) != shape:
+            raise ValueError(
+                f"{name} must be ({lead})={shape} like x's leading axes, got {tuple(t.shape)}"
+            )
+
+
 def _actor_mlp(input_dim: int, hidden: int, n_hidden_layers: int, n_actions: int) -> nn.Sequential:
     layers: list[nn.Module] = []
     d = input_dim
@@ -415,6 +433,7 @@ class DiscreteSAC(nn.Module):
         """All losses at the current parameters (no step). Keys: critic_loss, actor_loss,
         alpha_loss, q_mean, entropy, alpha."""
         x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
+        check_batch(x, a, r, x_next, terminated, input_dim=self.input_dim, lead="B")
         with autocast(self.cfg, x):
             critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
             actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
@@ -440,6 +459,7 @@ class DiscreteSAC(nn.Module):
         """One SAC step (``sac_step``) on a batch on any device. Returns the losses and
         diagnostics of compute_losses as floats (one host sync)."""
         x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
+        check_batch(x, a, r, x_next, terminated, input_dim=self.input_dim, lead="B")
         vals = sac_step(self, x, a, r, x_next, terminated, _clip_global).tolist()
         return dict(zip(LOSS_KEYS, vals, strict=True))
 
