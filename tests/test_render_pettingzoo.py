@@ -117,6 +117,25 @@ def test_human_observation():
         obs, *_ = env.step({"robot": 1, "human": 1})
 
 
+def test_a_fractional_or_out_of_range_action_is_one_clear_error():
+    """As in the gym env: 1.5 is not taken for 1, and a human row past the defer action is
+    named with the valid range."""
+    env = CoPassParallelEnv(**SMALL)
+    env.reset(seed=0)
+    defer = env.defer_action
+    with pytest.raises(ValueError, match=r"robot action must be 0, 1 or 2 .* got 1\.5"):
+        env.step({"robot": 1.5})
+    with pytest.raises(ValueError, match=r"robot action must be .* got '1'"):
+        env.step({"robot": "1"})
+    with pytest.raises(
+        ValueError, match=rf"human action must be a row 0\.\.{defer - 1} or {defer}"
+    ):
+        env.step({"robot": 1, "human": defer + 1})
+    with pytest.raises(ValueError, match=r"human action must be .* got 0\.5"):
+        env.step({"robot": 1, "human": 0.5})
+    env.step({"robot": np.int64(1), "human": 1.0})  # whole numbers of any type are fine
+
+
 # ---------------------------------------------------------------------- rendering
 
 

@@ -60,6 +60,30 @@ def test_alternator_takes_its_two_rows_in_turn(per):
     assert len({c["target"] for c in log}) >= 2
 
 
+def test_the_alternator_counts_every_pass_of_the_session_not_only_those_remembered():
+    """A session of 6 episodes of 3 passes against a record of one episode (3 arrivals): the
+    alternator per pass keeps alternating after the record is full (it froze on one row
+    when it counted the arrivals the record holds)."""
+    alt = Alternator("pass")
+    env = CoPassEnv(preset="changing", travel_steps=2, n_targets=9, passes=3, partner=alt,
+                    session_episodes=6, history_memory=1)  # fmt: skip
+    targets, counts = [], []
+    for e in range(6):
+        _, info = env.reset(seed=0 if e == 0 else None)
+        choice, before, truncated = 0, None, False
+        while not truncated:
+            t, row = info["target"], int(env.core.robot_row[0])
+            _, _, _, truncated, info = env.step(1 if t < 0 else int(1 + np.sign(t - row)))
+            if env.core.target is not before:
+                before = env.core.target
+                targets.append(int(info["target"]))
+                counts.append(3 * e + choice)  # the choice's pass within the session
+                choice += 1
+    a, b = env.core.partner.partners[0].rows
+    assert len(targets) == 18 and env.core.n_rec == 3
+    assert targets == [(a, b)[c % 2] for c in counts], (targets, (a, b))
+
+
 def test_miss_seeker_returns_to_the_latest_miss():
     log = play(MissSeeker(), "changing", p_random=0.8)
     seen_miss = 0

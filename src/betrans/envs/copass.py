@@ -82,6 +82,16 @@ def _check_render_mode(render_mode: str | None) -> None:
         raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
 
 
+def whole_action(value: Any, n: int) -> int | None:
+    """``value`` as an action index 0..n-1 if it is one (1, np.int64(1), 1.0), else None (1.5,
+    "1", 3, None): int() alone would take 1.5 for 1."""
+    try:
+        a = int(value)
+    except (TypeError, ValueError):
+        return None
+    return a if a == value and 0 <= a < n else None
+
+
 def robot_spaces() -> tuple[spaces.Box, spaces.Discrete]:
     return spaces.Box(-1.0, 1.0, (OBS_DIM,), np.float32), spaces.Discrete(N_ACTIONS)
 
@@ -170,11 +180,8 @@ class CoPassEnv(SingleGame, gym.Env):
         return self._begin(seed), self._fresh_info()
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        try:
-            a = int(action)
-        except (TypeError, ValueError):
-            a = -1
-        if a != action or not 0 <= a < N_ACTIONS:  # a != action: 1.5, "1" and the like
+        a = whole_action(action, N_ACTIONS)
+        if a is None:
             raise ValueError(f"action must be 0, 1 or 2 (down, stay, up), got {action!r}")
         res = self._advance(a)  # an int indexes the move table faster than a 1-element array
         return res.obs[0], float(res.reward[0]), False, res.truncated, self._fresh_info()

@@ -43,7 +43,7 @@ STREAMS = {"train": 0, "eval": 1}
 _DYNAMIC = (
     "_S1", "t", "pass_index", "target", "latent", "episode", "episodes_total",
     "robot_row", "human_row", "hits", "misses", "last_hit",
-    "rec_target", "rec_row", "rec_hit", "rec_episode", "n_rec",
+    "rec_target", "rec_row", "rec_hit", "rec_episode", "n_rec", "arrivals",
 )  # fmt: skip
 
 
@@ -151,6 +151,8 @@ class CoPassCore:
             if k in state:
                 v = state[k]
                 setattr(self, k, v.copy() if isinstance(v, np.ndarray) else v)
+        if "arrivals" not in state:  # a checkpoint from before 0.6: the record's count
+            self.arrivals = self.n_rec
         self.S = self._S1[:, :OBS_DIM]
         self.human_rng = generator_from_state(state["human_rng"])
         self.noise_rng = generator_from_state(state["noise_rng"])
@@ -178,6 +180,7 @@ class CoPassCore:
             self.rec_hit = np.zeros((b, self.memory), dtype=bool)
             self.rec_episode = np.zeros(self.memory, dtype=np.int64)
             self.n_rec = 0
+            self.arrivals = 0  # the session's, the ones the record has dropped included
         self.t = 0
         self.pass_index = 0
         c = self.cfg.centre
@@ -255,6 +258,7 @@ class CoPassCore:
         self.rec_hit[:, i] = hit
         self.rec_episode[i] = self.episode
         self.n_rec += 1
+        self.arrivals += 1
 
     def history(self) -> PassHistory:
         m = self.n_rec
@@ -271,6 +275,7 @@ class CoPassCore:
             past_row=self.rec_row[:, :m],
             past_hit=self.rec_hit[:, :m],
             past_episode=self.rec_episode[:m],
+            arrivals=self.arrivals,
         )
 
     def _choose(self, human_action: np.ndarray | None) -> None:

@@ -46,7 +46,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from betrans.envs.config import CoPassConfig
-from betrans.envs.copass import RENDER_MODES, SingleGame, robot_spaces
+from betrans.envs.copass import RENDER_MODES, SingleGame, robot_spaces, whole_action
 from betrans.envs.core import N_ACTIONS, ResetNeeded
 
 AGENTS = ("robot", "human")
@@ -108,11 +108,14 @@ class CoPassParallelEnv(SingleGame, ParallelEnv):
             raise ResetNeeded(f"{when}: call reset() before step()")
         if "robot" not in actions:
             raise ValueError("actions must hold the robot's action")
-        a = int(actions["robot"])
-        if not 0 <= a < N_ACTIONS:
-            raise ValueError(f"robot action must be 0, 1 or 2 (down, stay, up), got {a!r}")
-        h = int(actions.get("human", self.defer_action))
-        if not 0 <= h <= self.defer_action:
+        a = whole_action(actions["robot"], N_ACTIONS)
+        if a is None:
+            raise ValueError(
+                f"robot action must be 0, 1 or 2 (down, stay, up), got {actions['robot']!r}"
+            )
+        h = whole_action(actions.get("human", self.defer_action), self.defer_action + 1)
+        if h is None:
+            h = actions["human"]
             raise ValueError(
                 f"human action must be a row 0..{self.defer_action - 1} or "
                 f"{self.defer_action} (defer), got {h!r}"

@@ -11,8 +11,9 @@ deterministic given its history and a perfect robot can reach the maximum return
   zero before any intercept. A human whose mixture is then empty (``weights=(0, 1, 0)`` in
   its first episode) passes straight to the robot's row.
 * z_hf -- high frequency: the row of the robot's latest hit or miss (at an episode's start:
-  its last one in the previous episode; the centre row before the session's first arrival)
-  shifted by the human's own offset ``delta``.
+  its last one in the previous episode; before the session's first arrival, the robot's row
+  at the choice moment: the centre, or one off it after its first move) shifted by the
+  human's own offset ``delta``.
 
 Both offsets are drawn once per human from +-1..+-2N. A shifted row that leaves the rows the
 robot can still reach is reflected back inside at that edge (not clipped: clipping would pin
@@ -142,7 +143,7 @@ class BiasedHuman:
                 mode = reflect(mode + self.lf_delta[has], h.reach_lo[has], h.reach_hi[has])
             z[rows[has], 1, mode] = 1.0
         if self.drift:
-            # the row of the robot's latest hit or miss (the centre before the first one)
+            # the row of the robot's latest hit or miss (before the first: its row now)
             base = h.past_row[:, -1] if h.n_past else h.robot_row
             z[rows, 2, reflect(base + self.delta, h.reach_lo, h.reach_hi)] = 1.0
         else:  # (np.minimum/np.maximum rather than np.clip: far cheaper on small arrays)

@@ -37,8 +37,8 @@ class PassHistory:
     """What a batch of partners is shown at a choice moment (arrays over the environments).
 
     ``past_*`` hold the session's arrivals, oldest first, ``n_past`` columns of them (the
-    record keeps the latest ``memory`` arrivals). ``past_episode`` is the episode index,
-    within the session, of each arrival.
+    record keeps the latest ``memory`` arrivals; ``n_arrivals`` counts them all).
+    ``past_episode`` is the episode index, within the session, of each arrival.
     """
 
     n_targets: int
@@ -52,10 +52,18 @@ class PassHistory:
     past_row: np.ndarray  # (B, n_past) robot row at each arrival
     past_hit: np.ndarray  # (B, n_past) bool
     past_episode: np.ndarray  # (n_past,)
+    #: arrivals so far in the session, those the record no longer holds included (None:
+    #: ``n_past``, a history built by hand)
+    arrivals: int | None = None
 
     @property
     def n_past(self) -> int:
         return self.past_episode.shape[0]
+
+    @property
+    def n_arrivals(self) -> int:
+        """Arrivals so far in the session (``n_past`` counts only those the record holds)."""
+        return self.n_past if self.arrivals is None else self.arrivals
 
     def for_env(self, i: int) -> PassHistory:
         """The history of environment ``i`` alone (batch of one)."""
@@ -72,6 +80,7 @@ class PassHistory:
             self.past_row[s],
             self.past_hit[s],
             self.past_episode,
+            self.arrivals,
         )
 
 

@@ -91,13 +91,14 @@ class Alternator(_Checkpointed):
     def choose(self, history: PassHistory) -> int:
         if self.rows is None:  # drawn at the first choice, when K is known
             self.rows = self._draw(history.n_targets)
-        count = history.episode if self.per == "episode" else history.n_past
+        count = history.episode if self.per == "episode" else history.n_arrivals
         return _within_reach(self.rows[count % 2], history)
 
 
 class MissSeeker(_Checkpointed):
-    """The row of the robot's latest miss in the session, else its own preferred row (drawn
-    once per human)."""
+    """The row of the robot's latest miss among the arrivals it is shown (the last
+    ``history_memory`` episodes of the session), else its own preferred row (drawn once per
+    human)."""
 
     _STATE = ("preference",)
 
