@@ -213,6 +213,30 @@ def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
     assert report.exists()
 
 
+def test_a_task_that_fails_before_continuing_a_finished_run_is_failed_not_done(
+    tmp_path, monkeypatch
+):
+    """A finished run asked to run on to a larger budget still has the shorter run's DONE
+    until its trainer starts; a failure before that (a missing device, memory) must not be
+    reported as done."""
+    from betrans.experiments.grid import run_task
+    from betrans.training import train
+
+    cfg = tiny("oracle", 0)
+    train(cfg, tmp_path, progress=False)
+    assert run_task([cfg], str(tmp_path)) == [("done", pytest.approx(0, abs=60), None)]
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("no such device")
+
+    monkeypatch.setattr("betrans.training.train", broken)
+    ((status, _, error),) = run_task([dataclasses.replace(cfg, steps=600)], str(tmp_path))
+    assert (status, error) == ("failed", "RuntimeError: no such device")
+    # the finished run itself, asked again as it is, is done whatever the task raised
+    ((status, _, _),) = run_task([cfg], str(tmp_path))
+    assert status == "done"
+
+
 def test_the_grid_trains_the_seeds_of_a_cell_as_one_population(tmp_path):
     from betrans.experiments.grid import RunResult, as_specs, longest_first, tasks_of
 

@@ -52,7 +52,6 @@ from betrans.rundir import (
     atomic_write_text,
     cell_key,
     check_run,
-    is_complete,
     read_done,
 )
 
@@ -155,13 +154,23 @@ def run_task(configs: list[Any], out: str) -> list[tuple[str, float, str | None]
     except Exception as err:
         wall = (time.perf_counter() - t0) / len(configs)
         return [
-            ("done", wall, None) if is_complete(d) else ("failed", wall, _failed(err, d))
-            for d in run_dirs
+            ("done", wall, None) if finished(d, c) else ("failed", wall, _failed(err, d))
+            for d, c in zip(run_dirs, configs, strict=True)
         ]
     wall = (time.perf_counter() - t0) / len(configs)
     for d in run_dirs:
         (d / ERROR).unlink(missing_ok=True)
     return [("done", wall, None)] * len(configs)
+
+
+def finished(run_dir: Path, cfg: Any) -> bool:
+    """Whether ``run_dir`` holds the finished run of ``cfg`` after a task failed: its DONE
+    alone is not enough (a run being continued to a larger budget still has the DONE of the
+    shorter one until its trainer starts)."""
+    try:
+        return check_run(run_dir, cfg.to_dict())
+    except RunFolderError:
+        return False
 
 
 def _failed(err: Exception, run_dir: Path) -> str:
@@ -531,7 +540,7 @@ def _run_local(tracker: _Tracker, tasks: list[list[RunResult]], workers: int) ->
                 if task[0].key in retried:
                     msg = "worker process died (killed, out of memory or crashed)"
                     for r in task:
-                        if is_complete(r.run_dir):
+                        if r.spec is not None and finished(r.run_dir, r.spec.config):
                             tracker.set(r, "done")
                             continue
                         r.run_dir.mkdir(parents=True, exist_ok=True)
