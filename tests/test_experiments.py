@@ -483,15 +483,16 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
     )
     costs = {"collect_step": 1.0, "sac_update": 0.5, "source_round": 2.0, "pretrain": 7.0}
     costs |= {"evaluation": 3.0, "source_every": 100.0, "refresh_step": 0.0, "refresh_share": 0.0}
-    # 250 collection steps, (1000 - 200) / 4 = 200 SAC updates, 10 LILI rounds, 3 evaluations
-    assert run_seconds(cfg, costs) == 250 * 1.0 + 200 * 0.5 + 10 * 2.0 + 7.0 + 3 * 3.0
-    # a source that re-encodes half of what is stored after each round: after round k the
-    # buffer holds k * 100 / 4 steps of the 4 envs, capped at its capacity
+    # 250 collection steps, (1000 - 200) / 4 = 200 SAC updates, 3 evaluations, and LILI's
+    # rounds from learning_starts on as SAC's: (1000 - 200) / 100 = 8
+    assert run_seconds(cfg, costs) == 250 * 1.0 + 200 * 0.5 + 8 * 2.0 + 7.0 + 3 * 3.0
+    # a source that re-encodes half of what is stored after each round: round k comes at env
+    # step 200 + 100 k, when the buffer holds (200 + 100 k) / 4 steps of the 4 envs, capped
     refresh = {**costs, "refresh_step": 0.01, "refresh_share": 0.5}
-    stored = sum(25 * k for k in range(1, 11))
+    stored = sum(50 + 25 * k for k in range(1, 9))
     assert run_seconds(cfg, refresh) == pytest.approx(run_seconds(cfg, costs) + 0.5 * stored * 0.01)
-    small = dataclasses.replace(cfg, buffer_size=400)  # capacity 100 steps: full from round 4
-    stored = sum(min(100, 25 * k) for k in range(1, 11))
+    small = dataclasses.replace(cfg, buffer_size=400)  # capacity 100 steps: full from round 2
+    stored = sum(min(100, 50 + 25 * k) for k in range(1, 9))
     extra = run_seconds(small, refresh) - run_seconds(small, costs)
     assert extra == pytest.approx(0.5 * stored * 0.01)
     # resumed (or run on) from step 500: 125 collection steps, 125 SAC updates, LILI's rounds

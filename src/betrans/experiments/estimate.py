@@ -153,19 +153,24 @@ def run_seconds(cfg: Any, costs: dict[str, float], start: int = 0) -> float:
     sac_updates = learning // every * per_round
     collect = (cfg.steps - start) / cfg.num_envs * costs["collect_step"]
     # the source's own rounds, every ``source_every`` env steps (as the source reported it)
+    # from learning_starts on (``Trainer.rounds_due``), as SAC's updates
     every_src = int(costs.get("source_every", 0))
-    first, rounds = (start // every_src + 1, cfg.steps // every_src) if every_src else (1, 0)
+    begin = max(start, cfg.learning_starts)
+    rounds = (cfg.steps - begin) // every_src if every_src and cfg.steps > begin else 0
     # evaluations at every eval_every steps after start (the one at start is done)
     evaluations = cfg.steps // cfg.eval_every - start // cfg.eval_every + (start == 0)
-    # the refresh after each round re-encodes a share of what is stored by then (the buffer
-    # fills by every_src env steps a round, up to its capacity; in steps of all envs at once)
+    # the refresh after each round re-encodes a share of what is stored by then (round k comes
+    # at env step begin + k * every_src; the buffer holds steps of all envs at once, up to
+    # its capacity)
     capacity = max(1, cfg.buffer_size // cfg.num_envs)
-    stored = sum(min(capacity, k * every_src // cfg.num_envs) for k in range(first, rounds + 1))
+    stored = sum(
+        min(capacity, (begin + k * every_src) // cfg.num_envs) for k in range(1, rounds + 1)
+    )
     refresh = costs.get("refresh_share", 0.0) * stored * costs.get("refresh_step", 0.0)
     return (
         collect
         + sac_updates * costs["sac_update"]
-        + max(0, rounds - first + 1) * costs["source_round"]
+        + rounds * costs["source_round"]
         + refresh
         + (costs["pretrain"] if start == 0 else 0.0)
         + evaluations * costs["evaluation"]
