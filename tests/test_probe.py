@@ -173,6 +173,28 @@ def test_oracle_latent_probes_perfectly_and_probe_json_is_reused(oracle_run, mon
     assert probe.read_probe(oracle_run, humans=32, episodes=2) is None
 
 
+def test_a_checkpoint_replaced_while_probing_writes_no_probe_json(oracle_run, monkeypatch):
+    """A grid that trains the run on replaces its checkpoint; a probe that loaded the old one
+    must not be saved under the new one's stamp (it would be reused as fresh)."""
+    ckpt = oracle_run / "checkpoint.pt"
+    st = ckpt.stat()
+    real = probe.collect
+
+    def collect_while_a_grid_writes(*a, **k):
+        data = real(*a, **k)
+        os.utime(ckpt, ns=(st.st_atime_ns, st.st_mtime_ns + 5_000_000))
+        return data
+
+    monkeypatch.setattr(probe, "collect", collect_while_a_grid_writes)
+    (oracle_run / PROBE).unlink(missing_ok=True)
+    try:
+        with pytest.raises(ValueError, match="checkpoint changed while it was probed"):
+            probe.probe_run(oracle_run, humans=4, episodes=1, force=True)
+        assert not (oracle_run / PROBE).exists()
+    finally:
+        os.utime(ckpt, ns=(st.st_atime_ns, st.st_mtime_ns))
+
+
 def test_report_shows_the_probe(oracle_run, tmp_path):
     import shutil
 

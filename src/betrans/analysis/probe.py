@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from betrans.rundir import CHECKPOINT, PROBE, atomic_write_text, read_config
+from betrans.rundir import CHECKPOINT, PROBE, RunFolderError, atomic_write_text, read_config
 
 SEED = 2_000_029  # held-out humans of the probe (not the eval seed 1_000_003)
 # parallel held-out humans, one session each at the default session length: the halves are
@@ -377,8 +377,13 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
         if isinstance(v, bool) or not isinstance(v, int) or v < (2 if name == "humans" else 1):
             raise ValueError(f"probe {name} must be an int >= {2 if name == 'humans' else 1}")
     t0 = time.perf_counter()
+    stamp = _checkpoint_stamp(run_dir)  # before the robot is loaded: what it is keyed to
     data = collect(run_dir, humans, episodes, seed)
-    stamp = _checkpoint_stamp(run_dir)
+    if _checkpoint_stamp(run_dir) != stamp:
+        raise RunFolderError(
+            f"{run_dir}: its checkpoint changed while it was probed (a grid is training it "
+            "on): probe it again once the run is done"
+        )
     result = {
         "key": _key(train, humans, episodes, seed, stamp),
         "checkpoint": stamp,
