@@ -9,7 +9,9 @@ multinomial logistic regression on the latent alone is fit on half of the sessio
 scored on the other half, beside two baselines: the untrained encoder (same probe) and the
 rule "the previous pass's target". A k-nearest-neighbour probe on the same split (trained and
 untrained) reads what is there but not linearly separable: a latent that holds the target
-row as one number is at chance for the linear probe and near the rule's level for kNN.
+row as one number is read only partly by the linear probe (its L2 penalty keeps it from
+cutting the line into K intervals: 0.50 for 15 rows, chance 0.08, in the tests) and fully by
+kNN.
 The result is written to ``probe.json`` in the run folder
 (and reused while its config, the probe's settings and the checkpoint probed are unchanged).
 
