@@ -242,6 +242,25 @@ def test_restart_keeps_a_good_checkpoint(tmp_path, monkeypatch):
     assert loads == [1] and not list(run.glob(f"{CHECKPOINT}.corrupt-*"))
 
 
+def test_a_run_continued_by_another_version_keeps_every_version_that_trained_it(
+    tmp_path, monkeypatch
+):
+    """config.json names the version that wrote it; a run interrupted under one version and
+    continued under another says so (``trained_with``) rather than forget the first."""
+    original = crash_at_checkpoint(monkeypatch, 2)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny(), tmp_path, progress=False)
+    monkeypatch.setattr(Trainer, "save_checkpoint", original)
+    config = tmp_path / tiny().run_name() / "config.json"
+    assert "trained_with" not in json.loads(config.read_text())
+    doc = {**json.loads(config.read_text()), "betrans_version": "0.4.9"}
+    config.write_text(json.dumps(doc))
+    train(tiny(), tmp_path, progress=False)
+    doc = json.loads(config.read_text())
+    assert doc["betrans_version"] == betrans.__version__
+    assert doc["trained_with"] == ["0.4.9", betrans.__version__]
+
+
 def test_grid_fails_a_run_with_a_corrupt_checkpoint_in_one_line(tmp_path):
     out = tmp_path / "tiny" / "default"
     cfg = tiny(experiment="tiny")

@@ -835,8 +835,14 @@ def open_run(trainer: Trainer, restart: bool = False) -> Trainer | None:
     if is_complete(run_dir):  # finished at a smaller budget: it runs on (rundir.runs_on)
         (run_dir / DONE).unlink()  # first: a kill before the new config.json leaves it unfinished
     remove_stale_temps(run_dir)
-    atomic_write_text(run_dir / CONFIG, json.dumps(config, indent=2, default=str))
     ckpt = run_dir / CHECKPOINT
+    if ckpt.exists() and (run_dir / CONFIG).exists():  # continued: keep who trained it
+        old = read_config(run_dir)
+        versions = list(old.get("trained_with") or [old.get("betrans_version")])
+        versions += [] if config["betrans_version"] in versions else [config["betrans_version"]]
+        if len(versions) > 1:
+            config["trained_with"] = versions
+    atomic_write_text(run_dir / CONFIG, json.dumps(config, indent=2, default=str))
     if ckpt.exists():
         try:
             trainer.load_checkpoint(ckpt)
