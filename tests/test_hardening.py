@@ -95,6 +95,51 @@ def test_seeds_and_learning_rates_out_of_range_are_one_line_errors(tmp_path, cap
     assert not (tmp_path / "x").exists()
 
 
+def test_inputs_that_once_slipped_through_are_one_line_errors(tmp_path, capsys):
+    """A class that is no partner, BeTrans window sizes that blamed the other option, a
+    partner option only its constructor refuses (in a dry-run sweep, not in every run later),
+    a replay buffer smaller than a batch, a negative probe cap."""
+    out = ["--out", str(tmp_path / "x")]
+    dry = ["sweep", "--dry-run", "--method", "sac", *out]
+    for argv, msg in [
+        (["train", "--partner", "builtins:int", *out], "'builtins:int' is not a partner class"),
+        (["train", "--method", "betrans", "--latent-opt", "chunk=0", *out], "chunk must be an"),
+        (["train", "--method", "betrans", "--latent-opt", "block_size=5", *out],
+         "block_size must be an integer >= 10"),
+        (["train", "--method", "betrans", "--latent-opt", "block_size=20", *out],
+         "raise block_size to 510 or lower chunk"),
+        ([*dry, "--partner", "alternator", "--param", "partner.per=bogus"],
+         "partner 'alternator': per must be 'episode' or 'pass', got 'bogus'"),
+        ([*dry, "--partner", "lagged-follower", "--partner-opt", "lag=-1"],
+         "partner 'lagged-follower': lag must be an integer in 1..100"),
+        (["train", "--buffer-size", "10", *out], "buffer_size must be >= sac.batch_size = 256"),
+        (["report", str(tmp_path), "--max-probes", "-1"], "--max-probes must be an integer >= 0"),
+    ]:  # fmt: skip
+        assert _main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert msg in err and err.startswith("betrans: error:") and err.count("\n") == 1, (
+            argv,
+            err,
+        )
+    assert not (tmp_path / "x").exists()
+
+
+def test_a_run_is_not_exported_onto_itself(tmp_path, capsys):
+    out = tmp_path / "runs"
+    assert _main(["train", *TINY, "--out", str(out)]) == 0
+    run = out / "fixed-oracle-s0"
+    before = (run / "checkpoint.pt").read_bytes()
+    assert _main(["export", str(run), "--out", str(run)]) == 2
+    assert "--out must be another folder than the run" in capsys.readouterr().err
+    assert (run / "checkpoint.pt").read_bytes() == before
+
+
+def test_steps_short_of_one_evaluation_are_warned(tmp_path, capsys):
+    argv = ["train", *TINY, "--eval-every", "400", "--out", str(tmp_path)]
+    assert _main(argv) == 0
+    assert "warning: --eval-every 400 > --steps 40" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("garbage", [b"[]", b"\xff\xfe", b'{"runs": [3, {"no": "key"}]}'])
 def test_a_garbled_grid_summary_does_not_stop_the_grid(tmp_path, garbage):
     from tiny_runs import tiny

@@ -140,7 +140,7 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="LABEL",
         help=f"the method's variant label: shorthand for --latent-opt OPTION=LABEL with the "
-        f"method's label option ({labels}; betrans: continuous or discrete)",
+        f"method's label option ({labels}; e.g. --latent discrete for betrans's kind)",
     )
     p.add_argument(
         "--sac",
@@ -203,6 +203,12 @@ def _train(args: argparse.Namespace) -> int:
 
     cfg = _train_config(args)
     progress = not args.no_progress
+    if cfg.eval_every > cfg.steps:
+        print(
+            f"betrans: warning: --eval-every {cfg.eval_every} > --steps {cfg.steps}: only the "
+            "untrained robot (step 0) will be evaluated",
+            file=sys.stderr,
+        )
     if args.seeds is None:
         if args.population is not None:
             raise ValueError("--population is for --seeds (a population of several seeds)")
@@ -654,11 +660,26 @@ def _partner_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def _check_partners(specs: list) -> None:
+    """Build each distinct partner of the grid once, so that an option its constructor
+    refuses (``per=bogus``, ``lag=-1``) is one error now, not a failure in every run."""
+    from betrans import partners
+
+    seen = set()
+    for s in specs:
+        env = s.config.env_config()
+        key = (env.partner, json.dumps(env.partner_options, sort_keys=True, default=str))
+        if key not in seen:
+            seen.add(key)
+            partners.build(env)
+
+
 def _run_specs(specs: list, args: argparse.Namespace, cost: Any = None) -> int:
     """Run a grid (or list it with --dry-run); 0 if every run is complete, 1 otherwise.
     ``cost``: a run's estimated seconds, to start the longest tasks first."""
     from betrans.experiments.grid import POPULATION, run_grid
 
+    _check_partners(specs)
     if args.dry_run:
         for s in specs:
             print(s.run_dir)
@@ -1156,6 +1177,8 @@ def _report(args: argparse.Namespace) -> int:
     if not root.is_dir():
         raise ValueError(f"no such folder: {root}")
     out = Path(args.out) if args.out else root / "report"
+    if args.max_probes is not None and args.max_probes < 0:
+        raise ValueError(f"--max-probes must be an integer >= 0, got {args.max_probes}")
     report = _build_report(root, out, max_probes=args.max_probes)
     print(f"report: {report}")
     return 0

@@ -360,8 +360,9 @@ def load(name: str, root: str | Path | None = None) -> Recording:
         data = path / "data"
         if not data.is_dir():
             raise ValueError(
-                f"no dataset {ident} in {datasets_root(root)} (set --datasets DIR or "
-                f"${ENV_VAR}; `betrans record` makes one)"
+                f"no dataset {ident} in {datasets_root(root)} (another folder: --datasets DIR, "
+                f"the replay partner's --partner-opt root=DIR, or ${ENV_VAR}; `betrans record` "
+                "makes one)"
             )
     try:
         with warnings.catch_warnings():

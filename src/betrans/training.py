@@ -165,6 +165,11 @@ class TrainConfig:
             )
         self._move_human_settings()
         self.sac.validate()
+        if self.buffer_size < self.sac.batch_size:
+            raise ValueError(
+                f"buffer_size must be >= sac.batch_size = {self.sac.batch_size} (a batch is drawn "
+                f"from what the replay buffer holds), got {self.buffer_size}"
+            )
         env_cfg = self.env_config()  # validates travel_steps, n_targets and the env overrides
         # checked, kept as given (config.json unchanged); make_source converts the strings
         method.check_options(self.latent, env_cfg)
@@ -722,6 +727,11 @@ def export_robot(run_dir: Path | str, out: Path | str) -> Path:
     run_dir, out = Path(run_dir), Path(out)
     if not (run_dir / DONE).is_file():
         raise RunFolderError(f"{run_dir} is not a finished run (no {DONE}): nothing to export")
+    if out.resolve() == run_dir.resolve():
+        raise RunFolderError(
+            f"--out must be another folder than the run {run_dir} (the robot-only checkpoint "
+            "would replace the one the run resumes from)"
+        )
     policy = RunPolicy(run_dir)
     state = {
         "loop": {"exported_from": str(run_dir)},  # marks a robot-only checkpoint

@@ -131,6 +131,11 @@ class PerEnvPartners:
         self._rng = rng
         self.partners = [self._make() for _ in range(n)]
         for p in self.partners:
+            if not isinstance(p, Partner):
+                raise ValueError(
+                    f"the partner factory made a {type(p).__name__}, not a Partner "
+                    "(reset(rng), choose(history) -> int)"
+                )
             p.reset(rng)
         self._ids = rng.integers(0, 2**62, size=n)  # from the human stream: seeded, reproducible
 

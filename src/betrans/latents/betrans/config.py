@@ -109,8 +109,8 @@ class BeTransConfig:
             "n_layer": 1,
             "n_embd": 1,
             "n_head": 1,
-            "block_size": P,
-            "chunk": 1,
+            "chunk": 1,  # before block_size, which defaults to 10 * chunk
+            "block_size": 2 * P,  # a window of one chunk at the least
             "pretrain_steps": 0,
             "pretrain_envs": 1,
             "pretrain_updates": 0,
@@ -126,7 +126,12 @@ class BeTransConfig:
         if self.block_size % P:
             bad("block_size", f"a multiple of {P}")
         if 2 * self.chunk * P > self.block_size:
-            bad("chunk", f"<= block_size / 10 = {self.block_size // (2 * P)}")
+            bad(
+                "chunk",
+                f"<= block_size / 10 = {self.block_size // (2 * P)} (a window holds up to 2 "
+                f"chunks of {P} tokens a step): raise block_size to {2 * P * self.chunk} or "
+                "lower chunk",
+            )
         for name in ("bt_lr", "dn_lr", "gumbel_tau"):
             v = getattr(self, name)
             if not is_real(v) or not v > 0:
