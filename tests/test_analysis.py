@@ -480,7 +480,16 @@ def test_a_ratio_keeps_the_resamples_where_one_time_is_not_reached():
     an increase of 0.10, would miss the 21-41% band and say "does not hold"). Resamples where
     neither converged have no ratio; more than 2.5% of them decide nothing. A time of 0 leaves
     the ratio undefined."""
-    from betrans.analysis.claims import ABOUT_31, FAILS, HOLDS, UNCLEAR, Claim, _ratio_part
+    from betrans.analysis.claims import (
+        ABOUT_31,
+        FAILS,
+        HOLDS,
+        UNCLEAR,
+        Claim,
+        _fmt_ratio,
+        _ratio_interval,
+        _ratio_part,
+    )
 
     increase = lambda a, b: a / b - 1  # noqa: E731
     cases = [
@@ -493,8 +502,9 @@ def test_a_ratio_keeps_the_resamples_where_one_time_is_not_reached():
     lines = []
     for dists, (t10, t5), want in cases:
         c = Claim(5, "t", "q", "d")
-        _ratio_part(_Times({"n10": t10, "n5": t5}, dists), c, "n10", "n5", increase, ABOUT_31,
-                    lambda ci: f"increase {ci}")  # fmt: skip
+        times = _Times({"n10": t10, "n5": t5}, dists)
+        ratio = _ratio_interval(times, "n10", "n5", increase)
+        _ratio_part(times, c, "n10", "n5", ratio, ABOUT_31, f"increase {_fmt_ratio(*ratio[:3])}")
         assert c.parts == [want], c.measured
         lines.append(c.measured[0])
     assert lines[0].startswith("increase 0.30 [0.10, inf]"), lines[0]

@@ -157,9 +157,9 @@ def resolve_class(kind: PartnerKind) -> type:
         raise ValueError(f"partner {kind.source!r} cannot be imported: {err}") from None
     if not callable(obj):
         raise ValueError(f"partner {kind.source!r} is a {type(obj).__name__}, not a class")
-    one = all(hasattr(obj, m) for m in ("reset", "choose"))
-    batch = all(hasattr(obj, m) for m in ("reset", "choose_batch", "describe"))
-    if inspect.isclass(obj) and not (one or batch):
+    from betrans.humans.partner import Partner, VectorPartner
+
+    if inspect.isclass(obj) and not issubclass(obj, Partner | VectorPartner):
         raise ValueError(
             f"partner {kind.source!r} is not a partner class: a Partner has reset(rng) and "
             "choose(history) -> int, a VectorPartner reset(rng, n), choose_batch(history) and "

@@ -167,19 +167,17 @@ def _ratio_part(
     claim: Claim,
     num: Group,
     den: Group,
-    fn: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    ratio: tuple[float, float, float, float],
     band: tuple[float, float],
-    line: Callable[[str], str],
+    text: str,
 ) -> None:
-    """A part on the ratio ``fn(T(num), T(den))`` of two times to converge against ``band``;
-    ``line(interval_text)`` words it."""
-    point, lo, hi, excluded = _ratio_interval(m, num, den, fn)
-    text = line(_fmt_ratio(point, lo, hi))
+    """A part on ``ratio`` (``_ratio_interval`` of T(num), T(den)) against ``band``, worded
+    ``text``."""
     if 0 in (m.time(num).point, m.time(den).point):
         claim.add(UNCLEAR, f"{text}: a time of 0 (in the band from the first evaluation) "
                   "leaves the ratio undefined")  # fmt: skip
         return
-    _in_band_part(claim, point, lo, hi, excluded, band, text)
+    _in_band_part(claim, *ratio, band, text)
 
 
 def _in_band_part(
@@ -400,10 +398,9 @@ def claim5(m: Measures) -> Claim:
         c.add(UNCLEAR, f"{times}: BeTrans does not converge at {', '.join(never)} but is "
               f"still rising ({rising})")  # fmt: skip
         return c
-    _ratio_part(
-        m, c, g10, g5, lambda a, b: a / b - 1, ABOUT_31,
-        lambda ci: f"{times} env steps; increase {ci} (paper 0.31)",
-    )  # fmt: skip
+    ratio = _ratio_interval(m, g10, g5, lambda a, b: a / b - 1)
+    text = f"{times} env steps; increase {_fmt_ratio(*ratio[:3])} (paper 0.31)"
+    _ratio_part(m, c, g10, g5, ratio, ABOUT_31, text)
     return c
 
 
@@ -468,7 +465,8 @@ def claim7(m: Measures) -> Claim:
             f"{describe_variant(v)}: T(discrete) {m.time(d).fmt(steps=True)}, T(continuous) "
             f"{m.time(k).fmt(steps=True)}{where} env steps; speed-up"
         )
-        line = f"{head} {_fmt_ratio(*_ratio_interval(m, d, k, _speed_up)[:3])}"
+        ratio = _ratio_interval(m, d, k, _speed_up)
+        line = f"{head} {_fmt_ratio(*ratio[:3])}"
         if np.isfinite(m.time(d).point) and not np.isfinite(m.time(k).point):
             c.add(UNCLEAR, f"{line}: continuous never converged, the speed-up is unmeasured")
             continue
@@ -479,7 +477,7 @@ def claim7(m: Measures) -> Claim:
             why = _rising(m, d)
             c.add(UNCLEAR, f"{line}: discrete never converged but is still rising ({why})")
             continue
-        _ratio_part(m, c, d, k, _speed_up, FASTER_24_46, lambda ci, h=head: f"{h} {ci}")
+        _ratio_part(m, c, d, k, ratio, FASTER_24_46, line)
     return c
 
 
