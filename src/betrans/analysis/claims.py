@@ -311,24 +311,20 @@ def claim4(m: Measures) -> Claim:
         n = len(names)  # BeTrans, then the baselines, per experiment
         return v[0] - max(v[1:n]), v[n] - max(v[n + 1 :])
 
-    def widening(*finals: list[np.ndarray]) -> float:
-        g1, g4 = gaps(*finals)
-        return g4 - g1
-
     finals = [[g.finals] for g in order]
-    dist = stats.bootstrap_distribution(widening, *finals, reps=m.reps, seed=m.seed)
+    # both gaps over the same resamples, in one pass: (reps, 2)
+    dist = stats.bootstrap_distribution(gaps, *finals, reps=m.reps, seed=m.seed)
     g1, g4 = gaps(*finals)
-    lo, hi = stats.percentile_interval(dist)
     for e in exps:
         c.measured.append(
             f"{e}: "
             + ", ".join(f"{k} {m.final(groups[e, k]).fmt()}" for k in names)
             + f"; gap {g1 if e == 'fixed' else g4:+.3f}"
         )
+    lo, hi = stats.percentile_interval(dist[:, 1] - dist[:, 0])
     _sign_part(c, f"widening of the gap {Interval(g4 - g1, lo, hi).fmt()}", lo, hi)
     # a gap that widens from behind (-0.05 to -0.01) is not BeTrans pulling ahead: it must lead
-    dist = stats.bootstrap_distribution(lambda *f: gaps(*f)[1], *finals, reps=m.reps, seed=m.seed)
-    lo, hi = stats.percentile_interval(dist)
+    lo, hi = stats.percentile_interval(dist[:, 1])
     _sign_part(c, f"gap in long-history {Interval(g4, lo, hi).fmt()}", lo, hi)
     return c
 

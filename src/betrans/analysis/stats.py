@@ -76,13 +76,14 @@ def bootstrap_distribution(
 
     Each group is a list of tasks, each task an array of per-run values (or a 2-D array whose
     first axis is the runs, e.g. learning curves of shape (seeds, evaluations)); groups are
-    resampled independently of one another.
+    resampled independently of one another. A statistic that returns a tuple of k numbers
+    gives an array of shape (reps, k): several statistics over the same resamples.
     """
     rng = np.random.default_rng(seed)
-    out = np.empty(reps)
-    for i in range(reps):
-        out[i] = statistic(*(stratified_resample(g, rng) for g in groups))
-    return out
+    return np.array(
+        [statistic(*(stratified_resample(g, rng) for g in groups)) for _ in range(reps)],
+        dtype=float,
+    )
 
 
 def bootstrap_ci(
