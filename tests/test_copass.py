@@ -423,6 +423,9 @@ def test_seeded_reset_starts_a_new_session():
         ({"target_changes": "step"}, r"target_changes.*'episode' or 'pass'"),
         ({"session_episodes": 0}, r"session_episodes.*>= 1"),
         ({"lf_episodes": 0}, r"lf_episodes.*1\.\.1000"),
+        # a look-back longer than the arrivals co-pass shows the partner (z_lf cut short)
+        ({"lf_episodes": 11}, r"lf_episodes=11 .*history_memory=10.*history_memory >= 11"),
+        ({"preset": "long-history", "history_memory": 9}, r"lf_episodes=10 .*history_memory=9"),
         ({"ball_observed": 1}, r"ball_observed.*True or False"),
         ({"population": {"lam_c": 0.0}}, r"lam_c.*\(0, 1\)"),
         ({"population": {"lam_lf": 1.0}}, r"lam_lf.*\(0, 1\)"),

@@ -122,6 +122,13 @@ class CoPassConfig:
             options.update(legacy)
         typed = partners.check_options(self.partner, options, convert=False)
         object.__setattr__(self, "partner_options", typed)
+        lf = self.partner_settings().get("lf_episodes")
+        if isinstance(lf, int) and lf > self.history_memory:
+            # the partner sees only history_memory episodes: its z_lf would be cut short
+            raise ValueError(
+                f"lf_episodes={lf} reads more episodes than co-pass shows the partner "
+                f"(history_memory={self.history_memory}); give history_memory >= {lf}"
+            )
 
     def partner_settings(self) -> dict[str, Any]:
         """Every option of the partner in force (defaults, the preset's look-back, given)."""
