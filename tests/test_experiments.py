@@ -127,8 +127,12 @@ def test_paper_profile_is_the_papers_game_at_a_budget_that_runs_here(tmp_path):
             assert s.config.latent == {"n_embd": 64, "n_head": 4, "pretrain_updates": 110}
         else:
             assert s.config.latent == f.latent
-    travel = {s.config.travel_steps for s in paper if s.experiment == "sweep-travel-steps"}
-    assert travel == {5, 10}  # the pair of the claim "31% longer when N doubled from 5 to 10"
+    travel = [s.config for s in paper if s.experiment == "sweep-travel-steps"]
+    assert {c.travel_steps for c in travel} == {5, 10}  # the claim's "doubled from 5 to 10"
+    # at K = 25 the Oracle flattens at ~70k (N = 5) and ~100k (N = 10): measured, 200k
+    assert {c.steps for c in travel} == {200_000}
+    targets = {s.config.steps for s in paper if s.experiment == "sweep-targets"}
+    assert targets == {50_000}
 
 
 def test_presets_options_and_errors(tmp_path):

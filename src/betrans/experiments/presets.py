@@ -150,7 +150,11 @@ PAPER = Profile(
     # noisy learns slower: run on from 50k, the Oracle's mean hit rate over seeds 0-2 was
     # 0.83 at 50k, 0.99 at 80k and 1.00 at 100k, while SAC stayed flat (docs/results.md,
     # "Where `noisy` flattens, measured")
-    per_experiment={"noisy": {"steps": 100_000}},
+    # the travel-steps sweep (K = 25) learns slower still: the Oracle's mean hit rate over seeds
+    # 0-4 reached 0.998 at 70k (N = 5) and 0.987 at 100k (N = 10), and BeTrans took about
+    # twice the Oracle's steps to converge in `fixed` (50k against 25k): 200k, the paper's own
+    # budget (docs/results.md, "Where the travel-steps sweep flattens, measured")
+    per_experiment={"noisy": {"steps": 100_000}, "sweep-travel-steps": {"steps": 200_000}},
     # BeTrans at a third of the paper's width: ~3.3x less CPU time per run (pre-training
     # ~217 s against ~810 s, docs/reproduce.md; the paper's n_embd=192 n_head=12 are the
     # ``full`` profile's), and 110 pre-training updates instead of 500: the default's 500 were
