@@ -137,6 +137,14 @@ def test_stratified_bootstrap_interval():
     assert set(r[0]) <= set(tasks[0]) and set(r[1]) <= set(tasks[1])
     # constant scores give a zero-width interval
     assert stats.iqm_ci([np.ones(5)], reps=50) == (1.0, 1.0, 1.0)
+    # a statistic of k numbers: (reps, k), each column the scalar statistic's own resamples
+    both = stats.bootstrap_distribution(
+        lambda a, b: (stats.iqm_tasks(a), stats.iqm_tasks(b)), tasks, tasks[::-1], reps=50, seed=3
+    )
+    first = stats.bootstrap_distribution(lambda a, b: stats.iqm_tasks(a), tasks, tasks[::-1],
+                                         reps=50, seed=3)  # fmt: skip
+    assert both.shape == (50, 2)
+    np.testing.assert_array_equal(both[:, 0], first)
 
 
 def test_probability_of_improvement_by_hand():
