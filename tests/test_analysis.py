@@ -141,8 +141,9 @@ def test_stratified_bootstrap_interval():
     both = stats.bootstrap_distribution(
         lambda a, b: (stats.iqm_tasks(a), stats.iqm_tasks(b)), tasks, tasks[::-1], reps=50, seed=3
     )
-    first = stats.bootstrap_distribution(lambda a, b: stats.iqm_tasks(a), tasks, tasks[::-1],
-                                         reps=50, seed=3)  # fmt: skip
+    first = stats.bootstrap_distribution(
+        lambda a, b: stats.iqm_tasks(a), tasks, tasks[::-1], reps=50, seed=3
+    )
     assert both.shape == (50, 2)
     np.testing.assert_array_equal(both[:, 0], first)
 

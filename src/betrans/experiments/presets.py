@@ -25,8 +25,9 @@ Profiles (``PROFILES``):
 * ``full``: the paper's protocol -- 10 seeds, default co-pass (N=5, K=15, 5 passes), 200k env
   steps, default method settings, one SAC update per 8 env steps (the measured budget).
 * ``paper``: the protocol that runs on one 2-core machine -- the paper's co-pass, methods,
-  SAC and 10 seeds at 50k env steps (100k in ``noisy``), BeTrans 64 wide with 110
-  pre-training updates (docs/reproduce.md says why; docs/results.md what it measured).
+  SAC and 10 seeds at 50k env steps (100k in ``noisy``, 200k in ``sweep-travel-steps``,
+  which is GPU or Ray work), BeTrans 64 wide with 110 pre-training updates
+  (docs/reproduce.md says why; docs/results.md what it measured).
 * ``quick``: a smoke-scale grid that finishes on a 2-core machine in ~15 minutes with 2
   workers: 2 seeds, a tiny co-pass, short runs and small BeTrans/LILI networks. Every quick
   override lives in ``QUICK`` below and nowhere else.
