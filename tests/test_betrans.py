@@ -13,10 +13,12 @@ from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents import make_source
+from betrans.latents.base import NoLatent
 from betrans.latents.betrans import BeTransLatent, losses
 from betrans.latents.betrans.store import next_is_successor
 from betrans.latents.betrans.windows import window_start
 from betrans.latents.gaussian import gaussian_kl
+from betrans.robots import StayRobot
 from betrans.training import Rollout, collect_random, pretrain
 
 torch.set_num_threads(1)
@@ -104,34 +106,106 @@ def test_pretraining_lowers_prediction_losses_on_held_out_data():
     assert after["action"] < np.log(N_ACTIONS) + 0.05  # random actions: chance level
 
 
-def test_dn_with_true_target_predicts_reward():
-    """Sanity: the target carries the reward information the forecast DN needs."""
-    src = tiny()
-    buf, _, _ = play(tiny(), 4, 600, seed=5)
+def stay_play(n_envs, steps, seed, env=ENV, eps=0.3):
+    """The eps-noisy stay robot's play (it follows the served ball, as a learning robot
+    does: its future actions reveal the target)."""
+    buf = SequenceBuffer(steps + 1, n_envs, OBS_DIM)
+    ro = Rollout(CoPassVectorEnv(n_envs, config=env), buf, NoLatent(OBS_DIM, N_ACTIONS, env), seed)
+    robot, rng = StayRobot(env, seed), np.random.default_rng(seed)
+    for _ in range(steps):
+        a = robot.act(ro.obs, ro.info)
+        ro.step(np.where(rng.random(n_envs) < eps, rng.integers(0, N_ACTIONS, n_envs), a))
+    return buf
+
+
+def dn_given(src, buf, held, v_kind, updates=250, key="s"):
+    """Held-out J_sr part ``key`` of src's DN trained alone with v fixed to zeros, the true
+    target's one-hot or the episode clock's one-hot."""
+
+    def v_of(d):
+        idx = d.first[:, None] + np.arange(src.cfg.chunk)[None]
+        rows = np.arange(len(idx))[:, None]
+        if v_kind == "none":
+            return torch.zeros(len(idx), src.cfg.chunk, src.dim)
+        value = d.w.target[rows, idx] if v_kind == "target" else d.w.clock[rows, idx]
+        return F.one_hot(torch.from_numpy(value).clamp(0, src.dim - 1), src.dim).float()
+
+    torch.manual_seed(0)
+    for m in src.dn.modules():
+        if isinstance(m, torch.nn.Linear):
+            m.reset_parameters()
     opt = torch.optim.Adam(src.dn.parameters(), lr=3e-3)
     rng = np.random.default_rng(0)
+    for _ in range(updates):
+        d = src.sample_windows(buf, rng, 64)
+        loss = src.dn_losses(d, v_of(d))["sr"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    rng = np.random.default_rng(1)
+    with torch.no_grad():
+        ds = [src.sample_windows(held, rng, 128) for _ in range(4)]
+        return float(np.mean([src.dn_losses(d, v_of(d))[key].item() for d in ds]))
 
-    def v_of(d, informed):
-        idx = d.first[:, None] + np.arange(src.cfg.chunk)[None]
-        tgt = torch.from_numpy(d.w.target[np.arange(len(idx))[:, None], idx]).clamp(min=0)
-        v = F.one_hot(tgt, src.dim).float()
-        return v if informed else torch.zeros_like(v)
 
-    res = {}
-    for informed in (True, False):
-        for p in src.dn.parameters():
-            torch.nn.init.normal_(p, std=0.05)
-        opt = torch.optim.Adam(src.dn.parameters(), lr=3e-3)
-        for _ in range(250):
-            d = src.sample_windows(buf, rng, 64)
-            loss = src.dn_losses(d, v_of(d, informed))["r"]
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-        with torch.no_grad():
-            ds = [src.sample_windows(buf, rng, 64) for _ in range(4)]
-            res[informed] = np.mean([src.dn_losses(d, v_of(d, informed))["r"].item() for d in ds])
-    assert res[True] < 0.3 * res[False], res
+@pytest.fixture(scope="module")
+def stay_data():
+    return stay_play(4, 700, seed=5), stay_play(4, 300, seed=9, env=ENV.replace(humans="eval"))
+
+
+def test_dn_reads_the_clock_and_only_v_tells_it_the_target(stay_data):
+    """The audit of ``benchmarks/bench_dn_audit.py`` at a tiny scale: the default DN
+    ("clock": a_t and the episode clock) forecasts the state better with the true target as
+    v than with nothing, and gains nothing from a clock in v (it has one); without the clock
+    ("first"), a clock in v helps: the clock reaches the DN only in the clock layout."""
+    buf, held = stay_data
+    src = tiny(latent_dim=ENV.episode_steps)
+    assert src.cfg.dn_inputs == "clock" and src.dn_clock == ENV.episode_steps
+    j = {k: dn_given(src, buf, held, k) for k in ("none", "target", "clock")}
+    assert j["target"] < 0.85 * j["none"], j
+    assert abs(j["clock"] - j["none"]) < 0.05 * j["none"], j
+    first = tiny(latent_dim=ENV.episode_steps, dn_inputs="first")
+    assert first.dn_clock == 0 and first.dn_action_steps == 1
+    jf = {k: dn_given(first, buf, held, k) for k in ("none", "clock")}
+    assert jf["clock"] < 0.85 * jf["none"], jf
+
+
+def test_dn_layouts_read_what_they_say():
+    """ "actions" (the earlier DN) reads a_t..a_{t+H-1} and no clock; "clock" a_t and the
+    clock; an unknown layout is refused by name."""
+    old, new = tiny(dn_inputs="actions"), tiny()
+    h, k, t = ENV.travel_steps * 2, N_ACTIONS, ENV.episode_steps
+    width = OBS_DIM + 16
+    assert old.dn.trunk[0].in_features == width + h * k
+    assert new.dn.trunk[0].in_features == width + k + t
+    buf, _, _ = play(tiny(), 2, 80, seed=3)
+    tw = new.sample_windows(buf, np.random.default_rng(0), 4)
+    for src in (old, new):
+        assert torch.isfinite(src.dn_losses(tw)["total"])
+    with pytest.raises(ValueError, match="dn_inputs"):
+        tiny(dn_inputs="future")
+    with pytest.raises(ValueError, match="log_std_init"):
+        tiny(log_std_init=5.0)
+
+
+def test_latent_starts_with_little_noise_and_pretraining_shapes_it():
+    """log_std_init sets the continuous latent's initial noise; pre-training with
+    ``pretrain_dn`` moves the latent heads and the DN (the paper's pre-training does not)."""
+    src = tiny()
+    h = torch.randn(3, src.cfg.n_embd)
+    np.testing.assert_allclose(src.model.latent_params(h)["log_std"].detach(), -2.0)
+    assert tiny(log_std_init=None).model.latent_params(h)["log_std"].abs().max() < 1.5
+    moved = {}
+    for shaped in (True, False):
+        s = tiny(pretrain_dn=shaped)
+        before = [
+            p.detach().clone() for p in (*s.model.latent_mean.parameters(), *s.dn.parameters())
+        ]
+        out = pretrain(s, ENV)
+        after = [*s.model.latent_mean.parameters(), *s.dn.parameters()]
+        moved[shaped] = any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
+        assert ("bt_pre_dn_sr" in out) == shaped
+    assert moved == {True: True, False: False}
 
 
 @pytest.mark.parametrize("kind", ["continuous", "discrete"])
@@ -181,10 +255,16 @@ def test_fine_tuning_losses_fall_and_kl_only_continuous(kind):
     src = tiny(kind=kind, updates_per_round=25, refresh_fraction=0.0)
     buf, _, _ = play(src, 4, 300, seed=6)
     rng = np.random.default_rng(0)
-    first = src.update(buf, rng)
-    for _ in range(5):
+    fixed = [src.sample_windows(buf, np.random.default_rng(7), 64) for _ in range(2)]
+
+    def j_sr():
+        with torch.no_grad():
+            return np.mean([src.dn_losses(w)["sr"].item() for w in fixed])
+
+    before = j_sr()
+    for _ in range(6):
         last = src.update(buf, rng)
-    assert last["bt_sr"] < 0.7 * first["bt_sr"], (first, last)
+    assert j_sr() < 0.7 * before, (before, j_sr())
     assert ("bt_kl" in last) == (kind == "continuous")
     d = src.sample_windows(buf, rng, 8)
     losses = src.dn_losses(d)

@@ -199,8 +199,27 @@ def test_options_validated():
         LILILatent(OBS_DIM, N_ACTIONS, cfg, bogus=1)
     with pytest.raises(ValueError, match="beta"):
         LILILatent(OBS_DIM, N_ACTIONS, cfg, beta=float("inf"))
+    with pytest.raises(ValueError, match="decoder_clock"):
+        LILILatent(OBS_DIM, N_ACTIONS, cfg, decoder_clock=2)
     src = make_source("rnn-lili", OBS_DIM, N_ACTIONS, cfg, {"latent_dim": 4}, seed=0)
     assert src.encoder_kind == "gru" and src.dim == 4
+
+
+@pytest.mark.parametrize("clock", [True, False])
+def test_decoder_reads_the_episode_clock(clock):
+    """With ``decoder_clock`` every decoded step carries the one-hot of its step in the
+    episode (the robot can count steps); without it, (s, a) alone."""
+    cfg = small_cfg()
+    src = LILILatent(OBS_DIM, N_ACTIONS, cfg, decoder_clock=clock)
+    t = cfg.episode_steps
+    extra = t if clock else 0
+    assert src.net.decoder[0].in_features == OBS_DIM + N_ACTIONS + extra + src.dim
+    batch = src.sample_pairs(hand_buffer(cfg, 4), np.random.default_rng(0), 5)
+    assert batch["sa"].shape[-1] == OBS_DIM + N_ACTIONS + extra
+    if clock:
+        tick = batch["sa"][..., OBS_DIM + N_ACTIONS :]
+        torch.testing.assert_close(tick, torch.eye(t).expand(len(tick), t, t))
+    assert torch.isfinite(src.losses(batch)["loss"])
 
 
 def test_run_folder_metrics_and_determinism(tmp_path):

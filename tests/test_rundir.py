@@ -287,3 +287,30 @@ def test_configs_of_older_versions_keep_the_human_they_ran(tmp_path):
     assert today.env == {} and today.partner_options == train["partner_options"]
     assert check_run(tmp_path / "0.1.0", today.to_dict()) is False  # no DONE, but no conflict
     assert today.env_config() == TrainConfig.from_dict(train).env_config()
+
+
+@pytest.mark.parametrize(
+    "method, added",
+    [
+        ("betrans", {"dn_inputs": "actions", "pretrain_dn": False, "log_std_init": None}),
+        ("lili", {"decoder_clock": False}),
+        ("rnn-lili", {"decoder_clock": False}),
+        ("sac", {}),
+    ],
+)
+def test_a_config_of_before_0_6_keeps_the_latent_it_ran(method, added):
+    """Before 0.6.0 BeTrans's DN read the future actions and no clock, pre-training left the
+    latent alone and the log-std head had PyTorch's init; LILI's decoder read no clock. Such
+    a config reads back with those settings (the options it set itself win); a config of
+    0.6.0 is read as it is."""
+    from betrans.rundir import upgrade_config
+
+    old = TrainConfig(method=method, latent={"n_embd": 24} if method == "betrans" else {})
+    doc = {"betrans_version": "0.5.0", "train": old.to_dict()}
+    latent = upgrade_config(doc)["train"]["latent"]
+    assert latent == {**added, **old.latent}
+    if method == "betrans":
+        doc["train"]["latent"] = {"dn_inputs": "first"}
+        assert upgrade_config(doc)["train"]["latent"]["dn_inputs"] == "first"
+    new = {"betrans_version": "0.6.0", "train": old.to_dict()}
+    assert upgrade_config(new)["train"]["latent"] == old.latent

@@ -2,7 +2,7 @@
 
 from betrans.envs import ENV_ID, CoPassConfig, CoPassEnv, CoPassVectorEnv, register_envs
 
-__version__ = "0.5.0"
+__version__ = "0.6.0"
 
 register_envs()
 

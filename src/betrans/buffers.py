@@ -29,6 +29,7 @@ class Window:
     done: np.ndarray
     target: np.ndarray  # ground truth at obs (oracle, sanity checks), -1 where masked
     mask: np.ndarray  # True where the step exists and belongs to the same session
+    clock: np.ndarray  # steps since the episode of obs began (0 at a reset), 0 where masked
 
 
 class SequenceBuffer:
@@ -137,6 +138,7 @@ class SequenceBuffer:
             done=mask & self.done[s, e],
             target=np.where(mask, self.target[s, e], -1),
             mask=mask,
+            clock=np.where(mask, g - self.episode_origin[s, e], 0),
         )
 
     def state_dict(self) -> dict[str, object]:

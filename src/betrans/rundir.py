@@ -194,6 +194,12 @@ _ADDED_0_3 = {"partner": "biased", "partner_options": {}, "pretrain_data": ""}
 _ADDED_SAC_0_4 = {"bf16": False, "latent_init": "default"}
 #: TrainConfig fields added in 0.5.0 and what a config without them ran with
 _ADDED_0_5 = {"device": "cpu"}
+#: latent options added in 0.6.0, by method, and what a config without them ran with
+_ADDED_LATENT_0_6 = {
+    "betrans": {"dn_inputs": "actions", "pretrain_dn": False, "log_std_init": None},
+    "lili": {"decoder_clock": False},
+    "rnn-lili": {"decoder_clock": False},
+}
 
 
 def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
@@ -203,8 +209,17 @@ def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
     were in ``env`` and the partner was always the simulated human: they move to
     ``partner_options`` of partner ``biased``; before 0.4.0 SAC's matmuls were float32 and
     its networks drawn over the whole input (``sac.bf16`` false, ``sac.latent_init``
-    "default"); before 0.5.0 every run computed on the CPU (``device`` "cpu")."""
+    "default"); before 0.5.0 every run computed on the CPU (``device`` "cpu"); before 0.6.0
+    BeTrans's dynamics network read the future actions and no clock, pre-training did not
+    train the latent and its log-std head had PyTorch's init, and LILI's decoder read no
+    clock (``_ADDED_LATENT_0_6``)."""
     train = doc["train"]
+    added_latent = _ADDED_LATENT_0_6.get(train.get("method"), {})
+    latent = train.get("latent", {})
+    if added_latent and _version(doc.get("betrans_version")) < (0, 6, 0):
+        if isinstance(latent, dict) and any(k not in latent for k in added_latent):
+            train = {**train, "latent": {**added_latent, **latent}}
+            doc = {**doc, "train": train}
     if "device" not in train:
         train = {**train, **_ADDED_0_5}
         doc = {**doc, "train": train}

@@ -7,8 +7,12 @@ and the partner of an episode is the human of its session:
 
 * an **encoder** reads transitions (s, a, r, s') of the *previous* episode of the same session
   and outputs a diagonal Gaussian q(z | tau_prev) = N(mu, exp(log_std)^2), ``latent_dim`` wide;
-* a **decoder** predicts, from (s, a, z) with z ~ q, the reward and next state of every step
-  of the *current* episode (LILI's "dynamics and reward" decoder);
+* a **decoder** predicts, from (s, a, z) with z ~ q and the episode clock (the one-hot of
+  the step within the episode, ``decoder_clock``), the reward and next state of every step
+  of the *current* episode (LILI's "dynamics and reward" decoder). The robot can count
+  steps; without the clock the decoder cannot tell when a waiting ball will be served (the
+  observation is the same each step), and that error, which no z can remove, swamps the
+  serve's direction, the part z can help with (``benchmarks/bench_dn_audit.py``);
 * loss = reconstruction (squared error, see ``losses``) + ``beta`` * KL(q || N(0, I));
 * SAC acts and learns on [observation, mu], mu detached (the paper's Algorithm 1 detaches
   every latent from the RL losses). The latent is held constant within an episode, replaced
@@ -103,6 +107,7 @@ class LILINet(nn.Module):
         latent_dim: int,
         hidden: int,
         encoder: str,
+        clock: int = 0,
     ):
         super().__init__()
         self.kind, self.latent_dim = encoder, latent_dim
@@ -111,7 +116,7 @@ class LILINet(nn.Module):
         else:
             self.gru = nn.GRU(step_dim, hidden, batch_first=True)
             self.head = nn.Linear(hidden, 2 * latent_dim)
-        self.decoder = _mlp(obs_dim + n_actions + latent_dim, hidden, 1 + obs_dim)
+        self.decoder = _mlp(obs_dim + n_actions + clock + latent_dim, hidden, 1 + obs_dim)
 
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Transitions (n, L, step_dim) -> mean and log-std (n, latent_dim)."""
@@ -124,7 +129,8 @@ class LILINet(nn.Module):
         return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def decode(self, sa: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-        """[s, one-hot a] (..., obs+act) and z (..., latent) -> [r, s'] (..., 1 + obs)."""
+        """[s, one-hot a, one-hot clock] (..., obs + act + clock) and z (..., latent) ->
+        [r, s'] (..., 1 + obs)."""
         return self.decoder(torch.cat([sa, z], dim=-1))
 
 
@@ -151,6 +157,9 @@ class LILIConfig:
     sees too) or "arrivals" (hand-picked: what the simulated human's rule depends on)."""
     encoder: str | None = None
     """"mlp" (LILI) or "gru" (RNN-LILI); None: the method's own."""
+    decoder_clock: bool = True
+    """The decoder also reads the episode clock (one-hot of the step within the episode).
+    False: (s, a, z) alone, LILI's decoder as first implemented here."""
     history: int | None = None
     """Previous episodes the encoder reads, oldest first. None: the history the simulated
     human's rule reads (``lf_episodes``: 1 in experiments 1-3, LILI's "previous interaction";
@@ -164,6 +173,9 @@ class LILIConfig:
             raise ValueError(f"reads must be one of {READS}, got {self.reads!r}")
         for key in ("latent_dim", "hidden", "batch_size", "update_every", "updates_per_round"):
             check_int(f"LILI option {key}", getattr(self, key), 1)
+        if not isinstance(self.decoder_clock, bool):
+            raise ValueError(f"LILI option decoder_clock must be true or false, got "
+                             f"{self.decoder_clock!r}")  # fmt: skip
         if self.history is not None:
             check_int("LILI option history", self.history, 1, 1000)
         if not is_real(self.beta) or not self.beta >= 0:
@@ -216,10 +228,18 @@ class LILILatent(LatentSource):
         back = np.arange(self.history, 0, -1)[:, None] * self.T  # (history, 1)
         self.read_index = (one[None, :] - back).reshape(-1)
         self.step_dim = 2 * obs_dim + n_actions + 1
+        self.clock = self.T if c.decoder_clock else 0
         with torch.random.fork_rng():  # initial weights from the seed; global RNG untouched
             torch.manual_seed(seed)
             self.net = LILINet(
-                self.step_dim, len(self.read_index), obs_dim, n_actions, latent_dim, hidden, encoder
+                self.step_dim,
+                len(self.read_index),
+                obs_dim,
+                n_actions,
+                latent_dim,
+                hidden,
+                encoder,
+                clock=self.clock,
             )
         self.opt = torch.optim.Adam(self.net.parameters(), lr=self.lr)
         self.gen = torch.Generator().manual_seed(seed + 1)  # reparameterisation noise
@@ -342,31 +362,43 @@ class LILILatent(LatentSource):
             buffer.slot(np.minimum(gc, buffer.total - 1)),
             np.broadcast_to(env[:, None], gc.shape),
         )
-        sa = np.concatenate(
-            [buffer.obs[sc, ec], np.eye(self.n_actions, dtype=np.float32)[buffer.action[sc, ec]]],
-            axis=-1,
-        )
+        parts = [
+            buffer.obs[sc, ec],
+            np.eye(self.n_actions, dtype=np.float32)[buffer.action[sc, ec]],
+        ]
+        if self.clock:
+            parts.append(
+                np.broadcast_to(np.eye(self.T, dtype=np.float32), (len(gc), self.T, self.T))
+            )
+        sa = np.concatenate(parts, axis=-1)
         target = np.concatenate([buffer.reward[sc, ec][..., None], buffer.next_obs[sc, ec]], -1)
         return {
             "x": to(x, self.device),
             "sa": to(sa, self.device),
             "target": to(target, self.device),
             "mask": to(mask, self.device),
+            "true_target": np.where(mask, buffer.target[sc, ec], -1),  # audits only
         }
 
     def losses(
-        self, batch: dict, beta: float | None = None, eps: torch.Tensor | None = None
+        self,
+        batch: dict,
+        beta: float | None = None,
+        eps: torch.Tensor | None = None,
+        z_override: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """recon: squared error summed over [r, s'] and averaged over stored current-episode
         steps; kl: KL(q || N(0, I)) summed over latent dims, averaged over pairs;
-        loss = recon + beta * kl. ``eps`` fixes the reparameterisation noise (tests)."""
+        loss = recon + beta * kl. ``eps`` fixes the reparameterisation noise (tests);
+        ``z_override`` (n, T, dim) replaces the sampled latent in the decoder (audits)."""
         beta = self.beta if beta is None else beta
         mu, log_std = self.net.encode(batch["x"])
         if eps is None:
             eps = torch.randn(mu.shape, generator=self.gen).to(mu.device)  # drawn on the CPU
         z = mu + log_std.exp() * eps
         n, t = batch["mask"].shape
-        pred = self.net.decode(batch["sa"], z[:, None, :].expand(n, t, self.latent_dim))
+        zt = z[:, None, :].expand(n, t, self.latent_dim) if z_override is None else z_override
+        pred = self.net.decode(batch["sa"], zt)
         err = ((pred - batch["target"]) ** 2).sum(-1)
         m = batch["mask"].float()
         recon = (err * m).sum() / m.sum().clamp(min=1.0)

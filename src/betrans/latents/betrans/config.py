@@ -7,6 +7,9 @@ from dataclasses import dataclass
 from betrans.checks import check_int, is_real
 from betrans.latents.gpt import TOKENS_PER_STEP as P
 
+#: what the dynamics network reads besides s_t and v_t (``BeTransConfig.dn_inputs``)
+DN_INPUTS = ("clock", "first", "actions")
+
 #: the chunk nearest the paper's 25-step window (block 125): a look-back of 12..23 steps;
 #: used where the game gives no history
 PAPER_CHUNK = 12
@@ -67,6 +70,24 @@ class BeTransConfig:
     docs/calibration.md found the one-step loss (H=1, the paper's Markovian variant, one
     flag away) left the latent at an untrained encoder's level, while H = 2N did better.
     2N is one pass of the ball."""
+    dn_inputs: str = "clock"
+    """What the DN reads besides s_t and v_t. "clock" (default): the action a_t and the
+    episode clock (one-hot of s_t's step within its episode), so that the only knowledge of
+    the human's target it can use is v's. "first": a_t only, no clock. "actions": the actions
+    a_t..a_{t+H-1} and no clock (the paper's non-Markovian DN as first implemented here): a
+    robot that moves towards where the served ball lands reveals the target through its
+    future actions, so that DN reaches the same J_sr with or without the target, while the
+    episode clock (which the observation lacks) halves J_sr, and v learns the clock
+    (docs/betrans.md, "What the DN needs")."""
+    pretrain_dn: bool = True
+    """Also train v and the DN with J_DN during pre-training (on the random-action data),
+    so that fine-tuning starts from a latent already shaped by the forecast. False: the
+    paper's pre-training of the prediction losses alone, which never reach the latent
+    heads."""
+    log_std_init: float | None = -2.0
+    """Initial bias of the continuous latent's log-std head (its weights start at 0 then), so
+    that v starts as the mean plus little noise. None: PyTorch's default init (log-std ~ 0,
+    v mostly noise until J_DN has shrunk it)."""
     kl_weight: float = 1e-3
     """Weight of KL(q(v|h) || N(0, I)) in J_DN, continuous only (paper: KL used, weight not
     given; 1e-3 as in the calibration prototype's probe (docs/calibration.md))."""
@@ -136,6 +157,14 @@ class BeTransConfig:
             v = getattr(self, name)
             if not is_real(v) or not v > 0:
                 bad(name, "a finite number > 0")
+        if self.dn_inputs not in DN_INPUTS:
+            bad("dn_inputs", " or ".join(repr(k) for k in DN_INPUTS))
+        if not isinstance(self.pretrain_dn, bool):
+            bad("pretrain_dn", "true or false")
+        if self.log_std_init is not None and not (
+            is_real(self.log_std_init) and -10 <= self.log_std_init <= 2
+        ):
+            bad("log_std_init", "a number in [-10, 2] or None")
         if not is_real(self.kl_weight) or not self.kl_weight >= 0:
             bad("kl_weight", "a finite number >= 0")
         if not isinstance(self.refresh_fraction, int | float) or not (

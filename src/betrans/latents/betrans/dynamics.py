@@ -1,9 +1,17 @@
 """The dynamics network (DN) of fine-tuning and the latent sample it is fed (Algorithm 1).
 
-The DN forecasts, from s_t, the latent v_t and the actions a_t..a_{t+H-1}, the next H states
-and rewards (H = 1: the paper's Markovian one-step DN). Its loss J_DN (``losses.dn_losses``)
-trains the transformer through the sampled v_t: reparameterised for the continuous latent,
-straight-through Gumbel-softmax for the discrete one.
+The DN forecasts, from s_t, the latent v_t, the robot's action(s) and (by default) the
+episode clock, the next H states and rewards (H = 1: the paper's Markovian one-step DN). Its
+loss J_DN (``losses.dn_losses``) trains the transformer through the sampled v_t:
+reparameterised for the continuous latent, straight-through Gumbel-softmax for the discrete
+one. What it reads besides s_t and v_t is ``BeTransConfig.dn_inputs``:
+
+* ``"clock"``: a_t and the one-hot of s_t's step within its episode. The robot can count
+  steps, so the clock is given rather than left for v to learn; and no action after a_t,
+  since a robot that moves towards the served ball reveals the human's target through them.
+  What is left that v can help with is the human's choice.
+* ``"first"``: a_t only.
+* ``"actions"``: a_t..a_{t+H-1}, no clock.
 """
 
 from __future__ import annotations
@@ -19,23 +27,55 @@ from torch import Tensor
 from betrans.latents.betrans.windows import TrainingWindows
 
 
-class DynamicsNetwork(nn.Module):
-    """MLP 2 x hidden with two heads: (s_t, v_t, a_t..a_{t+H-1}) -> s_{t+1..t+H}, r_{t+1..t+H}."""
+def dn_action_steps(dn_inputs: str, horizon: int) -> int:
+    """Actions the DN reads: H for "actions", a_t alone otherwise."""
+    return horizon if dn_inputs == "actions" else 1
 
-    def __init__(self, obs_dim: int, n_actions: int, latent_dim: int, horizon: int, hidden: int):
+
+def dn_clock_size(dn_inputs: str, episode_steps: int) -> int:
+    """Width of the DN's clock one-hot: the episode's steps for "clock", else 0."""
+    return max(1, episode_steps) if dn_inputs == "clock" else 0
+
+
+class DynamicsNetwork(nn.Module):
+    """MLP 2 x hidden with two heads: (s_t, v_t, actions, clock) -> s_{t+1..t+H}, r_{t+1..t+H}.
+
+    ``action_steps`` one-hot actions (a_t.. onwards) and a ``clock`` one-hot of that width
+    (0: none) are read besides s_t and v_t."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        latent_dim: int,
+        horizon: int,
+        hidden: int,
+        action_steps: int | None = None,
+        clock: int = 0,
+    ):
         super().__init__()
         self.obs_dim, self.horizon = obs_dim, horizon
-        d_in = obs_dim + latent_dim + horizon * n_actions
+        self.action_steps = horizon if action_steps is None else action_steps
+        self.clock = clock
+        d_in = obs_dim + latent_dim + self.action_steps * n_actions + clock
         self.trunk = nn.Sequential(
             nn.Linear(d_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU()
         )
         self.state_head = nn.Linear(hidden, horizon * obs_dim)
         self.reward_head = nn.Linear(hidden, horizon)
 
-    def forward(self, s: Tensor, v: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
-        """s (..., obs_dim), v (..., latent), actions (..., H, n_actions) one-hot (0 if masked);
-        returns s' (..., H, obs_dim) and r (..., H)."""
-        h = self.trunk(torch.cat([s, v, actions.flatten(-2)], dim=-1))
+    def forward(
+        self, s: Tensor, v: Tensor, actions: Tensor, clock: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """s (..., obs_dim), v (..., latent), actions (..., action_steps, n_actions) one-hot
+        (0 if masked), clock (..., clock) one-hot or None; returns s' (..., H, obs_dim) and
+        r (..., H)."""
+        parts = [s, v, actions.flatten(-2)]
+        if self.clock:
+            if clock is None:
+                raise ValueError("this dynamics network reads the episode clock: pass clock")
+            parts.append(clock)
+        h = self.trunk(torch.cat(parts, dim=-1))
         s_next = self.state_head(h).unflatten(-1, (self.horizon, self.obs_dim))
         return s_next, self.reward_head(h)
 
@@ -53,7 +93,11 @@ class Forecasts:
     s: Tensor
     """(n, C, obs_dim) the state s_t."""
     actions: Tensor
-    """(n, C, H, n_actions) one-hot a_t..a_{t+H-1}, zero where masked."""
+    """(n, C, A, n_actions) one-hot a_t..a_{t+A-1} (A: the DN's action steps), zero where
+    masked."""
+    clock: Tensor | None
+    """(n, C, clock) one-hot of s_t's step within its episode (capped at clock - 1), or None
+    for a DN without the clock."""
     s_next: Tensor
     """(n, C, H, obs_dim) the targets s_{t+1..t+H}."""
     r_next: Tensor
@@ -61,10 +105,18 @@ class Forecasts:
 
 
 def forecasts(
-    tw: TrainingWindows, chunk: int, horizon: int, n_actions: int, device: Any = "cpu"
+    tw: TrainingWindows,
+    chunk: int,
+    horizon: int,
+    n_actions: int,
+    device: Any = "cpu",
+    action_steps: int | None = None,
+    clock: int = 0,
 ) -> Forecasts:
     """The DN's inputs and targets for the C block steps of every training window, on
-    ``device`` (gathered on the CPU, where the windows are)."""
+    ``device`` (gathered on the CPU, where the windows are): ``action_steps`` actions (None:
+    H) and a clock one-hot ``clock`` wide (0: none)."""
+    a_steps = horizon if action_steps is None else action_steps
     w = tw.w
     n = len(tw.first)
     idx = torch.from_numpy(tw.first)[:, None] + torch.arange(chunk)[None]  # (n, C)
@@ -74,16 +126,22 @@ def forecasts(
     fidx = idx[..., None] + torch.arange(horizon)  # (n, C, H): steps t..t+H-1 (a, r, s')
     fmask = mask_all[rows[..., None], fidx] & valid[..., None]
     acts = F.one_hot(torch.from_numpy(w.action), n_actions).float()
+    aidx, amask = fidx[..., :a_steps], fmask[..., :a_steps]
+    tick = None
+    if clock:
+        t = torch.from_numpy(w.clock)[rows, idx].clamp(0, clock - 1)
+        tick = F.one_hot(t, clock).float() * valid[..., None]
     f = Forecasts(
         idx=idx,
         valid=valid,
         mask=fmask,
         s=torch.from_numpy(w.obs)[rows, idx],
-        actions=acts[rows[..., None], fidx] * fmask[..., None],
+        actions=acts[rows[..., None], aidx] * amask[..., None],
+        clock=tick,
         s_next=torch.from_numpy(w.next_obs)[rows[..., None], fidx],
         r_next=torch.from_numpy(w.reward)[rows[..., None], fidx],
     )
-    return Forecasts(**{k: v.to(device) for k, v in vars(f).items()})
+    return Forecasts(**{k: None if v is None else v.to(device) for k, v in vars(f).items()})
 
 
 def gaussian_sample(mean: Tensor, log_std: Tensor, gen: torch.Generator) -> Tensor:

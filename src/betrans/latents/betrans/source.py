@@ -25,6 +25,8 @@ from betrans.latents.betrans import losses
 from betrans.latents.betrans.config import BeTransConfig
 from betrans.latents.betrans.dynamics import (
     DynamicsNetwork,
+    dn_action_steps,
+    dn_clock_size,
     forecasts,
     gaussian_sample,
     gumbel_straight_through,
@@ -103,12 +105,26 @@ class BeTransLatent(LatentSource):
             latent_kind=c.kind,
         )
         self.model = BehaviourTransformer(self.gpt_config)
+        if c.kind == "continuous" and c.log_std_init is not None:
+            with torch.no_grad():  # v starts as its mean plus exp(log_std_init) noise
+                self.model.latent_log_std.weight.zero_()
+                self.model.latent_log_std.bias.fill_(c.log_std_init)
         # the transformer SAC's latents are read from: the fine-tuned one itself (latent_tau
         # 1, the paper's) or a Polyak-averaged copy of it (below 1), made again after
         # pre-training
         self.reader = self.model
         self._copy_reader()
-        self.dn = DynamicsNetwork(obs_dim, n_actions, c.latent_dim, c.horizon, c.dn_hidden)
+        self.dn_action_steps = dn_action_steps(c.dn_inputs, c.horizon)
+        self.dn_clock = dn_clock_size(c.dn_inputs, env_cfg.episode_steps)
+        self.dn = DynamicsNetwork(
+            obs_dim,
+            n_actions,
+            c.latent_dim,
+            c.horizon,
+            c.dn_hidden,
+            action_steps=self.dn_action_steps,
+            clock=self.dn_clock,
+        )
         self._fine_params = [
             p
             for n, p in self.model.named_parameters()
@@ -327,7 +343,15 @@ class BeTransLatent(LatentSource):
 
         ``v_override`` (n, C, dim) replaces the transformer's latent (sanity checks)."""
         c = self.cfg
-        f = forecasts(tw, c.chunk, c.horizon, self.n_actions, self.device)
+        f = forecasts(
+            tw,
+            c.chunk,
+            c.horizon,
+            self.n_actions,
+            self.device,
+            action_steps=self.dn_action_steps,
+            clock=self.dn_clock,
+        )
         kl = torch.zeros((), device=self.device) if c.kind == "continuous" else None
         if v_override is not None:
             v = v_override.to(self.device)
@@ -341,7 +365,7 @@ class BeTransLatent(LatentSource):
                 kl = losses.latent_kl(params["mean"], params["log_std"], f.valid)
             else:
                 v = gumbel_straight_through(params["logits"], c.gumbel_tau, self.gen)
-        s_hat, r_hat = self.dn(f.s, v, f.actions)
+        s_hat, r_hat = self.dn(f.s, v, f.actions, f.clock)
         forecast = losses.forecast_losses(s_hat, r_hat, f.s_next, f.r_next, f.mask)
         return losses.dn_losses(forecast, kl, c.kl_weight)
 
@@ -355,16 +379,25 @@ class BeTransLatent(LatentSource):
 
     def pretrain(self, buffer: SequenceBuffer, progress: bool = False) -> dict[str, float]:
         """``pretrain_updates`` Adam steps of the prediction losses on windows of ``buffer``
-        (the random-action data of ``pretrain_data``)."""
+        (the random-action data of ``pretrain_data``), plus J_DN on the same windows with
+        ``pretrain_dn`` (the latent heads and the DN learn from the start)."""
         c = self.cfg
         if self.pretrain_data() is None:
             return {}
         rng = np.random.default_rng([self.seed, 101])
-        opt = torch.optim.Adam(self.model.parameters(), lr=c.bt_lr)
+        groups = [{"params": list(self.model.parameters()), "lr": c.bt_lr}]
+        if c.pretrain_dn:
+            groups.append({"params": list(self.dn.parameters()), "lr": c.dn_lr})
+        opt = torch.optim.Adam(groups)
         self.model.train()
         out: dict[str, Tensor] = {}
         for _ in range(c.pretrain_updates):
-            out = self.pretrain_losses(self.sample_windows(buffer, rng, c.batch_size))
+            tw = self.sample_windows(buffer, rng, c.batch_size)
+            out = self.pretrain_losses(tw)
+            if c.pretrain_dn:
+                j = self.dn_losses(tw)
+                out = {**out, **{f"dn_{k}": v for k, v in j.items()}}
+                out["total"] = out["total"] + j["total"]
             opt.zero_grad(set_to_none=True)
             out["total"].backward()
             opt.step()
