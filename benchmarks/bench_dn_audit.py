@@ -28,29 +28,19 @@ import torch.nn.functional as F
 
 from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
-from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
-from betrans.latents.base import NoLatent
 from betrans.latents.betrans import BeTransLatent
 from betrans.latents.betrans.config import DN_INPUTS
 from betrans.latents.lili import LILILatent
 from betrans.robots import StayRobot
-from betrans.training import Rollout
+from betrans.training import collect_robot
 
 ENVS = 16
 
 
 def behaviour_data(cfg: CoPassConfig, steps: int, eps: float, seed: int) -> SequenceBuffer:
     """``steps`` steps (summed over ``ENVS`` envs) of the eps-noisy stay robot's play."""
-    per_env = steps // ENVS
-    buf = SequenceBuffer(per_env, ENVS, OBS_DIM)
-    ro = Rollout(CoPassVectorEnv(ENVS, config=cfg), buf, NoLatent(OBS_DIM, N_ACTIONS, cfg), seed)
-    robot, rng = StayRobot(cfg, seed), np.random.default_rng(seed)
-    for _ in range(per_env):
-        a = robot.act(ro.obs, ro.info)
-        a = np.where(rng.random(ENVS) < eps, rng.integers(0, N_ACTIONS, ENVS), a)
-        ro.step(a)
-    return buf
+    return collect_robot(cfg, StayRobot(cfg, seed), steps, ENVS, seed, eps)
 
 
 def v_of(src: BeTransLatent, tw, kind: str) -> torch.Tensor:

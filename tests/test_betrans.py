@@ -13,13 +13,12 @@ from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents import make_source
-from betrans.latents.base import NoLatent
 from betrans.latents.betrans import BeTransLatent, losses
 from betrans.latents.betrans.store import next_is_successor
 from betrans.latents.betrans.windows import window_start
 from betrans.latents.gaussian import gaussian_kl
 from betrans.robots import StayRobot
-from betrans.training import Rollout, collect_random, pretrain
+from betrans.training import Rollout, collect_random, collect_robot, pretrain
 
 torch.set_num_threads(1)
 
@@ -109,13 +108,7 @@ def test_pretraining_lowers_prediction_losses_on_held_out_data():
 def stay_play(n_envs, steps, seed, env=ENV, eps=0.3):
     """The eps-noisy stay robot's play (it follows the served ball, as a learning robot
     does: its future actions reveal the target)."""
-    buf = SequenceBuffer(steps + 1, n_envs, OBS_DIM)
-    ro = Rollout(CoPassVectorEnv(n_envs, config=env), buf, NoLatent(OBS_DIM, N_ACTIONS, env), seed)
-    robot, rng = StayRobot(env, seed), np.random.default_rng(seed)
-    for _ in range(steps):
-        a = robot.act(ro.obs, ro.info)
-        ro.step(np.where(rng.random(n_envs) < eps, rng.integers(0, N_ACTIONS, n_envs), a))
-    return buf
+    return collect_robot(env, StayRobot(env, seed), n_envs * steps, n_envs, seed, eps)
 
 
 def dn_given(src, buf, held, v_kind, updates=250, key="s"):

@@ -423,6 +423,25 @@ def collect_random(env_cfg: CoPassConfig, steps: int, n_envs: int, seed: int) ->
     return buffer
 
 
+def collect_robot(
+    env_cfg: CoPassConfig, robot: Any, steps: int, n_envs: int, seed: int, eps: float = 0.0
+) -> SequenceBuffer:
+    """``steps`` co-pass steps (summed over ``n_envs`` environments, rounded up to whole
+    lock-steps) of a scripted robot's play (``betrans.robots``: ``robot.act(obs, info)``)
+    in a buffer, each move replaced by a random one with probability ``eps``; envs reset
+    with ``seed``, the random moves drawn from a generator seeded with ``seed``."""
+    per_env = max(1, math.ceil(steps / n_envs))
+    env = CoPassVectorEnv(n_envs, config=env_cfg)
+    buffer = SequenceBuffer(per_env, n_envs, OBS_DIM)
+    rollout = Rollout(env, buffer, NoLatent(OBS_DIM, N_ACTIONS, env_cfg), seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(per_env):
+        a = robot.act(rollout.obs, rollout.info)
+        noisy = rng.random(n_envs) < eps
+        rollout.step(np.where(noisy, rng.integers(0, N_ACTIONS, size=n_envs), a))
+    return buffer
+
+
 def pretrain(
     source: LatentSource, env_cfg: CoPassConfig, progress: bool = False, data: str = ""
 ) -> dict[str, float]:
