@@ -238,7 +238,7 @@ def test_the_optimum_is_every_pass_intercepted_not_the_oracles_mean(tmp_path):
 
 def test_a_groups_intervals_do_not_move_when_other_groups_arrive(tmp_path):
     """The bootstrap of a group is seeded by what the group is, so a finished experiment's
-    numbers stay the same when a later session adds another method or experiment."""
+    numbers stay the same when runs of another method or experiment are added."""
     rng = np.random.default_rng(0)
     for s in range(6):
         make_run(

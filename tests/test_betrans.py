@@ -164,7 +164,7 @@ def test_dn_reads_the_clock_and_only_v_tells_it_the_target(stay_data):
 
 
 def test_dn_layouts_read_what_they_say():
-    """ "actions" (the earlier DN) reads a_t..a_{t+H-1} and no clock; "clock" a_t and the
+    """ "actions" (the future-action DN) reads a_t..a_{t+H-1} and no clock; "clock" a_t and the
     clock; an unknown layout is refused by name."""
     old, new = tiny(dn_inputs="actions"), tiny()
     h, k, t = ENV.travel_steps * 2, N_ACTIONS, ENV.episode_steps

@@ -286,9 +286,9 @@ def test_lili_beats_sac_on_held_out_humans(method, sac_return, tmp_path):
     default since 0.2.0), the margin does not hold at this budget (hit rates, seeds 0/1/2:
     SAC 0.23/0.46/0.04, LILI 0.24/0.48/0.05, RNN-LILI 0.33/0.46/0.07): its offsets take a
     second episode to see, and even with ``history=2`` (LILI 0.24/0.70/0.16, RNN-LILI
-    0.14/0.40/0.07) the seed-to-seed spread exceeds the gap. Re-establishing it on the
-    drifting human is issue 11, item 3; until then this pins the machinery on a human for
-    which the latent is known to pay."""
+    0.14/0.40/0.07) the seed-to-seed spread exceeds the gap. With no margin established on
+    the drifting human, this test pins the machinery on a human for which the latent is
+    known to pay."""
     trainer = Trainer(TrainConfig(method=method, **LEARN), tmp_path)
     ret = trainer.run(progress=False)["eval_return"]
     assert ret >= sac_return + MARGIN, (method, ret, sac_return)

@@ -3,7 +3,7 @@
 They follow the partner protocol (``reset(rng)``, ``choose(history) -> int``; see
 ``betrans.humans.partner``) and are collaborative like the simulated human: every target lies
 in the rows the robot can still reach. They exist to check that what the methods learn is not
-specific to the paper's human (issue 11, item 3): each makes the next target an exact
+specific to the paper's human: each makes the next target an exact
 function of the session's history, through another part of it.
 
 * ``LaggedFollower`` -- passes to where the robot was at an arrival ``lag`` passes ago
