@@ -50,8 +50,10 @@ def test_a_partner_class_of_a_test_module_is_trained_against_through_the_cli(str
     train = json.loads((strider_run / "config.json").read_text())["train"]
     assert train["partner"] == SPEC and train["partner_options"] == {"stride": 2}
     assert (strider_run / "DONE").exists() and (strider_run / "checkpoint.pt").exists()
-    # the run folder reloads with it: the robot, and its evaluation env plays Strider
-    policy = RunPolicy(strider_run)
+    # the run folder reloads with it (trusted: it names a module:Class), the robot and its
+    # evaluation env, which plays Strider
+    with partners.trusting(SPEC):
+        policy = RunPolicy(strider_run)
     env_cfg = policy.cfg.env_config(humans="eval")
     assert (env_cfg.partner, env_cfg.partner_options) == (SPEC, {"stride": 2})
     from betrans.envs.copass import CoPassVectorEnv
@@ -74,13 +76,15 @@ def test_a_partner_class_of_a_test_module_is_trained_against_through_the_cli(str
 
 
 def test_evaluate_scores_a_run_against_its_partner_or_another(strider_run, capsys):
-    assert main(["evaluate", "--robot", str(strider_run), "--json"]) == 0
+    robot = ["evaluate", "--robot", str(strider_run), "--json"]
+    assert main([*robot, "--trust-partner"]) == 0
     own = json.loads(capsys.readouterr().out)
     assert own["partner"] == f"{SPEC}(stride=2)" and own["humans"] == 2
     assert 0.0 <= own["hit_rate"] <= 1.0 and len(own["returns"]) == 4
-    assert main(["evaluate", "--robot", str(strider_run), "--json"]) == 0
+    assert main([*robot, "--partner", SPEC, "--partner-opt", "stride=2"]) == 0  # the same
     assert json.loads(capsys.readouterr().out) == own  # deterministic
     argv = ["evaluate", "--robot", str(strider_run), "--partner", "biased", "--envs", "3"]
+    argv += ["--trust-partner"]
     assert main([*argv, "--episodes", "1", "--partner-opt", "stochastic=true"]) == 0
     text = capsys.readouterr().out
     assert "against biased(stochastic=True): hit rate" in text and "3 humans x 1 episodes" in text
@@ -233,3 +237,151 @@ def test_a_partner_registered_under_the_entry_point_group_is_known(monkeypatch):
         assert "strider-ep" in partners.names()
     cfg = TrainConfig(partner="strider-ep", partner_options={"stride": 2})
     assert cfg.env_config().partner_settings() == {"stride": 2}
+
+
+# ---------------------------------------------------------------------------- trust
+PLANTED = '''
+from pathlib import Path
+
+Path(__file__).with_name("IMPORTED").write_text("its import ran")
+
+
+class Human:
+    """A partner that passes where the robot is."""
+
+    def reset(self, rng):
+        pass
+
+    def choose(self, history):
+        return int(history.robot_row[0])
+
+
+def factory():
+    return Human()
+'''
+
+
+@pytest.fixture
+def planted(strider_run, tmp_path, monkeypatch):
+    """A copy of the Strider run whose config.json names ``planted_<n>:Human``, a module on
+    the path whose import leaves a file IMPORTED: (run folder, its spec, the file)."""
+    import shutil
+
+    name = f"planted_{abs(hash(str(tmp_path)))}"
+    (tmp_path / "mods").mkdir()
+    (tmp_path / "mods" / f"{name}.py").write_text(PLANTED)
+    monkeypatch.syspath_prepend(str(tmp_path / "mods"))
+    run = tmp_path / "root" / "changing-oracle-s0"
+    shutil.copytree(strider_run, run)
+    doc = json.loads((run / "config.json").read_text())
+    doc["train"].update(partner=f"{name}:Human", partner_options={})
+    (run / "config.json").write_text(json.dumps(doc))
+    yield run, f"{name}:Human", tmp_path / "mods" / "IMPORTED"
+    import sys
+
+    sys.modules.pop(name, None)
+
+
+def test_a_run_folders_module_partner_is_not_imported_unless_trusted(planted, tmp_path, capsys):
+    """config.json of a run folder can name any module:Class: evaluate, export, record, probe
+    and report refuse it (nothing imported), --trust-partner or the same --partner allow it."""
+    import sys
+
+    from betrans.rundir import RunFolderError
+
+    run, spec, imported = planted
+    refused = [
+        ["evaluate", "--robot", str(run)],
+        ["export", str(run), "--out", str(tmp_path / "exported")],
+        ["record", "--robot", str(run), "--episodes", "1", "--out", str(tmp_path / "ds")],
+        ["probe", str(run)],
+    ]
+    try:
+        import starlette  # noqa: F401  (the play extra)
+
+        refused.append(["play", "--robot", str(run), "--port", "0", "--no-browser"])
+    except ImportError:
+        pass
+    for argv in refused:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("betrans: error: ") and err.count("\n") == 1, err
+        assert f"names partner {spec!r}" in err and "--trust-partner" in err
+    assert main(["report", str(run.parent), "--out", str(tmp_path / "report")]) == 0
+    assert "report without the robot figures" in capsys.readouterr().err
+    with pytest.raises(RunFolderError, match="--trust-partner"):
+        RunPolicy(run)
+    assert not imported.exists() and spec.split(":")[0] not in sys.modules
+    # trusted: by the flag, by naming the same partner, in Python or in the environment
+    assert main(["evaluate", "--robot", str(run), "--trust-partner"]) == 0
+    assert imported.exists() and f"against {spec}: hit rate" in capsys.readouterr().out
+    assert main(["evaluate", "--robot", str(run), "--partner", spec]) == 0
+    assert main(["export", str(run), "--out", str(tmp_path / "exported"), "--trust-partner"]) == 0
+    with partners.trusting(spec):
+        RunPolicy(run)
+    assert not partners.is_trusted(spec)  # for the block only (and one command's flags)
+    for value in ("1", f"other:Thing,{spec}"):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setenv(partners.TRUST_ENV, value)
+            assert partners.is_trusted(spec)
+    assert partners.is_trusted("biased") and partners.is_trusted("lagged-follower")
+
+
+@pytest.mark.parametrize("attr", ["factory", "PLANTED_NOT_THERE", "Path"])
+def test_a_partner_that_is_no_partner_class_is_refused_naming_it(planted, attr, tmp_path, capsys):
+    _, spec, _ = planted
+    module = spec.split(":")[0]
+    argv = [*ARGV, "--partner", f"{module}:{attr}", "--out", str(tmp_path / "runs")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("betrans: error: ") and err.count("\n") == 1, err
+    assert f"partner '{module}:{attr}'" in err
+    want = {"factory": "is a function, not a class", "Path": "is not a partner class"}
+    assert want.get(attr, "cannot be imported") in err
+
+
+def test_a_run_folder_naming_a_function_runs_nothing_even_when_trusted(planted, tmp_path, capsys):
+    """A config.json with partner os:system made evaluate, export and report run its
+    partner_options.command (then fail: "the partner factory made a int"): a function is no
+    partner class, so nothing runs, trusted or not."""
+    run, _, _ = planted
+    marker = tmp_path / "ran"
+    doc = json.loads((run / "config.json").read_text())
+    doc["train"].update(partner="os:system", partner_options={"command": f"touch {marker}"})
+    (run / "config.json").write_text(json.dumps(doc))
+    for argv in (
+        ["evaluate", "--robot", str(run), "--trust-partner"],
+        ["export", str(run), "--out", str(tmp_path / "exported"), "--trust-partner"],
+        ["evaluate", "--robot", str(run)],
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.startswith("betrans: error: ") and err.count("\n") == 1, err
+        assert "'os:system'" in err
+    report = ["report", str(run.parent), "--out", str(tmp_path / "report")]
+    assert main([*report, "--trust-partner"]) == 2
+    assert "'os:system' is a builtin_function_or_method, not a" in capsys.readouterr().err
+    assert main(report) == 0  # untrusted: the report without the robot figures
+    capsys.readouterr()
+    command = ["--partner", "os:system", "--partner-opt", f"command=touch {marker}"]
+    assert main([*ARGV, *command, "--out", str(tmp_path / "runs")]) == 2
+    assert "'os:system' is a builtin_function_or_method, not a class" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="'os:system' is a builtin_function_or_method, not a"):
+        CoPassConfig(partner="os:system", partner_options={"command": f"touch {marker}"})
+    assert not marker.exists()
+
+
+def test_a_checkpoints_env_state_naming_an_untrusted_partner_imports_nothing(planted):
+    import sys
+
+    from betrans.envs.copass import CoPassVectorEnv
+
+    _, spec, imported = planted
+    cfg = CoPassConfig(travel_steps=2, n_targets=9, passes=3)
+    env = CoPassVectorEnv(2, config=cfg)
+    env.reset(seed=0)
+    state = env.state_dict()
+    state["core"]["config"] = {**state["core"]["config"], "partner": spec}
+    with pytest.raises(ValueError, match="co-pass state is for 2 env"):
+        CoPassVectorEnv(2, config=cfg).load_state_dict(state)
+    assert not imported.exists() and spec.split(":")[0] not in sys.modules

@@ -290,6 +290,25 @@ def _add_datasets_option(p: argparse.ArgumentParser, flag: str = "--datasets") -
     )
 
 
+def _add_trust_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--trust-partner",
+        action="store_true",
+        help="let a run folder's config.json name a module:Class partner: betrans then imports "
+        "that module, which runs its code (without it such a run is refused; docs/extending.md)",
+    )
+
+
+def _trusted(args: argparse.Namespace) -> Any:
+    """The ``module:Class`` partners run folders may name during this command: the one its
+    --partner names, every one with --trust-partner (``betrans.partners.trusting``)."""
+    from betrans import partners
+
+    given = getattr(args, "partner", None)
+    every = bool(getattr(args, "trust_partner", False))
+    return partners.trusting(*([given] if isinstance(given, str) else []), every=every)
+
+
 def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate",
@@ -304,6 +323,7 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
         help="a run folder (betrans train), or pretrained:NAME for a shipped robot",
     )  # fmt: skip
     _add_partner_options(p, "the robot plays against (default: the run's own)")
+    _add_trust_option(p)
     p.add_argument(
         "--dataset", default=None, metavar="NAME",
         help="replay this recorded human (a dataset of betrans record/play) instead of a partner",
@@ -448,6 +468,7 @@ def _add_record_parser(sub: argparse._SubParsersAction) -> None:
         "human's targets, the robot's latent, the partner's name and the co-pass settings.",
     )
     _add_partner_options(p, "plays the human (default: biased)")
+    _add_trust_option(p)
     p.add_argument("--episodes", type=int, required=True, help="episodes to record, in all")
     p.add_argument(
         "--session", type=int, default=None,
@@ -1074,6 +1095,7 @@ def _add_report_parser(sub: argparse._SubParsersAction) -> None:
         help="probe at most this many runs anew (fresh probe.json files are reused; "
         "default: all complete runs of latent methods)",
     )
+    _add_trust_option(p)
     p.set_defaults(func=_report)
 
 
@@ -1108,6 +1130,7 @@ def _add_export_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("run_dir", metavar="RUN_DIR", help="a finished run folder")
     p.add_argument("--out", required=True, help="folder to write the robot into")
+    _add_trust_option(p)
     p.set_defaults(func=_export)
 
 
@@ -1213,6 +1236,7 @@ def _add_play_parser(sub: argparse._SubParsersAction) -> None:
         help="record each game as a Minari dataset betrans/play-<time>-g<game> in DIR (no DIR: "
         "$MINARI_DATASETS_PATH, else ~/.minari/datasets; docs/datasets.md)",
     )
+    _add_trust_option(p)
     p.set_defaults(func=_play)
 
 
@@ -1272,7 +1296,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        with _trusted(args):
+            return args.func(args)
     except ValueError as err:
         print(f"betrans: error: {err}", file=sys.stderr)
         return 2

@@ -26,6 +26,13 @@ or, for every command and every grid worker, an entry point in your package::
 
 ``module:Class`` needs no registration at all. A partner registered at runtime also reaches
 the grid's worker processes: a pickled ``TrainConfig`` carries its entry.
+
+Building a ``module:Class`` partner imports its module, and an import runs the module's
+code. A name the user gives (``--partner``, a ``TrainConfig`` of their own) is theirs to
+give; a name a run folder's ``config.json`` holds is not imported unless it is trusted
+(``check_trusted``): ``--trust-partner``, the same ``--partner module:Class`` on the command
+line (``trusting``), ``trust`` in Python, or ``$BETRANS_TRUST_PARTNER`` (``1``: every one;
+else a comma-separated list of ``module:Class``).
 """
 
 from __future__ import annotations
@@ -34,6 +41,9 @@ import dataclasses
 import functools
 import importlib
 import inspect
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -149,17 +159,79 @@ def get(spec: str) -> PartnerKind:
     raise ValueError(f"partner must be one of {names()} or module:Class, got {spec!r}")
 
 
+# ---------------------------------------------------------------------------- trust
+#: the environment variable that trusts the ``module:Class`` partners run folders name: ``1``
+#: (every one), or a comma-separated list of ``module:Class``
+TRUST_ENV = "BETRANS_TRUST_PARTNER"
+_EVERY = "*"
+_TRUSTED: set[str] = set()  # module:Class trusted in this process (_EVERY: every one)
+
+
+def imports_code(spec: Any) -> bool:
+    """Whether partner ``spec`` is a ``module:Class`` (no registered name): building it
+    imports that module, which runs the module's code."""
+    return isinstance(spec, str) and spec.count(":") == 1 and find(spec) is None
+
+
+def is_trusted(spec: Any) -> bool:
+    """Whether a run folder's config may name partner ``spec``: a registered name, or a
+    ``module:Class`` trusted here (``trust``, ``trusting``, ``$BETRANS_TRUST_PARTNER``)."""
+    if not imports_code(spec):
+        return True
+    env = os.environ.get(TRUST_ENV, "").strip()
+    if env.lower() in ("1", "true", "yes", "all", _EVERY):
+        return True
+    allowed = _TRUSTED | {s.strip() for s in env.split(",")}
+    return _EVERY in allowed or spec in allowed
+
+
+def trust(*specs: str, every: bool = False) -> None:
+    """Trust the ``module:Class`` partners ``specs`` (``every``: all of them) named by run
+    folders, for the rest of this process."""
+    _TRUSTED.update(specs)
+    if every:
+        _TRUSTED.add(_EVERY)
+
+
+@contextmanager
+def trusting(*specs: str, every: bool = False) -> Iterator[None]:
+    """``trust`` for the ``with`` block only (the command line: one command's flags)."""
+    before = set(_TRUSTED)
+    trust(*(s for s in specs if imports_code(s)), every=every)
+    try:
+        yield
+    finally:
+        _TRUSTED.clear()
+        _TRUSTED.update(before)
+
+
+def check_trusted(spec: Any, where: Any) -> None:
+    """ValueError unless partner ``spec``, which ``where`` (a run folder's config) names, is
+    trusted (``is_trusted``): nothing is imported."""
+    if not is_trusted(spec):
+        raise ValueError(
+            f"{where} names partner {spec!r}, a module:Class: betrans imports no module a run "
+            "folder names (an import runs its code) unless you trust it: rerun with "
+            f"--trust-partner, or give the same --partner {spec}, or set {TRUST_ENV}=1"
+        )
+
+
 def resolve_class(kind: PartnerKind) -> type:
+    """The partner class ``kind`` names (imported); ValueError if it is no ``Partner`` or
+    ``VectorPartner`` class (a function, an instance, another class)."""
     module, attr = kind.source.split(":")
     try:
         obj = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError) as err:
         raise ValueError(f"partner {kind.source!r} cannot be imported: {err}") from None
-    if not callable(obj):
-        raise ValueError(f"partner {kind.source!r} is a {type(obj).__name__}, not a class")
+    if not inspect.isclass(obj):
+        raise ValueError(
+            f"partner {kind.source!r} is a {type(obj).__name__}, not a class: a partner is a "
+            "Partner or VectorPartner class (betrans.humans.partner)"
+        )
     from betrans.humans.partner import Partner, VectorPartner
 
-    if inspect.isclass(obj) and not issubclass(obj, Partner | VectorPartner):
+    if not issubclass(obj, Partner | VectorPartner):
         raise ValueError(
             f"partner {kind.source!r} is not a partner class: a Partner has reset(rng) and "
             "choose(history) -> int, a VectorPartner reset(rng, n), choose_batch(history) and "
@@ -181,8 +253,7 @@ def _table(kind: PartnerKind) -> dict[str, Option]:
     owner = f"partner {kind.name}"
     if cls is not None:
         return dataclass_table(cls, owner)
-    init = resolve_class(kind)
-    init = init.__init__ if inspect.isclass(init) else init
+    init = resolve_class(kind).__init__
     skip = 1 if inspect.isfunction(init) or inspect.ismethod(init) else 0
     table = signature_table(init, skip, owner) if init is not object.__init__ else {}
     return {k: v for k, v in table.items() if k not in GAME_PARAMS}
@@ -308,16 +379,22 @@ __all__ = [
     "BUILTINS",
     "DEFAULT",
     "GROUP",
+    "TRUST_ENV",
     "PartnerKind",
     "all_partners",
     "build",
     "check_options",
+    "check_trusted",
     "describe",
     "find",
     "get",
+    "imports_code",
+    "is_trusted",
     "names",
     "option_table",
     "register",
     "settings",
+    "trust",
+    "trusting",
     "unregister",
 ]

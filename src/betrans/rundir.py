@@ -169,14 +169,25 @@ def _read_json_dict(path: Path) -> dict[str, Any]:
     return doc
 
 
-def read_config(run_dir: Path) -> dict[str, Any]:
+def read_config(run_dir: Path, values_only: bool = False) -> dict[str, Any]:
     """``config.json`` of a run folder; a missing, garbled or malformed one raises
-    ``RunFolderError`` naming the file."""
+    ``RunFolderError`` naming the file. So does one whose partner is a ``module:Class`` that
+    is not trusted (``betrans.partners.check_trusted``: its import would run the module's
+    code), unless ``values_only``: the caller only reads or compares the config's values and
+    builds nothing from it (no partner, no ``TrainConfig``)."""
     path = run_dir / CONFIG
     doc = _read_json_dict(path)
     if not isinstance(doc.get("train"), dict):
         raise RunFolderError(f"{path} has no 'train' object (not a betrans run config)")
-    return upgrade_config(doc)
+    doc = upgrade_config(doc)
+    if not values_only:
+        from betrans import partners
+
+        try:
+            partners.check_trusted(doc["train"].get("partner"), path)
+        except ValueError as err:
+            raise RunFolderError(str(err)) from None
+    return doc
 
 
 def _version(text: Any) -> tuple[int, ...]:
@@ -310,7 +321,7 @@ def check_run(run_dir: Path, train: dict[str, Any]) -> bool:
     or a finished run to run on without the checkpoint to continue from."""
     if not (run_dir / CONFIG).exists() and not is_complete(run_dir):
         return False
-    old = read_config(run_dir)["train"]
+    old = read_config(run_dir, values_only=True)["train"]
     if runs_on(old, train):
         if is_complete(run_dir) and not (run_dir / CHECKPOINT).exists():
             raise RunFolderError(

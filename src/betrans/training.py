@@ -866,7 +866,7 @@ def open_run(trainer: Trainer, restart: bool = False) -> Trainer | None:
     remove_stale_temps(run_dir)
     ckpt = run_dir / CHECKPOINT
     if ckpt.exists() and (run_dir / CONFIG).exists():  # continued: keep who trained it
-        old = read_config(run_dir)
+        old = read_config(run_dir, values_only=True)
         versions = list(old.get("trained_with") or [old.get("betrans_version")])
         versions += [] if config["betrans_version"] in versions else [config["betrans_version"]]
         if len(versions) > 1:

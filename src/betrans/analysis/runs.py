@@ -255,7 +255,7 @@ def check_results(
 
 def load_run(path: Path) -> Run:
     """Load one complete run folder (raises on a missing, malformed or inconsistent file)."""
-    train = read_config(path)["train"]
+    train = read_config(path, values_only=True)["train"]  # its partner is a name here
     done = read_done(path)
     method = train["method"]
     entry = registry.find(method)  # None: a method not registered here; no label then

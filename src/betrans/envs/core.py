@@ -138,10 +138,14 @@ class CoPassCore:
         """Restore a ``state_dict()`` of a core of the same config and number of envs."""
         mine = {"config": self.cfg.canonical(), "num_envs": self.num_envs}
         theirs = {k: state[k] for k in mine}
-        try:  # a state of before 0.3.0 (the human's settings among the game's) compares too
-            theirs["config"] = CoPassConfig.from_dict(theirs["config"]).canonical()
-        except (TypeError, ValueError):
-            pass
+        named = theirs["config"].get("partner") if isinstance(theirs["config"], dict) else None
+        # a saved config naming another, untrusted module:Class is not built (it would import
+        # it): it differs from this core's anyway
+        if named == self.cfg.partner or partners.is_trusted(named):
+            try:  # a state of before 0.3.0 (the human's settings among the game's) compares too
+                theirs["config"] = CoPassConfig.from_dict(theirs["config"]).canonical()
+            except (TypeError, ValueError):
+                pass
         if _as_lists(theirs) != _as_lists(mine):
             raise ValueError(
                 f"co-pass state is for {theirs['num_envs']} env(s) of {theirs['config']}, "
