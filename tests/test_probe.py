@@ -15,17 +15,33 @@ from betrans.envs.core import N_ACTIONS
 from betrans.rundir import PROBE
 
 
-def _data(labels, previous, sessions, z=None, phase="start"):
+def _data(labels, previous, sessions, z=None, phase="start", obs=None, clock=None, zu=None):
     labels = np.asarray(labels)
-    z = np.zeros((len(labels), 3), dtype=np.float32) if z is None else np.asarray(z)
+    n = len(labels)
+    z = np.zeros((n, 3), dtype=np.float32) if z is None else np.asarray(z)
     return ProbeData(
         z_trained=z,
-        z_untrained=z,
+        z_untrained=z if zu is None else np.asarray(zu),
         label=labels,
-        phase=np.full(len(labels), phase),
+        phase=np.full(n, phase),
         session=np.asarray(sessions),
         previous=np.asarray(previous),
+        obs=np.zeros((n, 5), dtype=np.float32) if obs is None else np.asarray(obs),
+        clock=np.zeros(n, dtype=np.int64) if clock is None else np.asarray(clock),
     )
+
+
+def _episodes(rng, episodes, steps, n_targets, per_session=2):
+    """Hand-built ``start``-like steps: one target per episode, the episode clock 1..steps,
+    an observation that shows nothing of the target (the robot's row at random), sessions of
+    ``per_session`` episodes."""
+    n = episodes * steps
+    labels = np.repeat(rng.integers(0, n_targets, size=episodes), steps)
+    clock = np.tile(np.arange(1, steps + 1), episodes)
+    obs = np.zeros((n, 5), dtype=np.float32)
+    obs[:, 4] = rng.integers(-2, 3, size=n) / 4
+    sessions = np.repeat(np.arange(episodes // per_session), per_session * steps)
+    return labels, clock, obs, sessions
 
 
 @pytest.mark.parametrize("n", [1, 2, 3])
@@ -89,25 +105,91 @@ def test_constant_latent_scores_at_chance():
     sessions = np.repeat(np.arange(8), len(base))
     z = np.ones((len(labels), 4), dtype=np.float32)
     s = probe.score(_data(labels, np.full(len(labels), -1), sessions, z=z), n_classes=3)
-    assert s["all"]["chance"] == pytest.approx(0.5)
-    assert abs(s["all"]["trained"] - s["all"]["chance"]) < 0.02
-    assert abs(s["all"]["trained_knn"] - s["all"]["chance"]) < 0.02  # every point tied
+    for phase in ("all", "start"):
+        assert s[phase]["chance"] == pytest.approx(0.5)
+        assert abs(s[phase]["trained"] - s[phase]["chance"]) < 0.02
+        assert abs(s[phase]["trained_knn"] - s[phase]["chance"]) < 0.02  # every point tied
+    # a constant state and latent: the MLP predicts the majority, and [s, v] gains nothing
+    assert s["start"]["state"] == s["start"]["trained_mlp"] == pytest.approx(0.5)
+    assert s["start"]["trained_gain"] == 0.0 and s["start"]["untrained_gain"] == 0.0
+    assert s["return"]["trained_gain"] is None and s["return"]["n"] == 0  # no steps there
 
 
-def test_a_target_held_as_one_number_is_read_by_knn_and_only_partly_by_the_linear_probe():
+def test_a_phase_with_too_few_steps_is_not_probed():
+    sessions = np.repeat(np.arange(6), 5)  # 15 steps in each half: below MIN_ROWS
+    s = probe.score(_data(np.arange(30) % 3, np.full(30, -1), sessions), n_classes=3)["start"]
+    assert s["n"] == 15 and s["chance"] is not None and s["previous"] is not None
+    for k in ("trained", "trained_knn", "trained_mlp", "state", "state_trained", "trained_gain",
+              "untrained_gain", "previous_gain"):  # fmt: skip
+        assert s[k] is None, k
+
+
+def test_previous_target_one_hot_is_zero_at_a_sessions_first_pass():
+    out = probe.one_hot_previous(np.array([-1, 0, 2]), 3)
+    assert out.tolist() == [[0, 0, 0], [1, 0, 0], [0, 0, 1]]
+
+
+def test_a_target_held_as_one_number_is_read_by_the_mlp_and_knn_and_only_partly_linearly():
     """A latent that is the target row itself (one feature, 15 ordered classes): the
     linear probe cannot cut a line into 15 intervals under its L2 penalty (0.50 here, chance
     0.08; on a LILI run's held-out sessions such a code of the previous target probed at 0.26
-    against the rule's 0.78), the kNN probe reads it. A one-hot code both read."""
+    against the rule's 0.78), the MLP and the kNN probe read it. A one-hot code all read."""
     rng = np.random.default_rng(4)
     labels = rng.integers(0, 15, size=1200)
     sessions = np.repeat(np.arange(40), 30)
-    row = labels[:, None].astype(np.float32) + 0.1 * rng.standard_normal((1200, 1))
-    s = probe.score(_data(labels, np.full(1200, -1), sessions, z=row), n_classes=15)["all"]
-    assert s["trained"] < 0.7 and s["trained_knn"] > 0.95
+    row = labels[:, None].astype(np.float32) / 15 + 0.1 / 15 * rng.standard_normal((1200, 1))
+    fit = probe.split_sessions(sessions)
+    mlp = probe.fit_mlp(row[fit], labels[fit], 15)(row[~fit])
+    linear = probe.fit_probe(row[fit], labels[fit], 15)(row[~fit])
+    assert np.mean(mlp == labels[~fit]) > 0.95 and np.mean(linear == labels[~fit]) < 0.7
+    s = probe.score(_data(labels, np.full(1200, -1), sessions, z=row), n_classes=15)
+    for phase in ("all", "start"):
+        assert s[phase]["trained"] < 0.7 and s[phase]["trained_knn"] > 0.95
+    start = s["start"]
+    assert start["trained_mlp"] > 0.95 and start["state_trained"] > 0.95
+    assert start["state"] < 0.15 and start["trained_gain"] > 0.8  # the state shows nothing
     one_hot = np.eye(15, dtype=np.float32)[labels]
     s = probe.score(_data(labels, np.full(1200, -1), sessions, z=one_hot), n_classes=15)["all"]
     assert s["trained"] > 0.95 and s["trained_knn"] > 0.95
+
+
+def test_mlp_probe_is_deterministic():
+    rng = np.random.default_rng(5)
+    x, y = rng.standard_normal((300, 4)), rng.integers(0, 5, size=300)
+    a = probe.fit_mlp(x, y, 5)(x)
+    assert np.array_equal(a, probe.fit_mlp(x, y, 5)(x))
+    assert np.array_equal(probe.fit_mlp(np.ones((50, 3)), y[:50], 5)(x[:7, :3]),
+                          np.full(7, probe.majority(y[:50])))  # fmt: skip
+
+
+def test_a_clock_latent_adds_nothing_of_the_target_and_decodes_the_clock():
+    """A latent that is the episode clock t: the clock decodes fully from it, and [s, v]
+    predicts the target no better than [s] (both near chance: the target is per episode)."""
+    rng = np.random.default_rng(0)
+    labels, clock, obs, sessions = _episodes(rng, episodes=200, steps=8, n_targets=9)
+    z = clock[:, None].astype(np.float32)
+    rand = rng.standard_normal((len(labels), 1)).astype(np.float32)
+    data = _data(labels, np.full(len(labels), -1), sessions, z=z, obs=obs, clock=clock, zu=rand)
+    s = probe.score(data, n_classes=9)["start"]
+    assert abs(s["trained_gain"]) < 0.05 and s["state"] < s["chance"] + 0.05
+    c = probe.score_clock(data)
+    assert c["trained"] > 0.9 and c["trained_linear"] > 0.9 and c["classes"] == 9
+    assert c["untrained"] < c["chance"] + 0.1  # a random latent: the clock at chance
+    assert c["chance"] == pytest.approx(1 / 8) and c["n"] == len(labels) // 2
+
+
+def test_an_oracle_latent_gives_the_maximal_gain_where_the_state_shows_nothing():
+    rng = np.random.default_rng(1)
+    labels, clock, obs, sessions = _episodes(rng, episodes=160, steps=5, n_targets=9)
+    previous = np.where(np.arange(len(labels)) % 10 < 5, -1, np.roll(labels, 5))
+    one_hot = np.eye(9, dtype=np.float32)[labels]
+    data = _data(labels, previous, sessions, z=one_hot, obs=obs, clock=clock)
+    s = probe.score(data, n_classes=9)["start"]
+    assert s["state_trained"] > 0.98 and s["ceiling"] == 1.0
+    assert s["trained_gain"] == pytest.approx(1 - s["state"], abs=0.02)
+    assert s["state"] < s["chance"] + 0.05  # the state alone shows nothing
+    # the previous episode's target says nothing of an independent new one
+    assert abs(s["previous_gain"]) < 0.1 and s["previous"] < s["chance"] + 0.1
 
 
 def test_probe_decodes_a_one_hot_latent():
@@ -124,6 +206,36 @@ def test_split_is_by_session():
     fit = probe.split_sessions(sessions, seed=0)
     assert not set(sessions[fit]) & set(sessions[~fit])
     assert len(set(sessions[fit])) == 4 and len(set(sessions[~fit])) == 5
+
+
+def test_tables_and_figure_tolerate_a_probe_json_without_the_gains(tmp_path):
+    """A probe.json of an older probe (the latent alone, no state, no clock) shows as '-'
+    where the gains and the clock would be, beside a current one."""
+    from types import SimpleNamespace
+
+    old_scores = {p: {"n": 10, "trained": 0.2, "untrained": 0.2, "previous": 0.5,
+                      "chance": 0.2, "ceiling": 1.0} for p in ("all", *probe.PHASES)}  # fmt: skip
+    rows = {"n": 10, "state": 0.1, "trained_gain": 0.3, "untrained_gain": 0.1,
+            "previous_gain": 0.2, "chance": 0.2}  # fmt: skip
+    results = {
+        tmp_path / "old": {"method": "lili", "scores": old_scores},
+        tmp_path / "new": {"method": "betrans", "scores": {p: rows for p in probe.PHASES},
+                           "clock": {"trained": 0.9, "untrained": 0.1, "chance": 0.05}},
+    }  # fmt: skip
+    variant = (("preset", "changing"), ("travel_steps", 5), ("n_targets", 15))
+    groups = [SimpleNamespace(experiment="changing", variant=variant, label=m,
+                              runs=[SimpleNamespace(path=tmp_path / name)])
+              for m, name in (("lili", "old"), ("betrans", "new"))]  # fmt: skip
+    runs = SimpleNamespace(groups=groups)
+    table = probe.probe_table(runs, results)
+    assert table[2].endswith("| lili | 1 | " + " | ".join(["-"] * len(probe.TABLE)) + " |")
+    assert "| +0.300 |" in table[3] and "| 0.900 |" in table[3]
+    assert [p.name for p in probe.probe_figure(runs, results, tmp_path)] == [
+        "probe.png",
+        "probe.svg",
+    ]
+    text = probe.format_table({"old": results[tmp_path / "old"]})
+    assert "| old | lili | start | 10 | - |" in text and "| old | lili | - | - |" in text
 
 
 @pytest.fixture(scope="module")
@@ -151,7 +263,15 @@ def test_oracle_latent_probes_perfectly_and_probe_json_is_reused(oracle_run, mon
     assert s["all"]["trained"] >= 0.95 and s["all"]["untrained"] >= 0.95  # the one-hot target
     assert s["all"]["sessions_fit"] == s["all"]["sessions_score"] == 16
     assert set(s) == {"all", *probe.PHASES}
-    assert 0 < s["all"]["chance"] < 1 and result["dim"] == 9
+    assert 0 < s["all"]["chance"] < 1 and result["dim"] == 9 and result["humans"] == 32
+    # the maximal gain over the state: where it shows nothing (start), all that is missing
+    start = s["start"]
+    assert start["state_trained"] >= 0.95 and start["state"] < 0.5
+    assert start["trained_gain"] == pytest.approx(1 - start["state"], abs=0.05)
+    for phase in probe.PHASES:
+        assert {"trained_gain", "untrained_gain", "previous_gain", "state"} <= set(s[phase])
+    clock = result["clock"]  # the one-hot target is no clock
+    assert clock["trained"] < 0.5 and set(clock) >= {"untrained", "trained_linear", "chance"}
     on_disk = json.loads((oracle_run / PROBE).read_text())
     assert on_disk == result
 
@@ -242,6 +362,8 @@ def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, 
     cfg["train"]["steps"] += 1
     (kept / "config.json").write_text(json.dumps(cfg))
     assert probe.read_probe(kept) is None
+    stale = build_report(tmp_path / "kept", tmp_path / "r3", reps=50).read_text()
+    assert "1 run without a checkpoint" in stale and "No probed runs" in stale
     inside = ["export-results", str(tmp_path / "runs"), "--out", str(tmp_path / "runs" / "x")]
     assert main(inside) == 2  # one line naming the folder, not a copy into itself
 
@@ -252,7 +374,8 @@ def test_cli_prints_the_table_and_refuses_a_run_without_latent(oracle_run, tmp_p
 
     assert main(["probe", str(oracle_run), "--humans", "8", "--episodes", "1"]) == 0
     out = capsys.readouterr().out
-    assert f"| {oracle_run.name} | oracle | all |" in out and "| start |" in out
+    assert f"| {oracle_run.name} | oracle | start |" in out and "| miss |" in out
+    assert "trained gain" in out and "clock from v" in out and "| all |" not in out
     cfg = TrainConfig(method="sac", travel_steps=2, n_targets=5, env={"passes": 2}, steps=40,
                       learning_starts=20, eval_every=40, eval_envs=1, eval_episodes=1)  # fmt: skip
     sac = train(cfg, tmp_path, progress=False)

@@ -1102,16 +1102,19 @@ def _add_report_parser(sub: argparse._SubParsersAction) -> None:
 def _add_probe_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "probe",
-        help="what each run's latent knows: probes (linear, kNN) of the human's next target",
+        help="what each run's latent knows of the human's next target beyond the state",
         description=(
-            "Play each run's trained robot on held-out humans and decode the human's next "
-            "target from its latent (linear and kNN probes, fit on half of the sessions, scored on "
-            "the other half), beside its untrained encoder, the previous-target rule and "
-            "chance; writes RUN_DIR/probe.json (reused while fresh) and prints the table."
+            "Play each run's trained robot on held-out humans and, per phase, decode the "
+            "human's next target with an MLP probe (fit on half of the sessions, scored on the "
+            "other half) from the state s alone and from s with the trained latent, with its "
+            "untrained encoder's latent and with the previous pass's target: the gains over s; "
+            "beside linear and kNN probes of the latent alone, the previous-target rule, chance, "
+            "and the episode clock decoded from the latent. Writes RUN_DIR/probe.json (reused "
+            "while fresh) and prints the tables."
         ),
     )
     p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folder(s)")
-    p.add_argument("--humans", type=int, default=None, help="held-out humans (default 32)")
+    p.add_argument("--humans", type=int, default=None, help="held-out humans (default 128)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per human (default 5)")
     p.add_argument("--force", action="store_true", help="recompute a fresh probe.json too")
     p.set_defaults(func=_probe)

@@ -1,19 +1,58 @@
-"""What each latent knows: a linear probe of the human's next target on held-out humans.
+"""What each latent knows: does the latent v add knowledge of the human's next target
+beyond what the state s already shows?
 
 For a run of a latent method (latent ``dim > 0``), ``probe_run`` plays the run's trained
 greedy robot on held-out humans (``humans`` vector envs x ``episodes`` episodes, reset with
-``SEED``, distinct from the training evaluation's seed) and records, per step, the latent its
-source gives and the latent the same source *as initialised* (``build_robot`` with the run's
-config: same seed, no training) gives on the identical observation/action history. A
-multinomial logistic regression on the latent alone is fit on half of the sessions and
-scored on the other half, beside two baselines: the untrained encoder (same probe) and the
-rule "the previous pass's target". A k-nearest-neighbour probe on the same split (trained and
-untrained) reads what is there but not linearly separable: a latent that holds the target
-row as one number is read only partly by the linear probe (its L2 penalty keeps it from
-cutting the line into K intervals: 0.50 for 15 rows, chance 0.08, in the tests) and fully by
-kNN.
-The result is written to ``probe.json`` in the run folder
-(and reused while its config, the probe's settings and the checkpoint probed are unchanged).
+``SEED``, distinct from the training evaluation's seed) and records, per step, the
+observation s the robot saw, the episode clock t (``info["t"]``), the latent its source gives
+(v, trained) and the latent the same source *as initialised* (``build_robot`` with the run's
+config: same seed, no training) gives on the identical observation/action history.
+
+Every probe is fit on half of the sessions and scored on the other half (``split_sessions``),
+one fit per scored phase (each phase is its own question; fewer than ``MIN_ROWS`` steps in
+either half: None). Per phase:
+
+- the MLP probe (``fit_mlp``: one hidden layer of ``HIDDEN`` ReLU units on whitened inputs,
+  full-batch LBFGS, a seeded initialisation) on four inputs: ``state`` = [s],
+  ``state_trained`` = [s, v], ``state_untrained`` = [s, v untrained] and ``state_previous``
+  = [s, one-hot of the previous pass's target] (the trivial rule's information given to the
+  same probe; all zeros at a session's first pass). The gains over the state:
+  ``trained_gain``, ``untrained_gain``, ``previous_gain`` = accuracy of the input minus that
+  of [s]. A latent that knows more of the human than s shows has a trained gain above 0 and
+  above the untrained encoder's (a random encoder of the history carries some of it, and
+  uninformative extra features can cost a little by overfitting); one that anticipates like
+  the rule "the previous pass's target" reaches the previous gain; the Oracle's latent (the
+  one-hot target) gives the maximal gain, 1 - accuracy of [s].
+- the latent alone: ``trained_mlp`` (the MLP), ``trained`` and ``untrained`` (multinomial
+  logistic regression, ``fit_probe``), ``trained_knn`` and ``untrained_knn`` (``fit_knn``).
+- ``previous``: the rule itself; ``chance``: the scoring half's majority-class rate;
+  ``ceiling``: the share of scored steps whose target occurs in the fit half; ``n``.
+
+Why an MLP on [s, v]: a latent can hold the target in a code a linear probe cannot cut (the
+target row as one number: 0.50 linearly for 15 rows, chance 0.08, in the tests; the MLP
+reads it fully), and what the latent knows only counts where s does not already show it,
+which needs a probe that reads s fully: in ``fixed`` return flights, where the ball's row is
+the target, the raw observation probes at 0.22 linearly and 0.46 by kNN, and at 1.00 by an
+MLP. The inputs are whitened (principal axes scaled to variance 1 on the fit rows) because a
+learned latent can hold its history in directions of small variance: on a tiny BeTrans
+run's ``start`` steps the MLP read 0.22 of the target from the latent on standardised
+features and 0.62 on whitened ones (kNN 0.52).
+
+``clock`` (``score_clock``): the MLP and the linear probe of t (a class) from v trained and
+untrained, on every scored step, with its chance. A latent that is a clock decodes t fully
+and, knowing nothing of the human, gains ~0 on the target (the tests pin both).
+
+``all`` pools the four scored phases for the linear and kNN probes of v alone (one fit over
+every fit-half step): kept for comparison, not evidence (it mixes phases where the state
+shows the target with phases where only the history can).
+
+The result is written to ``probe.json`` in the run folder (and reused while its config, the
+probe's settings and the checkpoint probed are unchanged). Each probe is fit on at most
+``MAX_FIT`` steps of its fit half and on one torch thread; the robot's networks run on the
+run's ``threads``. ``betrans probe`` on a tiny run of the default co-pass (N = 5, K = 15, 5
+passes; 128 humans x 5 episodes, 16,000 scored steps) takes 14-18 s on a shared 2-core
+machine (LILI, BeTrans with a one-layer 16-wide transformer; the collection ~3.5 s of it),
+6-10 s at the quick scale (N = 2, K = 9, 3 passes; Oracle).
 
 Label (``next target``) of the step whose observation is at time t of an episode: the
 target of the first arrival at the robot's column after t (the pass whose arrival is still
@@ -39,11 +78,12 @@ In the ``episode`` mode (fixed, noisy, long-history presets) the target of an ep
 not change after its first pass, and the ball's row shows it after a hit (``return`` and
 ``hit`` after a hit: the state alone decodes it there); only ``start`` (and partly ``miss``)
 tests the history. In the ``pass`` mode (changing) the target is new after every arrival
-and the state never shows it before the serve. ``all`` pools the four scored phases.
+and the state never shows it before the serve.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import time
@@ -58,19 +98,25 @@ from betrans.rundir import CHECKPOINT, PROBE, RunFolderError, atomic_write_text,
 SEED = 2_000_029  # held-out humans of the probe (not the eval seed 1_000_003)
 # parallel held-out humans, one session each at the default session length: the halves are
 # split by session, so more humans (rather than more episodes) cover more targets in each half
-HUMANS = 32
+HUMANS = 128
 EPISODES = 5  # episodes per human
-ITERS = 200  # LBFGS iterations of the probe
-KNN = 15  # neighbours of the nonlinear probe
-L2 = 1e-3  # weight decay of the probe (on standardised features)
-VERSION = 2  # bump when the definition changes: older probe.json files are recomputed
+ITERS = 200  # LBFGS iterations of the linear probe
+KNN = 15  # neighbours of the kNN probe
+L2 = 1e-3  # weight decay of the linear probe (on standardised features)
+HIDDEN = 64  # ReLU units of the MLP probe's hidden layer
+MLP_ITERS = 200  # LBFGS iterations of the MLP probe
+MLP_L2 = 1e-4  # weight decay of the MLP probe (on standardised features)
+MIN_ROWS = 20  # a phase with fewer steps in either half is not probed (None)
+MAX_FIT = 2000  # each probe is fit on at most this many of its fit-half steps (a fixed draw)
+VERSION = 3  # bump when the definition changes: older probe.json files are recomputed
 PHASES = ("start", "return", "hit", "miss")  # the scored phases ("incoming" never is)
 _CODES = {"incoming": 0, "start": 1, "return": 2, "hit": 3, "miss": 4, "unset": 5}
 
 
 @dataclass
 class ProbeData:
-    """Scored steps only: latents, labels, phases, sessions and the previous-pass target."""
+    """Scored steps only: latents, labels, phases, sessions, the previous-pass target, the
+    observation and the episode clock."""
 
     z_trained: np.ndarray  # (n, dim)
     z_untrained: np.ndarray  # (n, dim)
@@ -78,6 +124,8 @@ class ProbeData:
     phase: np.ndarray  # (n,) phase names
     session: np.ndarray  # (n,) session id
     previous: np.ndarray  # (n,) target of the latest arrival of the session, -1 if none
+    obs: np.ndarray  # (n, OBS_DIM) the observation s the robot saw
+    clock: np.ndarray  # (n,) the episode clock t (info["t"], the step within the episode)
 
 
 # ---------------------------------------------------------------------------- labels
@@ -152,6 +200,7 @@ def collect(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
     rows = episodes * steps
     zs = [np.zeros((rows, humans, trained.source.dim), dtype=np.float32) for _ in encoders]
     t = np.zeros((rows, humans), dtype=np.int64)
+    seen = np.zeros((rows, humans, OBS_DIM), dtype=np.float32)
     target = np.zeros((rows, humans), dtype=np.int64)
     reward = np.zeros((rows, humans), dtype=np.float32)
     session = np.zeros((rows, humans), dtype=np.int64)
@@ -160,7 +209,7 @@ def collect(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
     for r in range(rows):
         for i, (source, buffer, ctx) in enumerate(encoders):
             zs[i][r] = source.act(obs, info, buffer, ctx)
-        t[r], target[r], session[r] = info["t"], info["target"], sess
+        t[r], target[r], session[r], seen[r] = info["t"], info["target"], sess, obs
         x = torch.from_numpy(np.concatenate([obs, zs[0][r]], axis=1, dtype=np.float32))
         with torch.no_grad():
             action = trained.agent.act(x, greedy=True).numpy()
@@ -200,10 +249,12 @@ def collect(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
         phase=names[keep],
         session=session[keep],
         previous=previous[keep],
+        obs=seen[keep],
+        clock=t[keep],
     )
 
 
-# ---------------------------------------------------------------------------- the probe
+# ---------------------------------------------------------------------------- the probes
 def split_sessions(session: np.ndarray, seed: int = 0) -> np.ndarray:
     """Boolean mask of the fit half: half of the distinct sessions (shuffled with ``seed``),
     so that no session has steps in both halves."""
@@ -251,6 +302,64 @@ def fit_probe(x: np.ndarray, y: np.ndarray, n_classes: int, iters: int = ITERS,
     return predict
 
 
+def _whitening(x: np.ndarray) -> Any:
+    """The map that rotates ``x`` (n, features) onto its principal axes and scales each to
+    variance 1 on ``x`` (axes whose variance is below ``1e-10`` of the largest are dropped:
+    constant directions; a constant ``x`` maps to one zero column)."""
+    x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
+    mean = x.mean(axis=0)
+    cov = np.atleast_2d(np.cov(x - mean, rowvar=False, bias=True))
+    var, axes = np.linalg.eigh(cov)
+    keep = var > 1e-10 * var.max()
+    if var.max() <= 0 or not keep.any():
+        return lambda z: np.zeros((len(z), 1))
+    scale = axes[:, keep] / np.sqrt(var[keep])
+    return lambda z: (np.asarray(z, dtype=np.float64).reshape(len(z), -1) - mean) @ scale
+
+
+def fit_mlp(x: np.ndarray, y: np.ndarray, n_classes: int, hidden: int = HIDDEN,
+            iters: int = MLP_ITERS, l2: float = MLP_L2, seed: int = 0):  # fmt: skip
+    """A one-hidden-layer ReLU network (``hidden`` units, softmax output) on whitened ``x``
+    (``_whitening``: its principal axes, each scaled to variance 1 on the fit rows, so a
+    latent's fine structure in a direction of small variance is as visible as the rest), fit
+    by full-batch LBFGS (``iters`` iterations, float32) with an L2 penalty ``l2`` on its
+    weights. It is initialised from a torch generator seeded with ``seed`` (hidden biases
+    spread over [-2, 2], so that the units' kinks cover the whitened range): a fit is
+    deterministic. Returns ``predict(x) -> labels``. It reads codes a linear probe cannot,
+    e.g. the target row as one number (15 rows: fully, in the tests)."""
+    import torch
+
+    whiten = _whitening(x)
+    xw = whiten(x)
+    g = torch.Generator().manual_seed(seed)
+    d = xw.shape[1]
+    xt = torch.from_numpy(xw.astype(np.float32))
+    yt = torch.from_numpy(np.asarray(y, dtype=np.int64))
+    w1 = (torch.randn(d, hidden, generator=g) * (2.0 / d) ** 0.5).requires_grad_()
+    b1 = (torch.rand(hidden, generator=g) * 4.0 - 2.0).requires_grad_()
+    w2 = (torch.randn(hidden, n_classes, generator=g) * hidden**-0.5).requires_grad_()
+    b2 = torch.zeros(n_classes, requires_grad=True)
+    params = [w1, b1, w2, b2]
+    opt = torch.optim.LBFGS(params, max_iter=iters, line_search_fn="strong_wolfe")
+
+    def closure():
+        opt.zero_grad()
+        logits = torch.relu(xt @ w1 + b1) @ w2 + b2
+        loss = torch.nn.functional.cross_entropy(logits, yt)
+        loss = loss + l2 * ((w1**2).sum() + (w2**2).sum())
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    w1_, b1_, w2_, b2_ = (p.detach().numpy() for p in params)
+
+    def predict(z: np.ndarray) -> np.ndarray:
+        h = np.maximum(whiten(z).astype(np.float32) @ w1_ + b1_, 0.0)
+        return np.argmax(h @ w2_ + b2_, axis=1)
+
+    return predict
+
+
 def fit_knn(x: np.ndarray, y: np.ndarray, n_classes: int, k: int = KNN) -> Any:
     """The k-nearest-neighbour probe on standardised ``x`` (Euclidean; the k nearest fit
     points and every one tied with the k-th vote, so a constant latent predicts the fit
@@ -259,16 +368,18 @@ def fit_knn(x: np.ndarray, y: np.ndarray, n_classes: int, k: int = KNN) -> Any:
     ref, mean, std = _standardised(x)
     labels = np.asarray(y, dtype=np.int64)
     k = max(1, min(k, len(ref)))
+    ref_sq = (ref**2).sum(1)
+    one_hot = np.eye(n_classes, dtype=np.float32)[labels]  # votes = near @ one_hot
 
     def predict(z: np.ndarray) -> np.ndarray:
         z = (np.asarray(z, dtype=np.float64).reshape(len(z), -1) - mean) / std
         out = np.empty(len(z), dtype=np.int64)
-        for i in range(0, len(z), 512):  # (512, n_fit) distances at a time
-            d = ((z[i : i + 512, None, :] - ref[None]) ** 2).sum(-1)
+        for i in range(0, len(z), 1024):  # (1024, n_fit) distances at a time
+            q = z[i : i + 1024]
+            d = np.maximum((q**2).sum(1)[:, None] + ref_sq[None] - 2.0 * (q @ ref.T), 0.0)
             kth = np.partition(d, k - 1, axis=1)[:, k - 1 : k]
             near = d <= kth + 1e-9
-            votes = np.stack([(near & (labels == c)).sum(1) for c in range(n_classes)], 1)
-            out[i : i + 512] = votes.argmax(1)
+            out[i : i + 1024] = (near.astype(np.float32) @ one_hot).argmax(1)
         return out
 
     return predict
@@ -278,31 +389,126 @@ def majority(y: np.ndarray) -> int:
     return int(np.bincount(np.asarray(y, dtype=np.int64)).argmax()) if len(y) else 0
 
 
+def one_hot_previous(previous: np.ndarray, n_classes: int) -> np.ndarray:
+    """(n, ``n_classes``) one-hot of the previous-pass target; all zeros where it is -1 (a
+    session's first pass)."""
+    previous = np.asarray(previous, dtype=np.int64)
+    return np.eye(n_classes + 1, dtype=np.float32)[previous + 1][:, 1:]
+
+
+def _accuracy(fitter: Any, x: np.ndarray, y: np.ndarray, fit: np.ndarray, held: np.ndarray,
+              n_classes: int) -> float | None:  # fmt: skip
+    """Held-out accuracy of ``fitter(x[fit], y[fit], n_classes)`` on ``x[held]``, fit on at
+    most ``MAX_FIT`` of the fit rows (drawn with a fixed seed); None when either half has
+    fewer than ``MIN_ROWS`` steps."""
+    rows = np.flatnonzero(fit)
+    if len(rows) < MIN_ROWS or held.sum() < MIN_ROWS:
+        return None
+    if len(rows) > MAX_FIT:
+        rows = np.sort(np.random.default_rng(0).choice(rows, MAX_FIT, replace=False))
+    with torch_threads(1):
+        predict = fitter(x[rows], y[rows], n_classes)
+        return float(np.mean(predict(x[held]) == y[held]))
+
+
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """Torch on ``n`` threads inside the block (restored after). The probes fit on one: they
+    are small, and on a shared machine more threads make them slower, by far at times."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, int(n)))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _base_row(y: np.ndarray, y_fit: np.ndarray) -> dict[str, Any]:
+    """``n``, ``chance`` (the scoring half's majority-class rate) and ``ceiling`` (the share
+    of scored steps whose class occurs in the fit half: a class never seen cannot be
+    predicted)."""
+    if not len(y):
+        return {"n": 0, "chance": None, "ceiling": None}
+    return {
+        "n": int(len(y)),
+        "chance": float(np.bincount(y).max() / len(y)),
+        "ceiling": float(np.isin(y, y_fit).mean()),
+    }
+
+
+def _previous_rule(data: ProbeData, fit: np.ndarray, held: np.ndarray) -> float | None:
+    """Accuracy of the rule "the previous pass's target" (the fit half's majority at a
+    session's first pass)."""
+    if not held.any():
+        return None
+    prev = data.previous[held]
+    guess = np.where(prev >= 0, prev, majority(data.label[fit]))
+    return float(np.mean(guess == data.label[held]))
+
+
+def _phase_row(data: ProbeData, m: np.ndarray, fit: np.ndarray, n_classes: int) -> dict:
+    """Every probe of one phase (rows ``m``), fit on its steps in the fit half and scored on
+    its steps in the other half (None when either half has fewer than ``MIN_ROWS``)."""
+    f, h = m & fit, m & ~fit
+    y = data.label
+    row = _base_row(y[h], y[f])
+    row["previous"] = _previous_rule(data, f, h)
+    s, zt, zu = data.obs, data.z_trained, data.z_untrained
+    for name, z in (("trained", zt), ("untrained", zu)):
+        row[name] = _accuracy(fit_probe, z, y, f, h, n_classes)
+        row[f"{name}_knn"] = _accuracy(fit_knn, z, y, f, h, n_classes)
+    previous = one_hot_previous(data.previous, n_classes)
+    for name, x in (("state", s), ("state_trained", np.concatenate([s, zt], axis=1)),
+                    ("state_untrained", np.concatenate([s, zu], axis=1)),
+                    ("state_previous", np.concatenate([s, previous], axis=1)),
+                    ("trained_mlp", zt)):  # fmt: skip
+        row[name] = _accuracy(fit_mlp, x, y, f, h, n_classes)
+    for gain, name in (("trained_gain", "state_trained"),
+                       ("untrained_gain", "state_untrained"),
+                       ("previous_gain", "state_previous")):  # fmt: skip
+        row[gain] = None if row["state"] is None else row[name] - row["state"]
+    return row
+
+
 def score(data: ProbeData, n_classes: int, split_seed: int = 0) -> dict[str, dict[str, Any]]:
-    """Accuracies on the scoring half, per phase and over ``all`` scored phases."""
+    """Accuracies on the scoring half, per phase (``PHASES``: every probe fit on that phase's
+    fit-half steps alone) and over ``all`` scored phases (the linear and kNN probes of the
+    latent alone, fit on every fit-half step: a pooled score, not the question; see the
+    module docstring)."""
     fit = split_sessions(data.session, split_seed)
     held = ~fit
-    y_fit, y = data.label[fit], data.label[held]
-    preds = {}
+    y = data.label
+    row = _base_row(y[held], y[fit])
     for name, z in (("trained", data.z_trained), ("untrained", data.z_untrained)):
-        preds[name] = fit_probe(z[fit], y_fit, n_classes)(z[held])
-        preds[f"{name}_knn"] = fit_knn(z[fit], y_fit, n_classes)(z[held])
-    prev = data.previous[held]
-    preds["previous"] = np.where(prev >= 0, prev, majority(y_fit))
-    out: dict[str, dict[str, Any]] = {}
-    phase = data.phase[held]
-    for name in ("all", *PHASES):
-        m = np.ones(len(y), dtype=bool) if name == "all" else phase == name
-        row: dict[str, Any] = {"n": int(m.sum())}
-        for k, p in preds.items():
-            row[k] = float(np.mean(p[m] == y[m])) if m.any() else None
-        row["chance"] = float(np.bincount(y[m]).max() / m.sum()) if m.any() else None
-        # the best a probe can do: a target never seen in the fit half cannot be predicted
-        row["ceiling"] = float(np.isin(y[m], y_fit).mean()) if m.any() else None
-        out[name] = row
-    out["all"]["sessions_fit"] = len(np.unique(data.session[fit]))
-    out["all"]["sessions_score"] = len(np.unique(data.session[held]))
+        row[name] = _accuracy(fit_probe, z, y, fit, held, n_classes)
+        row[f"{name}_knn"] = _accuracy(fit_knn, z, y, fit, held, n_classes)
+    row["previous"] = _previous_rule(data, fit, held)
+    row["sessions_fit"] = len(np.unique(data.session[fit]))
+    row["sessions_score"] = len(np.unique(data.session[held]))
+    out: dict[str, dict[str, Any]] = {"all": row}
+    for name in PHASES:
+        out[name] = _phase_row(data, data.phase == name, fit, n_classes)
     return out
+
+
+def score_clock(data: ProbeData, split_seed: int = 0) -> dict[str, Any]:
+    """How well the latent tells the episode clock t (a class, 0..max t): the MLP and the
+    linear probe from the trained and the untrained latent alone, fit on the fit half's
+    scored steps (every phase), scored on the other half's; ``n``, ``chance`` and
+    ``ceiling`` as per phase, ``classes`` the clock's. A latent that is a clock decodes it
+    fully."""
+    fit = split_sessions(data.session, split_seed)
+    held = ~fit
+    t = np.asarray(data.clock, dtype=np.int64)
+    classes = int(t.max()) + 1 if len(t) else 1
+    row = _base_row(t[held], t[fit])
+    row["classes"] = classes
+    for name, z in (("trained", data.z_trained), ("untrained", data.z_untrained)):
+        row[name] = _accuracy(fit_mlp, z, t, fit, held, classes)
+        row[f"{name}_linear"] = _accuracy(fit_probe, z, t, fit, held, classes)
+    return row
 
 
 # ---------------------------------------------------------------------------- per run
@@ -380,7 +586,8 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
             raise ValueError(f"probe {name} must be an int >= {2 if name == 'humans' else 1}")
     t0 = time.perf_counter()
     stamp = _checkpoint_stamp(run_dir)  # before the robot is loaded: what it is keyed to
-    data = collect(run_dir, humans, episodes, seed)
+    with torch_threads(train.get("threads", 1)):  # the robot's networks, as in training
+        data = collect(run_dir, humans, episodes, seed)
     if _checkpoint_stamp(run_dir) != stamp:
         raise RunFolderError(
             f"{run_dir}: its checkpoint changed while it was probed (a grid is training it "
@@ -398,31 +605,68 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
         "episodes": episodes,
         "probe_seed": seed,
         "scores": score(data, int(train["n_targets"])),
+        "clock": score_clock(data),
     }
     result["seconds"] = round(time.perf_counter() - t0, 3)
     atomic_write_text(run_dir / PROBE, json.dumps(result, indent=2))
     return result
 
 
-COLUMNS = ("trained", "untrained", "trained_knn", "untrained_knn", "previous", "chance", "ceiling")
+def _f(v: Any, sign: bool = False) -> str:
+    """A table cell: '-' for a missing or undefined value."""
+    if v is None or (isinstance(v, float) and not np.isfinite(v)):
+        return "-"
+    return f"{v:+.3f}" if sign else f"{v:.3f}"
+
+
+# (key in a phase's scores, column heading, signed) of the ``betrans probe`` table
+COLUMNS = (
+    ("state", "[s]", False),
+    ("state_trained", "[s, v]", False),
+    ("state_untrained", "[s, v untrained]", False),
+    ("state_previous", "[s, previous]", False),
+    ("trained_gain", "trained gain", True),
+    ("untrained_gain", "untrained gain", True),
+    ("previous_gain", "previous gain", True),
+    ("trained_mlp", "v (MLP)", False),
+    ("trained", "v (linear)", False),
+    ("trained_knn", "v (kNN)", False),
+    ("previous", "previous target", False),
+    ("chance", "chance", False),
+    ("ceiling", "ceiling", False),
+)
+CLOCK_COLUMNS = (
+    ("trained", "trained (MLP)"),
+    ("untrained", "untrained (MLP)"),
+    ("trained_linear", "trained (linear)"),
+    ("untrained_linear", "untrained (linear)"),
+    ("chance", "chance"),
+)
 
 
 def format_table(results: dict[str, dict[str, Any]]) -> str:
-    """A markdown table of probe results, one row per name (e.g. a run folder)."""
-
-    def f(v: Any) -> str:
-        return "-" if v is None else f"{v:.3f}"
-
+    """Markdown tables of probe results, one row per name (e.g. a run folder) and phase, then
+    one row per name of the clock's decoding. Keys a probe.json lacks show as '-'."""
     lines = [
-        "| run | method | phase | steps scored | trained | untrained | trained (kNN) "
-        "| untrained (kNN) | previous target | chance | ceiling |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| run | method | phase | steps scored | " + " | ".join(h for _, h, _ in COLUMNS) + " |",
+        "|---" * (4 + len(COLUMNS)) + "|",
     ]
     for name, r in results.items():
-        for phase in ("all", *PHASES):
-            s = r["scores"][phase]
-            cells = " | ".join(f(s[c]) for c in COLUMNS)
-            lines.append(f"| {name} | {r['method']} | {phase} | {s['n']} | {cells} |")
+        for phase in PHASES:
+            s = r["scores"].get(phase, {})
+            cells = " | ".join(_f(s.get(c), signed) for c, _, signed in COLUMNS)
+            lines.append(f"| {name} | {r['method']} | {phase} | {s.get('n', '-')} | {cells} |")
+    lines += [
+        "",
+        "| run | method | clock from v: steps scored | "
+        + " | ".join(h for _, h in CLOCK_COLUMNS)
+        + " |",
+        "|---" * (3 + len(CLOCK_COLUMNS)) + "|",
+    ]
+    for name, r in results.items():
+        c = r.get("clock", {})
+        cells = " | ".join(_f(c.get(k)) for k, _ in CLOCK_COLUMNS)
+        lines.append(f"| {name} | {r['method']} | {c.get('n', '-')} | {cells} |")
     return "\n".join(lines)
 
 
@@ -431,17 +675,17 @@ def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict],
     """Probe results of the complete runs of latent methods that have a checkpoint (a
     ``RunSet``): fresh probe.json files are reused; at most ``max_new`` runs are probed anew
     (None: all). Returns the results by run folder and notes on the runs left out."""
-    from betrans.rundir import CHECKPOINT
-
     results: dict[Path, dict] = {}
     notes: list[str] = []
     new = 0
+    kept = 0  # runs with a probe.json of other settings or version and nothing to probe
     for run in runs.runs:
         cached = read_probe(run.path)
         if cached is not None:
             results[run.path] = cached
             continue
         if not (run.path / CHECKPOINT).exists():
+            kept += (run.path / PROBE).exists()
             continue
         try:
             if latent_dim(run.path) == 0:
@@ -457,41 +701,69 @@ def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict],
             new += 1
         except Exception as err:  # an unreadable checkpoint: the rest of the report stands
             notes.append(f"`{run.path.name}`: probe failed ({type(err).__name__}: {err})")
+    if kept:
+        notes.append(
+            f"{kept} run{'s' * (kept > 1)} without a checkpoint (results kept by `betrans "
+            f"export-results`): their probe.json was made with other probe settings or an "
+            f"older probe (version < {VERSION}), and there is nothing to probe again"
+        )
     return results, notes
 
 
 def _rows(runs: Any, results: dict[Path, dict]) -> list[tuple[Any, dict[str, float], int]]:
-    """(group, mean over its probed seeds of each column in ``all`` and ``start``, seeds)."""
+    """(group, mean over its probed seeds of every number ``phase:key`` of their scores and
+    ``clock:key`` of their clock decoding, seeds); a key a probe.json lacks (an older
+    probe) or leaves None is left out of the mean (NaN when no seed has it)."""
     out = []
     for g in runs.groups:
-        probed = [results[r.path]["scores"] for r in g.runs if r.path in results]
+        probed = [results[r.path] for r in g.runs if r.path in results]
         if not probed:
             continue
-        mean: dict[str, float] = {}
-        for phase in ("all", "start"):
-            for c in COLUMNS:
-                vals = [p[phase][c] for p in probed if p[phase][c] is not None]
-                mean[f"{phase}:{c}"] = float(np.mean(vals)) if vals else float("nan")
+        values: dict[str, list[float]] = {}
+        for p in probed:
+            tables = {**p.get("scores", {}), "clock": p.get("clock", {})}
+            for phase, row in tables.items():
+                for k, v in row.items():
+                    if isinstance(v, (int, float)) and not isinstance(v, bool):
+                        values.setdefault(f"{phase}:{k}", []).append(float(v))
+        mean = {k: float(np.mean(v)) for k, v in values.items()}
         out.append((g, mean, len(probed)))
     return out
 
 
+# (key of ``_rows``, column heading, signed) of the report's table
+TABLE = (
+    ("start:state", "start: [s]", False),
+    ("start:trained_gain", "start: trained gain", True),
+    ("start:untrained_gain", "start: untrained gain", True),
+    ("start:previous_gain", "start: previous gain", True),
+    ("miss:state", "miss: [s]", False),
+    ("miss:trained_gain", "miss: trained gain", True),
+    ("miss:untrained_gain", "miss: untrained gain", True),
+    ("miss:previous_gain", "miss: previous gain", True),
+    ("return:trained_gain", "return: trained gain", True),
+    ("hit:trained_gain", "hit: trained gain", True),
+    ("clock:trained", "clock: trained", False),
+    ("clock:untrained", "clock: untrained", False),
+    ("clock:chance", "clock: chance", False),
+)
+
+
 def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
-    """Markdown lines: one row per experiment x variant x method, means over seeds."""
+    """Markdown lines: one row per experiment x variant x method, means over seeds of the
+    per-phase gains over the state and of the clock's decoding ('-' where the probe.json
+    files lack them)."""
     from betrans.analysis.measures import describe_variant
 
     rows = _rows(runs, results)
     if not rows:
         return ["No probed runs (no complete run of a latent method with a checkpoint)."]
     lines = [
-        "| experiment | variant | method | seeds | trained | untrained | trained (kNN) "
-        "| untrained (kNN) | previous target | chance | ceiling | trained (start) "
-        "| previous target (start) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| experiment | variant | method | seeds | " + " | ".join(h for _, h, _ in TABLE) + " |",
+        "|---" * (4 + len(TABLE)) + "|",
     ]
     for g, m, n in rows:
-        cells = [f"{m[f'all:{c}']:.3f}" for c in COLUMNS]
-        cells += [f"{m['start:trained']:.3f}", f"{m['start:previous']:.3f}"]
+        cells = [_f(m.get(k), signed) for k, _, signed in TABLE]
         lines.append(
             f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} | {n} | "
             + " | ".join(cells)
@@ -500,16 +772,20 @@ def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     return lines
 
 
-PROBE_BARS = (("trained", "trained encoder, linear"), ("untrained", "untrained encoder, linear"),
-              ("trained_knn", "trained encoder, kNN"),
-              ("untrained_knn", "untrained encoder, kNN"),
-              ("previous", "previous pass's target"))  # fmt: skip
+# (gain key, legend) of the probe figure's bars
+PROBE_BARS = (("trained_gain", "[s, v] over [s]: trained latent"),
+              ("untrained_gain", "[s, v] over [s]: untrained latent"),
+              ("previous_gain", "[s, previous target] over [s]"))  # fmt: skip
+FIGURE_PHASES = ("start", "miss")
 
 
 def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Path]:
-    """probe.{png,svg}: one panel per experiment and variant, grouped bars per method
-    (trained, untrained, previous-target rule), chance as a black tick; [] when nothing was
-    probed."""
+    """probe.{png,svg}: one row of bars per experiment x variant x method; a panel per phase
+    of ``FIGURE_PHASES`` with the gain in next-target accuracy of the MLP probe on [s, v]
+    over [s] for the trained and the untrained latent and of [s, previous target] over [s];
+    a last panel with the episode clock decoded from v (MLP, trained and untrained; chance a
+    black tick). Means over seeds; a value the probe.json files lack is not drawn. [] when
+    nothing was probed."""
     from matplotlib.figure import Figure
 
     from betrans.analysis.measures import describe_variant
@@ -517,37 +793,50 @@ def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Pa
     rows = _rows(runs, results)
     if not rows:
         return []
-    panels: dict[tuple[str, str], list] = {}
-    for row in rows:
-        g = row[0]
-        panels.setdefault((g.experiment, describe_variant(g.variant)), []).append(row)
-    ncols = min(4, len(panels))
-    nrows = -(-len(panels) // ncols)
-    widest = max(len(p) for p in panels.values())
-    fig = Figure(figsize=(ncols * (0.9 * widest + 1.2), 2.9 * nrows), layout="constrained")
-    axes = fig.subplots(nrows, ncols, sharey=True, squeeze=False).ravel()
-    width = 0.8 / len(PROBE_BARS)
-    for ax, ((experiment, variant), prow) in zip(axes, panels.items(), strict=False):
-        x = np.arange(len(prow))
-        for i, (c, label) in enumerate(PROBE_BARS):
-            off = (i - (len(PROBE_BARS) - 1) / 2) * width
-            ax.bar(x + off, [m[f"all:{c}"] for _, m, _ in prow], width, label=label,
-                   color=f"C{i}")  # fmt: skip
-        chance = [m["all:chance"] for _, m, _ in prow]
-        ax.hlines(chance, x - 0.45, x + 0.45, colors="k", label="chance (majority)")
-        names = [f"{g.label}\n({n} seed{'s' * (n > 1)})" for g, _, n in prow]
-        ax.set_xticks(x, names, fontsize=7)
-        ax.set_xlim(-0.6, widest - 0.4)
-        variant = variant.removeprefix(f"{experiment}, ")  # "fixed\nfixed, N=5" reads twice
-        ax.set_title(f"{experiment}\n{variant}", fontsize=8)
-        ax.set_ylim(0, 1.05)
-    for ax in axes[len(panels) :]:
-        ax.set_axis_off()
-    for ax in axes[::ncols]:
-        ax.set_ylabel("next-target accuracy\n(held-out)", fontsize=8)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncols=len(labels))
-    fig.suptitle("What each latent knows: probes of the next target", fontsize=10)
+    nan = float("nan")
+    names = []
+    for g, _, n in rows:
+        variant = describe_variant(g.variant).removeprefix(f"{g.experiment}, ")
+        names.append(f"{g.experiment} | {variant} | {g.label} ({n} seed{'s' * (n > 1)})")
+    y = np.arange(len(rows))
+    fig = Figure(figsize=(13, 0.42 * len(rows) + 1.6), layout="constrained")
+    axes = fig.subplots(1, len(FIGURE_PHASES) + 1, sharey=True, squeeze=False)[0]
+    height = 0.8 / len(PROBE_BARS)
+    gains = [
+        m.get(f"{p}:{k}", nan) for _, m, _ in rows for p in FIGURE_PHASES for k, _ in PROBE_BARS
+    ]
+    lo, hi = np.nanmin([0.0, *gains]), np.nanmax([0.5, *gains])
+    for ax, phase in zip(axes, FIGURE_PHASES, strict=False):
+        for i, (k, label) in enumerate(PROBE_BARS):
+            off = (i - (len(PROBE_BARS) - 1) / 2) * height
+            vals = [m.get(f"{phase}:{k}", nan) for _, m, _ in rows]
+            ax.barh(y + off, vals, height, label=label, color=f"C{i}")
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_xlim(lo - 0.05, hi + 0.05)  # the phases on one scale
+        ax.set_title(f"{phase}: gain in next-target accuracy", fontsize=8)
+        ax.tick_params(labelsize=7)
+    ax = axes[-1]
+    for i, (k, label) in enumerate((("trained", "clock from v: trained"),
+                                    ("untrained", "clock from v: untrained"))):  # fmt: skip
+        vals = [m.get(f"clock:{k}", nan) for _, m, _ in rows]
+        ax.barh(y + (i - 0.5) * 0.4, vals, 0.4, label=label, color=f"C{i + 3}")
+    chance = [m.get("clock:chance", nan) for _, m, _ in rows]
+    ax.vlines(chance, y - 0.45, y + 0.45, colors="k", label="chance (majority)")
+    ax.set_xlim(0, 1.05)
+    ax.set_title("episode clock decoded from v (MLP)", fontsize=8)
+    ax.tick_params(labelsize=7)
+    axes[0].set_yticks(y, names, fontsize=7)
+    axes[0].invert_yaxis()
+    handles, labels = [], []
+    for a in (axes[0], axes[-1]):  # the gain panels share their bars' legend
+        h, lab = a.get_legend_handles_labels()
+        handles += h
+        labels += lab
+    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncols=3)
+    fig.suptitle(
+        "What each latent knows beyond the state: MLP probes of the next target (held-out)",
+        fontsize=10,
+    )
     paths = [out_dir / "probe.png", out_dir / "probe.svg"]
     fig.savefig(paths[0], dpi=130, bbox_inches="tight")
     fig.savefig(paths[1], bbox_inches="tight")

@@ -214,20 +214,26 @@ def _probe_section(runs: RunSet, out_dir: Path, max_probes: int | None) -> tuple
 
 
 PROBE_TEXT = f"""\
-Accuracy of a linear probe (multinomial logistic regression on the latent alone) that
-decodes the human's next target (the target of the next arrival still ahead) from each
-latent method's latent, on held-out humans ({probe.HUMANS} humans x {probe.EPISODES}
-episodes, played by the trained greedy robot): fit on half of the sessions, scored on the
-other half, over the steps where the state does not show the target (the incoming ball is
-left out). **untrained**: the same probe on the same method's encoder as initialised from
-the run's seed, fed the identical history. **kNN**: a {probe.KNN}-nearest-neighbour probe on
-the same latents and split, which also reads codes a linear probe cannot (the target row as
-one number probes at chance linearly, docs/analysis.md); a random encoder's latents can
-carry the history too, so it has its untrained column as well. **previous target**: the
-rule "the target of the previous pass". **chance**: majority-class rate of the scoring
-half. **ceiling**: share of scored steps whose target occurs in the fit half at all.
-**start**: the steps before the episode's first serve, where only the history can tell the
-target in every preset. Means over seeds; every phase of every run in its run folder's
+Does the latent add knowledge of the human's next target (the target of the next arrival
+still ahead) beyond what the state shows? On held-out humans ({probe.HUMANS} humans x
+{probe.EPISODES} episodes, played by the trained greedy robot), per phase, one MLP probe
+({probe.HIDDEN} ReLU units, whitened inputs) is fit on half of the sessions and scored on the
+other half for each input: the observation s alone (**[s]**, its accuracy shown), s with the
+trained latent v, s with the same method's encoder as initialised from the run's seed (fed
+the identical history), and s with the one-hot target of the previous pass (the rule "the
+previous pass's target", given to the same probe). **gain**: accuracy of [s, x] minus that of
+[s]. A latent that knows more of the human than the state has a **trained gain** above its
+**untrained gain** (a random encoder of the history carries some of it too), and one that
+anticipates as well as the rule reaches the **previous gain**. The Oracle's latent (the
+one-hot target) is the maximal gain, 1 - [s]. **start**: the steps before the episode's
+first serve, where the state shows nothing of the target in every preset; **miss**: the
+human holds a new ball after a miss; **return** (the ball flies back) and **hit** (the step
+before the human's hit): in the fixed, noisy and long-history presets the ball's row shows
+the target after a hit, so the state decodes it there and a gain is near 0.
+**clock**: the episode's step decoded from v by the same MLP (the majority class as
+chance): a latent that is mostly a clock decodes it and gains nothing. Means over seeds;
+'-' where a probe.json lacks a value (too few steps in a phase, or an older probe); every
+probe of every run (linear and kNN probes of v alone included) in its run folder's
 probe.json (docs/analysis.md)."""
 
 
