@@ -361,6 +361,148 @@ def test_partner_returning_invalid_row_raises():
         venv.step(np.ones(2, dtype=np.int64))
 
 
+class Returns:
+    """A Partner that returns ``value`` at every choice moment, whatever it is."""
+
+    value: object = 2
+
+    def reset(self, rng):
+        pass
+
+    def choose(self, history):
+        return self.value
+
+
+class VectorReturns:
+    """A VectorPartner that returns ``value`` for every environment (an array of it), or
+    ``value`` itself when ``whole``."""
+
+    value: object = 2
+    whole = False
+
+    def reset(self, rng, n):
+        self.n = n
+
+    def choose_batch(self, h):
+        t = self.value if self.whole else np.full(self.n, self.value)
+        return t, np.zeros((self.n, h.n_targets))
+
+    def describe(self):
+        return {"weights": np.full((self.n, 3), np.nan), "human_id": np.zeros(self.n, int)}
+
+
+def returning(base, value, whole=False):
+    return type(
+        f"{base.__name__}Of{type(value).__name__.title()}", (base,), dict(value=value, whole=whole)
+    )
+
+
+BAD_TARGETS = [
+    (-1, "target -1 (environment 0)"),
+    (9, "target 9 (environment 0)"),
+    (99, "target 99 (environment 0)"),
+    (2.7, "target 2.7, a float (environment 0)"),
+    (3.0, "target 3.0, a float (environment 0)"),
+    (float("nan"), "target nan, a float (environment 0)"),
+    (float("inf"), "target inf, a float (environment 0)"),
+    ("3", "target '3', a str (environment 0)"),
+    (True, "target True, a bool (environment 0)"),
+    (None, "target None, a NoneType (environment 0)"),
+]
+
+
+@pytest.mark.parametrize("vector", [False, True], ids=["Partner", "VectorPartner"])
+@pytest.mark.parametrize(("value", "message"), BAD_TARGETS)
+def test_every_target_a_partner_returns_is_checked_naming_it(vector, value, message):
+    """-1 and NaN once played on (NaN as a huge int), 99 was an IndexError, 2.7 and "3" were
+    truncated by int(), inf an OverflowError: each is one ValueError naming the partner's
+    class, the value and the valid range."""
+    cls = returning(VectorReturns if vector else Returns, value)
+    venv = CoPassVectorEnv(3, partner=cls() if vector else cls, n_targets=9, travel_steps=2)
+    venv.reset(seed=0)
+    method = "choose_batch" if vector else "choose"
+    with pytest.raises(ValueError) as err:
+        venv.step(np.ones(3, dtype=np.int64))
+    text = str(err.value)
+    assert text.startswith(f"partner {cls.__name__}.{method} returned {message}"), text
+    assert text.endswith("valid targets are integers in 0..8, one per environment")
+    assert "\n" not in text
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        (np.zeros(2, dtype=np.int64), r"targets of shape \(2,\) for 3 environment\(s\)"),
+        (np.zeros((3, 1), dtype=np.int64), r"targets of shape \(3, 1\)"),
+        (4, r"targets of shape \(\) for 3 environment\(s\) \(4\)"),
+        ([1, [2], 3], r"target \[2\], a list \(environment 1\)"),
+    ],
+    ids=["too-few", "a-column", "a-scalar", "ragged"],
+)
+def test_a_vector_partner_returns_one_target_per_environment(value, message):
+    cls = returning(VectorReturns, value, whole=True)
+    venv = CoPassVectorEnv(3, partner=cls(), n_targets=9, travel_steps=2)
+    venv.reset(seed=0)
+    with pytest.raises(
+        ValueError, match=rf"^partner {cls.__name__}.choose_batch returned {message}"
+    ):
+        venv.step(np.ones(3, dtype=np.int64))
+
+
+@pytest.mark.parametrize(
+    "value", [3, np.int8(3), np.uint16(3), np.int64(3)], ids=lambda v: type(v).__name__
+)
+def test_targets_of_every_integer_kind_are_played(value):
+    for vector in (False, True):
+        cls = returning(VectorReturns if vector else Returns, value)
+        venv = CoPassVectorEnv(2, partner=cls() if vector else cls, n_targets=9, travel_steps=2)
+        venv.reset(seed=0)
+        *_, info = venv.step(np.ones(2, dtype=np.int64))
+        assert info["target"].dtype == np.int64 and info["target"].tolist() == [3, 3]
+    whole = returning(VectorReturns, np.array([1, 8], dtype=np.uint8), whole=True)
+    venv = CoPassVectorEnv(2, partner=whole(), n_targets=9, travel_steps=2)
+    venv.reset(seed=0)
+    assert venv.step(np.ones(2, dtype=np.int64))[-1]["target"].tolist() == [1, 8]
+
+
+def test_the_bad_environment_is_the_one_named():
+    class Second:
+        def reset(self, rng):
+            self.first = not hasattr(Second, "made")
+            Second.made = True
+
+        def choose(self, history):
+            return 4 if self.first else 12
+
+    venv = CoPassVectorEnv(3, partner=Second, n_targets=9, travel_steps=2)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=r"Second.choose returned target 12 \(environment 1\)"):
+        venv.step(np.ones(3, dtype=np.int64))
+
+
+class NegativeHuman(VectorReturns):
+    value = -1
+
+
+class NanHuman(VectorReturns):
+    value = float("nan")
+
+
+@pytest.mark.parametrize("cls", [NegativeHuman, NanHuman])
+def test_training_against_a_partner_of_bad_targets_fails_in_one_line(cls, tmp_path, capsys):
+    """Such a VectorPartner trained to DONE with exit status 0."""
+    from tiny_runs import ARGV
+
+    from betrans.cli import main
+
+    argv = [*ARGV, "--partner", f"{__name__}:{cls.__name__}", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"betrans: error: partner {cls.__name__}.choose_batch returned target")
+    assert err.count("\n") == 1 and "valid targets are integers in 0..8" in err
+    assert not (tmp_path / "fixed-oracle-s0" / "DONE").exists()
+
+
 def test_partner_that_is_not_a_partner_raises():
     with pytest.raises(ValueError, match="partner"):
         CoPassEnv(partner=42)

@@ -33,7 +33,13 @@ from gymnasium.error import ResetNeeded as GymResetNeeded
 from betrans import partners
 from betrans.checks import check_int
 from betrans.envs.config import NOISE_VARIANCE, CoPassConfig
-from betrans.humans.partner import PassHistory, VectorPartner, as_vector_partner, partner_name
+from betrans.humans.partner import (
+    PassHistory,
+    PerEnvPartners,
+    VectorPartner,
+    as_vector_partner,
+    partner_name,
+)
 from betrans.plain import generator_from_state, generator_state
 
 OBS_DIM = 5  # ball column, ball row, ball vx, ball vy, robot row
@@ -74,6 +80,63 @@ def make_partner(cfg: CoPassConfig, partner: object | None) -> VectorPartner:
     if partner is None:
         return partners.build(cfg)
     return as_vector_partner(partner)
+
+
+def checked_targets(target: Any, n_targets: int, num_envs: int, partner: Any) -> np.ndarray:
+    """The targets ``partner`` returned at a choice moment, as int64 ``(num_envs,)``: integers
+    (of an integer dtype: no floats, bools or strings) in ``0..n_targets-1``, one per
+    environment; else one ValueError naming the partner's class, the first bad value and the
+    valid range. Every target of every partner passes here (``CoPassCore``) once per choice
+    moment: a dtype test and a min and a max over the batch."""
+    t = target if isinstance(target, np.ndarray) else _array(target)
+    if t.dtype.kind in "iu" and t.shape == (num_envs,):
+        if t.min() >= 0 and t.max() < n_targets:
+            return t if t.dtype == np.int64 else t.astype(np.int64)
+    valid = f"valid targets are integers in 0..{n_targets - 1}, one per environment"
+
+    def who(i: int) -> str:
+        if isinstance(partner, PerEnvPartners) and i < len(partner.partners):
+            return f"{type(partner.partners[i]).__name__}.choose"
+        return f"{type(partner).__name__}.choose_batch"
+
+    if t.shape != (num_envs,):
+        raise ValueError(
+            f"partner {who(0)} returned targets of shape {t.shape} for {num_envs} "
+            f"environment(s) ({_shown(target)}); {valid}"
+        )
+    if t.dtype.kind in "iu":
+        i = int(np.flatnonzero((t < 0) | (t >= n_targets))[0])
+        raise ValueError(f"partner {who(i)} returned target {t[i]} (environment {i}); {valid}")
+    values = t.tolist()  # another dtype (float, bool, str, object): Python values
+    for i, v in enumerate(values):
+        if not _is_int(v):
+            raise ValueError(
+                f"partner {who(i)} returned target {v!r}, a {type(v).__name__} "
+                f"(environment {i}); {valid}"
+            )
+        if not 0 <= v < n_targets:
+            raise ValueError(f"partner {who(i)} returned target {v} (environment {i}); {valid}")
+    return t.astype(np.int64)  # an object array of integers in range
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int | np.integer) and not isinstance(v, bool | np.bool_)
+
+
+def _array(target: Any) -> np.ndarray:
+    try:
+        return np.asarray(target)
+    except (TypeError, ValueError):  # ragged or odd: an object array the check refuses
+        items = list(target) if isinstance(target, list | tuple) else [target]
+        out = np.empty(len(items), dtype=object)
+        for i, v in enumerate(items):
+            out[i] = v
+        return out
+
+
+def _shown(target: Any) -> str:
+    text = repr(target)
+    return text if len(text) <= 80 else text[:77] + "..."
 
 
 class CoPassCore:
@@ -285,6 +348,7 @@ class CoPassCore:
     def _choose(self, human_action: np.ndarray | None) -> None:
         """A choice moment: the partner (or the PettingZoo human agent) sets the target."""
         target, latent = self.partner.choose_batch(self.history())
+        target = checked_targets(target, self.K, self.num_envs, self.partner)
         if human_action is not None:
             own = human_action < self.K
             target = np.where(own, human_action, target)

@@ -140,18 +140,20 @@ class PerEnvPartners:
         self._ids = rng.integers(0, 2**62, size=n)  # from the human stream: seeded, reproducible
 
     def choose_batch(self, history: PassHistory) -> tuple[np.ndarray, np.ndarray]:
-        n_targets = history.n_targets
-        targets = np.empty(len(self.partners), dtype=np.int64)
-        for i, p in enumerate(self.partners):
-            choice = int(p.choose(history.for_env(i)))
-            if not 0 <= choice < n_targets:
-                raise ValueError(
-                    f"partner {type(p).__name__}.choose returned target {choice}; "
-                    f"valid targets are 0..{n_targets - 1}"
-                )
-            targets[i] = choice
-        latent = np.zeros((len(targets), n_targets))
-        latent[np.arange(len(targets)), targets] = 1.0
+        """Each partner's choice, as it returned it (not converted: the co-pass core checks
+        every target, ``betrans.envs.core.checked_targets``), and their one-hot latents."""
+        n, n_targets = len(self.partners), history.n_targets
+        choices = [p.choose(history.for_env(i)) for i, p in enumerate(self.partners)]
+        if all(type(c) is int or isinstance(c, np.integer) for c in choices):
+            targets = np.asarray(choices)
+        else:  # as they are, each in its own cell
+            targets = np.empty(n, dtype=object)
+            for i, c in enumerate(choices):
+                targets[i] = c
+        latent = np.zeros((n, n_targets))
+        if targets.dtype.kind in "iu" and targets.shape == (n,):
+            ok = np.flatnonzero((targets >= 0) & (targets < n_targets))
+            latent[ok, targets[ok]] = 1.0
         return targets, latent
 
     def describe(self) -> dict[str, np.ndarray]:
