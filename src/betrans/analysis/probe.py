@@ -93,7 +93,14 @@ from typing import Any
 
 import numpy as np
 
-from betrans.rundir import CHECKPOINT, PROBE, RunFolderError, atomic_write_text, read_config
+from betrans.rundir import (
+    CHECKPOINT,
+    CONFIG,
+    PROBE,
+    RunFolderError,
+    atomic_write_text,
+    read_config,
+)
 
 SEED = 2_000_029  # held-out humans of the probe (not the eval seed 1_000_003)
 # parallel held-out humans, one session each at the default session length: the halves are
@@ -564,6 +571,10 @@ def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISOD
     if ckpt is None:
         return None
     keys = {_key(train, humans, episodes, seed, ckpt)}
+    # a probe.json written by an older betrans was keyed on the config as it was written
+    # (before ``rundir.upgrade_config`` filled in what that version ran with)
+    raw = json.loads((run_dir / CONFIG).read_text()).get("train")
+    keys.add(_key(raw, humans, episodes, seed, ckpt))
     if train.get("device") == "cpu":  # the key of a probe.json written before 0.5.0
         older = {k: v for k, v in train.items() if k != "device"}
         keys.add(_key(older, humans, episodes, seed, ckpt))
