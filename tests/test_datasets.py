@@ -167,3 +167,61 @@ def test_betrans_pretrains_on_a_dataset_deterministically(tmp_path):
     with pytest.raises(ValueError, match="method 'oracle' does not pre-train"):
         train(tiny(pretrain_data=str(path)), tmp_path / "d", progress=False)
     assert not (tmp_path / "d").exists()  # refused before the run folder is made
+
+
+# ---------------------------------------------------------------------------- relative folders
+SMALL = ["--episodes", "2", "--session", "1", "--travel-steps", "2", "--n-targets", "9"]
+SMALL += ["--env", "passes=3"]
+
+
+def test_record_into_a_relative_folder(tmp_path, monkeypatch, capsys):
+    """The README's `betrans record ... --out datasets/` failed on a doubled path."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["record", "--partner", "biased", *SMALL, "--out", "datasets/"]) == 0
+    path = tmp_path / "datasets" / "betrans" / "biased-fixed-s0-v0"
+    assert f"in {path}" in capsys.readouterr().out
+    assert len(datasets.load("betrans/biased-fixed-s0", "datasets").episodes) == 2
+    assert datasets.load("datasets/betrans/biased-fixed-s0-v0").path == path
+    assert not [p for p in (tmp_path / "datasets").iterdir() if p.name.startswith(".")]
+    # a relative $MINARI_DATASETS_PATH, taken from the folder it is given in
+    monkeypatch.setenv(datasets.ENV_VAR, "rel/ds")
+    assert datasets.datasets_root() == tmp_path / "rel" / "ds"
+    assert main(["record", *SMALL, "--name", "here"]) == 0
+    assert (tmp_path / "rel" / "ds" / "here-v0" / "data").is_dir()
+    monkeypatch.chdir(tmp_path / "rel")  # read back from elsewhere: it is found by its path
+    assert datasets.load("here", tmp_path / "rel" / "ds").path == tmp_path / "rel/ds/here-v0"
+
+
+def test_evaluate_records_into_a_relative_folder(robot, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    argv = ["evaluate", "--robot", str(robot), "--record", "me", "--datasets", "ds", "--json"]
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["recorded"] == str(tmp_path / "ds" / "me-v0")
+    replay = ["evaluate", "--robot", str(robot), "--dataset", "me", "--datasets", "ds"]
+    assert main(replay) == 0
+    capsys.readouterr()
+    assert main(argv) == 2  # taken: refused before it plays
+    assert "--record me: dataset" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "name", ["../evil", "a/../../evil", "./evil", "a.b", "x/y/z", "/abs/evil", "a:b", "n/evil"]
+)
+def test_a_bad_dataset_name_is_refused_before_anything_is_written(name, tmp_path, capsys):
+    """--name ../evil was refused only after an empty evil-v0/data was made beside the
+    datasets folder, which then blocked --name evil."""
+    out = tmp_path / "ds"
+    assert main(["record", *SMALL, "--out", str(out), "--name", name]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("betrans: error: dataset name ") and "is not a Minari id" in err
+    assert err.count("\n") == 1
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == []
+    assert main(["record", *SMALL, "--out", str(out), "--name", "evil"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["evil-v0"]
+
+
+def test_the_default_name_of_a_module_partner_is_a_minari_id(tmp_path, capsys):
+    """`module.sub:Class` kept its '.', which Minari refuses."""
+    spec = "betrans.humans.scripted:MissSeeker"
+    assert main(["record", "--partner", spec, *SMALL, "--out", str(tmp_path)]) == 0
+    assert (tmp_path / "betrans" / "betrans_humans_scripted_MissSeeker-fixed-s0-v0").is_dir()

@@ -473,3 +473,25 @@ def test_a_game_is_recorded_as_a_dataset_and_replays(run_dir, tmp_path, capsys):
                  "--json"]) == 0  # fmt: skip
     replay = json.loads(capsys.readouterr().out)
     assert sum(replay["returns"]) == msgs[-1]["hits"] and replay["episodes"] == 2
+
+
+def test_a_game_is_recorded_into_a_relative_folder(run_dir, tmp_path, monkeypatch):
+    """`play --record DIR` with a relative DIR played the whole game, then logged "game 1 not
+    recorded" (a doubled path); the folder is resolved once, when the server starts."""
+    pytest.importorskip("minari")
+    from betrans import datasets
+
+    monkeypatch.chdir(tmp_path)
+    for record, where in (("ds", tmp_path / "ds"), ("", tmp_path / "env-ds")):
+        monkeypatch.setenv(datasets.ENV_VAR, "env-ds")
+        logs = []
+        srv = PlayServer(run_dir, speed=100, timeout=WAIT, episodes=1, log=logs.append,
+                         record=record)  # fmt: skip
+        assert srv.record == str(where)
+        monkeypatch.chdir(tmp_path / ".." if record else tmp_path)  # it does not move
+        with TestClient(srv.app) as client, client.websocket_connect("/ws") as ws:
+            assert _play_game(ws)[-1]["type"] == "over"
+        monkeypatch.chdir(tmp_path)
+        assert logs[-1] == f"game 1 recorded: {srv.game.recorded}", logs
+        assert srv.game.recorded.parent == where / "betrans"
+        assert len(datasets.load(str(srv.game.recorded)).episodes) == 1

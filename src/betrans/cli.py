@@ -381,8 +381,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
         raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
     run_dir = resolve_robot(args.robot)
-    if args.record:
-        datasets.dataset_id(args.record)  # a bad name fails before anything is played
+    if args.record:  # a bad or taken name fails before anything is played
+        taken = datasets.datasets_root(args.datasets) / datasets.dataset_id(args.record)
+        if taken.exists():
+            raise ValueError(f"--record {args.record}: dataset {taken} already exists")
     policy = RunPolicy(run_dir)
     cfg = policy.cfg
     if args.dataset:
@@ -547,7 +549,7 @@ def _record(args: argparse.Namespace) -> int:
         def act(x, obs, info):
             return bot.act(obs, info)
 
-    label = re.sub(r"[^\w.-]", "_", tc.partner)
+    label = re.sub(r"[^\w-]", "_", tc.partner)  # a Minari name: no '.' (module:Class)
     name = args.name or f"betrans/{label}-{tc.preset}-s{args.seed}"
     path = datasets.record(
         env_cfg, source, act, args.episodes, args.session or env_cfg.session_episodes,

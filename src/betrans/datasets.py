@@ -50,7 +50,10 @@ ENV_VAR = "MINARI_DATASETS_PATH"
 GAME_KEYS = (
     "travel_steps", "n_targets", "passes", "target_changes", "session_episodes",
 )  # fmt: skip
-_ID = re.compile(r"^(?:[\w:.-]+/)?[\w:.-]+?-v\d+$")
+#: a Minari dataset id as Minari itself accepts it (``minari.dataset.minari_dataset``): an
+#: optional namespace of two or more characters, a name and a version, of letters, digits,
+#: ``_`` and ``-`` only (no ``.``: no ``..`` that would leave the datasets folder)
+_ID = re.compile(r"^(?:[-\w]{2,}/)?[-\w]+?-v\d+$")
 
 
 def _minari() -> Any:
@@ -65,12 +68,12 @@ def _minari() -> Any:
 
 
 def datasets_root(root: str | Path | None = None) -> Path:
-    """The folder of the datasets: ``root``, else ``$MINARI_DATASETS_PATH``, else Minari's
-    default ``~/.minari/datasets``."""
-    if root:
-        return Path(root)
-    env = os.environ.get(ENV_VAR)
-    return Path(env) if env else Path.home() / ".minari" / "datasets"
+    """The folder of the datasets, absolute (a relative one is taken from the current
+    folder, now: Minari, handed a relative folder, joined it twice): ``root``, else
+    ``$MINARI_DATASETS_PATH``, else Minari's default ``~/.minari/datasets``."""
+    if not root:
+        root = os.environ.get(ENV_VAR) or Path.home() / ".minari" / "datasets"
+    return Path(os.path.abspath(Path(root).expanduser()))
 
 
 def dataset_id(name: str) -> str:
@@ -83,7 +86,7 @@ def dataset_id(name: str) -> str:
     if not _ID.match(name):
         raise ValueError(
             f"dataset name {name!r} is not a Minari id: [namespace/]name[-vN], letters, digits, "
-            "'_', '-', '.', ':' only"
+            "'_' and '-' only (a namespace of 2 characters or more)"
         )
     return name
 
@@ -348,7 +351,7 @@ def load(name: str, root: str | Path | None = None) -> Recording:
     minari = _minari()
     from minari.dataset.minari_dataset import MinariDataset
 
-    given = Path(name)
+    given = Path(os.path.abspath(Path(name).expanduser()))
     if given.is_dir() and ((given / "data").is_dir() or (given / "metadata.json").is_file()):
         data = given / "data" if (given / "data").is_dir() else given
         path = data.parent
@@ -494,9 +497,10 @@ def record(
     ``source``'s latents (``training.play_sessions``), and write them as dataset ``name``."""
     from betrans.training import play_sessions
 
-    dataset_id(name)  # a bad name fails before anything is played
-    if (datasets_root(root) / dataset_id(name)).exists():
-        raise ValueError(f"dataset {dataset_id(name)} already exists in {datasets_root(root)}")
+    ident = dataset_id(name)  # a bad name fails before anything is played
+    root = datasets_root(root)  # absolute, once
+    if (root / ident).exists():
+        raise ValueError(f"dataset {ident} already exists in {root}")
     humans = max(1, math.ceil(episodes / session))
     rec = Recorder(robot=robot, seed=seed, limit=episodes)
     play_sessions(env_cfg, source, act, humans, session, seed, rec.on_step)

@@ -72,11 +72,14 @@ class PlayServer:
         record: str | None = None,
     ):
         self.run_dir, self.spec = Path(run_dir), spec or str(run_dir)
-        self.record = record  # datasets folder each game is recorded to ("": the default)
+        #: datasets folder each game is recorded to (given "": the default one), absolute:
+        #: resolved once, now
+        self.record = record
         if record is not None:
-            from betrans.datasets import _minari
+            from betrans.datasets import _minari, datasets_root
 
             _minari()  # the datasets extra: fails before anything is served
+            self.record = str(datasets_root(record or None))
         self.speed = check_speed(speed)
         if not timeout > 0:
             raise ValueError(f"--timeout {timeout!r}: the time limit must be > 0 seconds")
