@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -139,6 +140,125 @@ def test_stale_temporary_files_are_removed_on_resume(tmp_path, monkeypatch):
     assert (run / DONE).exists()
     assert sorted(p.name for p in run.glob(".*.tmp*")) == []
     assert (run / "notes.tmp1").exists()
+
+
+# ---------------------------------------------------------------------------- atomic writes
+def fake_runs(root, n=2, metrics=b"env_step,eval_return\n200,1.0\n"):
+    """``n`` complete run folders below ``root`` as export_results sees them (it only copies)."""
+    for i in range(n):
+        run = root / f"fixed-oracle-s{i}"
+        run.mkdir(parents=True)
+        for name, data in [("config.json", b'{"train": {}}'), ("metrics.csv", metrics)]:
+            (run / name).write_bytes(data)
+        (run / "returns.npz").write_bytes(b"npz")
+        (run / "DONE").write_bytes(b"{}")
+    return root
+
+
+def temps(root):
+    return sorted(str(p.relative_to(root)) for p in root.rglob(".*.tmp*"))
+
+
+@pytest.mark.parametrize("fails", ["write", "fsync", "replace"])
+def test_a_failed_atomic_write_removes_its_temporary_file_and_names_the_file(
+    fails, tmp_path, monkeypatch
+):
+    import errno
+
+    from betrans import rundir
+
+    target = tmp_path / "DONE"
+    target.write_text("old")
+
+    def too_large(*args):
+        raise OSError(errno.EFBIG, "File too large")
+
+    if fails == "write":  # open(...).write: the module's open, shadowed
+        real_open = open
+
+        class Full:
+            def __init__(self, f):
+                self.f = f
+
+            def __enter__(self):
+                return self
+
+            def __exit__(self, *exc):
+                self.f.close()
+
+            def write(self, data):
+                too_large()
+
+        monkeypatch.setattr(rundir, "open", lambda *a: Full(real_open(*a)), raising=False)
+    else:
+        monkeypatch.setattr(rundir.os, fails, too_large)
+    with pytest.raises(OSError) as err:
+        rundir.atomic_write_text(target, "new")
+    monkeypatch.undo()
+    assert (err.value.errno, err.value.strerror) == (errno.EFBIG, "File too large")
+    assert err.value.filename == str(target)
+    assert target.read_text() == "old" and temps(tmp_path) == []
+    # an interrupt in the middle of a write: no temporary file either
+    monkeypatch.setattr(rundir.os, "fsync", lambda fd: (_ for _ in ()).throw(KeyboardInterrupt))
+    with pytest.raises(KeyboardInterrupt):
+        rundir.atomic_write_text(target, "new")
+    assert target.read_text() == "old" and temps(tmp_path) == []
+
+
+def test_export_results_over_a_file_size_limit_names_the_file_and_leaves_no_temporary(tmp_path):
+    """`betrans export-results` under a file-size limit said only "betrans: error: File too
+    large" and left the half-written temporary file in the export."""
+    src = fake_runs(tmp_path / "runs", metrics=b"x" * 5000)
+    out = tmp_path / "export"
+    code = (
+        "import resource, sys; resource.setrlimit(resource.RLIMIT_FSIZE, (2000, 2000)); "
+        "from betrans.cli import main; sys.exit(main(sys.argv[1:]))"
+    )
+    argv = [sys.executable, "-c", code, "export-results", str(src), "--out", str(out)]
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2, done
+    metrics = out / "fixed-oracle-s0" / "metrics.csv"
+    assert done.stderr == f"betrans: error: cannot write {metrics}: File too large\n"
+    assert temps(out) == [] and not (out / "fixed-oracle-s0" / "DONE").exists()
+
+
+def test_export_results_removes_what_a_killed_export_left(tmp_path, monkeypatch):
+    from betrans import rundir
+
+    src = fake_runs(tmp_path / "runs")
+    out = tmp_path / "export"
+    # an export interrupted at its first DONE: no temporary file, the run not complete
+    real = rundir.os.replace
+
+    def interrupted(a, b):
+        if Path(b).name == "DONE":
+            raise KeyboardInterrupt
+        real(a, b)
+
+    monkeypatch.setattr(rundir.os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        rundir.export_results(src, out)
+    monkeypatch.undo()
+    assert temps(out) == [] and not (out / "fixed-oracle-s0" / "DONE").exists()
+    # what a killed export (SIGKILL: no clean-up) leaves, and a live writer's file
+    dead = _dead_pid()
+    run = out / "fixed-oracle-s0"
+    for name in (f".DONE.tmp{dead}", f".metrics.csv.tmp{os.getpid()}"):
+        (run / name).write_bytes(b"half")
+    live = run / f".config.json.tmp{os.getppid()}"  # another process, still running
+    live.write_bytes(b"being written")
+    assert len(load_runs(out).runs) == 0  # read: never (the run is not complete either)
+    written = rundir.export_results(src, out)
+    assert [p.name for p in written] == ["fixed-oracle-s0", "fixed-oracle-s1"]
+    assert temps(out) == [str(live.relative_to(out))]
+    assert (run / "DONE").read_bytes() == b"{}"
+
+
+def _dead_pid():
+    """The pid of a process that has ended."""
+    child = subprocess.Popen(["true"])
+    child.wait()
+    return child.pid
 
 
 # ---------------------------------------------------------------------------- garbled files

@@ -19,8 +19,11 @@ One run (``betrans.training.train``) writes one folder ``<out>/<preset>-<method>
 every complete run into another folder: the results to keep or commit, without checkpoints.
 
 Every file but ``tb/`` is written atomically (a temporary ``.<name>.tmp<pid>`` then a rename),
-so a reader sees the old or the new file, never half of one. This module imports no torch:
-the analysis and the grid's parent process read run folders through it.
+so a reader sees the old or the new file, never half of one. A write that fails removes its
+temporary file and names the file it was writing; one a killed writer left behind is never
+read, and is removed by the next writer of the folder (a resumed run, the next export). This
+module imports no torch: the analysis and the grid's parent process read run folders
+through it.
 """
 
 from __future__ import annotations
@@ -71,13 +74,33 @@ def is_complete(run_dir: Path) -> bool:
 
 # ---------------------------------------------------------------------------- atomic files
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old or the new file, never half."""
+    """Write ``data`` to ``path`` so that readers see the old or the new file, never half.
+    On any failure (a full disk, a file-size limit, an interrupt) the temporary file is
+    removed, and an ``OSError`` is raised again naming ``path``."""
+    path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException as err:
+        try:
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+        if isinstance(err, OSError):
+            raise _naming(err, path) from err
+        raise
+
+
+def _naming(err: OSError, path: Path) -> OSError:
+    """``err`` about ``path`` (``filename`` set: the CLI's one line names the file)."""
+    why = err.strerror or str(err) or type(err).__name__
+    if err.errno is None:
+        return OSError(f"cannot write {path}: {why}")
+    return OSError(err.errno, why, str(path))
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -117,6 +140,7 @@ def export_results(src: Path | str, dest: Path | str) -> list[Path]:
             continue
         out = dest / run.relative_to(src)
         out.mkdir(parents=True, exist_ok=True)
+        remove_dead_temps(out)  # an export killed mid-way left them
         (out / DONE).unlink(missing_ok=True)  # complete again only once every file is in
         for name in RESULTS:
             if (run / name).is_file():
@@ -133,6 +157,33 @@ def remove_stale_temps(run_dir: Path) -> list[Path]:
     for p in stale:
         p.unlink(missing_ok=True)
     return stale
+
+
+def remove_dead_temps(folder: Path) -> list[Path]:
+    """Delete the temporary files in ``folder`` whose writer is not running any more (a
+    killed one's; this process's own too): those of another live process are left alone
+    (readers never read them). Returns what was removed."""
+    stale = []
+    for p in folder.iterdir():
+        if not (_TEMP.match(p.name) and p.is_file()):
+            continue
+        pid = int(p.name.rsplit(".tmp", 1)[1])
+        if pid == os.getpid() or not _alive(pid):
+            p.unlink(missing_ok=True)
+            stale.append(p)
+    return stale
+
+
+def _alive(pid: int) -> bool:
+    if pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except PermissionError:  # another user's process
+        return True
+    except (ProcessLookupError, OverflowError):  # none by that pid; no pid at all
+        return False
+    return True
 
 
 def set_aside_checkpoint(run_dir: Path) -> Path:
