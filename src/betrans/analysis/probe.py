@@ -187,25 +187,42 @@ def collect(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
     same run sees the identical history (observations, the trained robot's actions)."""
     import torch
 
-    from betrans.buffers import SequenceBuffer
-    from betrans.envs.copass import CoPassVectorEnv
-    from betrans.envs.core import OBS_DIM
     from betrans.training import RunPolicy
 
     trained = RunPolicy(run_dir, trained=True)
     untrained = RunPolicy(run_dir, trained=False)
+
+    def act(obs: np.ndarray, z: np.ndarray, info: dict) -> np.ndarray:
+        x = torch.from_numpy(np.concatenate([obs, z], axis=1, dtype=np.float32))
+        with torch.no_grad():
+            return trained.agent.act(x, greedy=True).numpy()
+
     env_cfg = trained.cfg.env_config(humans="eval")
+    return collect_play(env_cfg, [trained.source, untrained.source], act, humans, episodes, seed)
+
+
+def collect_play(env_cfg: Any, sources: list[Any], act: Any, humans: int = HUMANS,
+                 episodes: int = EPISODES, seed: int = SEED) -> ProbeData:  # fmt: skip
+    """Play ``act(obs, z, info) -> actions`` (``z``: the first source's latents) with
+    ``humans`` held-out humans of ``env_cfg`` for ``episodes`` episodes (reset with
+    ``seed``); two latent sources (trained, untrained) see the identical history, each in a
+    buffer of its own. Also the offline probe of ``benchmarks/bench_latent_budget.py``,
+    where a scripted robot plays."""
+    from betrans.buffers import SequenceBuffer
+    from betrans.envs.copass import CoPassVectorEnv
+    from betrans.envs.core import OBS_DIM
+
     n, steps = env_cfg.travel_steps, env_cfg.episode_steps
     env = CoPassVectorEnv(humans, config=env_cfg)
     obs, info = env.reset(seed=seed)
     everyone = np.ones(humans, dtype=bool)
     encoders = []
-    for policy in (trained, untrained):
+    for source in sources:
         buffer = SequenceBuffer(episodes * steps + 1, humans, OBS_DIM)
         buffer.origins(everyone, everyone)
-        encoders.append((policy.source, buffer, policy.source.new_context(buffer)))
+        encoders.append((source, buffer, source.new_context(buffer)))
     rows = episodes * steps
-    zs = [np.zeros((rows, humans, trained.source.dim), dtype=np.float32) for _ in encoders]
+    zs = [np.zeros((rows, humans, sources[0].dim), dtype=np.float32) for _ in encoders]
     t = np.zeros((rows, humans), dtype=np.int64)
     seen = np.zeros((rows, humans, OBS_DIM), dtype=np.float32)
     target = np.zeros((rows, humans), dtype=np.int64)
@@ -217,9 +234,7 @@ def collect(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
         for i, (source, buffer, ctx) in enumerate(encoders):
             zs[i][r] = source.act(obs, info, buffer, ctx)
         t[r], target[r], session[r], seen[r] = info["t"], info["target"], sess, obs
-        x = torch.from_numpy(np.concatenate([obs, zs[0][r]], axis=1, dtype=np.float32))
-        with torch.no_grad():
-            action = trained.agent.act(x, greedy=True).numpy()
+        action = np.asarray(act(obs, zs[0][r], info))
         next_obs, rew, _, truncated, next_info = env.step(action)
         reward[r] = rew
         done = bool(truncated[0])
