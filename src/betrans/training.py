@@ -34,6 +34,7 @@ from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents import make_source
 from betrans.latents.base import LatentSource, NoLatent
 from betrans.options import coerce_all, option_table
+from betrans.robots import RandomRobot
 from betrans.rundir import (  # the run folder (its helpers are still importable from here)
     CHECKPOINT,
     CONFIG,
@@ -413,14 +414,7 @@ def collect_random(env_cfg: CoPassConfig, steps: int, n_envs: int, seed: int) ->
     """``steps`` random-action co-pass steps (summed over ``n_envs`` environments, rounded up
     to whole lock-steps) in a buffer: envs reset with ``seed``, actions drawn from a numpy
     generator seeded with ``seed``, no latent."""
-    per_env = max(1, math.ceil(steps / n_envs))
-    env = CoPassVectorEnv(n_envs, config=env_cfg)
-    buffer = SequenceBuffer(per_env, n_envs, OBS_DIM)
-    rollout = Rollout(env, buffer, NoLatent(OBS_DIM, N_ACTIONS, env_cfg), seed=seed)
-    rng = np.random.default_rng(seed)
-    for _ in range(per_env):
-        rollout.step(rng.integers(0, N_ACTIONS, size=n_envs))
-    return buffer
+    return collect_robot(env_cfg, RandomRobot(env_cfg, seed), steps, n_envs, seed)
 
 
 def collect_robot(
@@ -437,8 +431,10 @@ def collect_robot(
     rng = np.random.default_rng(seed)
     for _ in range(per_env):
         a = robot.act(rollout.obs, rollout.info)
-        noisy = rng.random(n_envs) < eps
-        rollout.step(np.where(noisy, rng.integers(0, N_ACTIONS, size=n_envs), a))
+        if eps > 0:
+            noisy = rng.random(n_envs) < eps
+            a = np.where(noisy, rng.integers(0, N_ACTIONS, size=n_envs), a)
+        rollout.step(a)
     return buffer
 
 
