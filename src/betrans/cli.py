@@ -222,8 +222,10 @@ def _train(args: argparse.Namespace) -> int:
         run_dirs = train_population(
             cfgs, args.out, progress=progress, restart=args.restart, population=args.population
         )
+    from betrans.rundir import read_done
+
     for run_dir in run_dirs:
-        final = json.loads((run_dir / "DONE").read_text())
+        final = read_done(run_dir)
         print(
             f"{run_dir}: held-out return {final['eval_return']:.3f} "
             f"(hit rate {final['eval_hit_rate']:.3f}) after {final['env_step']} env steps"
@@ -1156,6 +1158,49 @@ def _add_export_results_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_export_results)
 
 
+def _add_seal_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "seal",
+        help="record the digest of config and results in the DONE of finished runs without one",
+        description=(
+            "A run's DONE records the sha256 of its config.json, metrics.csv and returns.npz, "
+            "and the analysis leaves out a run whose files no longer match. A run finished "
+            "before betrans recorded it has none: this checks every complete run below RUNS "
+            "as the analysis does and records the digest of those without one. A run with a "
+            "digest is checked, never changed; one that fails a check is not sealed."
+        ),
+    )
+    p.add_argument("runs", help="root folder of the runs or results, e.g. results/paper")
+    p.set_defaults(func=_seal)
+
+
+def _seal(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from betrans.analysis.runs import load_run
+    from betrans.rundir import CONFIG, DONE, seal
+
+    root = Path(args.runs)
+    if not root.is_dir():
+        raise ValueError(f"no such folder: {root}")
+    sealed = kept = refused = 0
+    for done in sorted(root.rglob(DONE)):
+        run = done.parent
+        if not (run / CONFIG).is_file():
+            continue
+        try:
+            load_run(run)  # the digest it has, if any, and the results' own checks
+            if seal(run):
+                sealed += 1
+            else:
+                kept += 1
+        except (KeyError, TypeError, ValueError) as err:
+            refused += 1
+            print(f"betrans seal: not sealed {run}: {err}", file=sys.stderr)
+    print(f"{root}: {sealed} runs sealed, {kept} sealed already, {refused} not sealed")
+    return 1 if refused else 0
+
+
 def _export_results(args: argparse.Namespace) -> int:
     from betrans.rundir import export_results
 
@@ -1293,6 +1338,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_probe_parser(sub)
     _add_export_parser(sub)
     _add_export_results_parser(sub)
+    _add_seal_parser(sub)
     _add_play_parser(sub)
     return parser
 

@@ -381,7 +381,7 @@ def load(name: str, root: str | Path | None = None) -> Recording:
         cfg = CoPassConfig.from_dict(
             {**json.loads(metas[0]["copass_config"]), "partner": "biased", "partner_options": {}}
         )
-    except (ValueError, TypeError, json.JSONDecodeError) as err:
+    except (ValueError, TypeError, RecursionError) as err:
         raise ValueError(f"dataset {name}: its copass_config is unusable ({err})") from None
     return Recording(str(name), path, cfg, metas, ds)
 

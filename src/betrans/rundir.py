@@ -9,7 +9,10 @@ One run (``betrans.training.train``) writes one folder ``<out>/<preset>-<method>
     checkpoint.pt   the whole training state, written atomically at every evaluation; only
                     tensors and plain values (loaded with ``weights_only=True``: loading
                     it runs no code from the file)
-    DONE            written last: the run is complete and is never recomputed
+    DONE            written last: the run is complete and is never recomputed; it holds the
+                    final metrics row and the sha256 of config.json, metrics.csv and
+                    returns.npz as they were when the run finished (``SEALED``): the
+                    analysis leaves out a run whose files no longer match (``check_digest``)
     error.txt       the traceback of a grid run that failed (``betrans.experiments.grid``)
     probe.json      what the latent knows: a linear probe of the next target (written by
                     the report, ``betrans.analysis.probe``; recomputed when stale)
@@ -29,6 +32,7 @@ through it.
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -47,6 +51,11 @@ DONE = "DONE"
 ERROR = "error.txt"
 LOCK = ".lock"
 PROBE = "probe.json"  # the latent probe (betrans.analysis.probe), made at report time
+
+#: the files whose sha256 DONE records (``DIGEST``): what the run's numbers are and what it
+#: was; not probe.json, which ``betrans probe`` and the report write after the run finished
+SEALED = (CONFIG, METRICS, RETURNS)
+DIGEST = "sha256"  # DONE's key of the digests: {file name: hex sha256}
 
 _TEMP = re.compile(r"^\..+\.tmp\d+$")  # atomic_write_bytes's temporary files
 
@@ -208,11 +217,15 @@ def set_aside_checkpoint(run_dir: Path) -> Path:
 
 
 # ---------------------------------------------------------------------------- reading
-def _read_json_dict(path: Path) -> dict[str, Any]:
+def read_json(path: Path) -> dict[str, Any]:
+    """The JSON object in ``path`` (a run folder's config.json, DONE, probe.json); a missing,
+    garbled, too deeply nested or non-object file raises ``RunFolderError`` naming it."""
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
         raise RunFolderError(f"{path} is missing") from None
+    except RecursionError:
+        raise RunFolderError(f"{path} is nested too deeply to be a betrans file") from None
     except (OSError, UnicodeDecodeError, ValueError) as err:
         raise RunFolderError(f"{path} is unreadable or not JSON (truncated?): {err}") from None
     if not isinstance(doc, dict):
@@ -227,7 +240,7 @@ def read_config(run_dir: Path, values_only: bool = False) -> dict[str, Any]:
     code), unless ``values_only``: the caller only reads or compares the config's values and
     builds nothing from it (no partner, no ``TrainConfig``)."""
     path = run_dir / CONFIG
-    doc = _read_json_dict(path)
+    doc = read_json(path)
     if not isinstance(doc.get("train"), dict):
         raise RunFolderError(f"{path} has no 'train' object (not a betrans run config)")
     doc = upgrade_config(doc)
@@ -308,8 +321,60 @@ def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
 
 
 def read_done(run_dir: Path) -> dict[str, Any]:
-    """The final metrics row that ``DONE`` records; a garbled one raises ``RunFolderError``."""
-    return _read_json_dict(run_dir / DONE)
+    """The final metrics row that ``DONE`` records (with its ``DIGEST``, if any); a garbled
+    one raises ``RunFolderError``."""
+    return read_json(run_dir / DONE)
+
+
+def digest_of(run_dir: Path) -> dict[str, str]:
+    """The sha256 of each ``SEALED`` file of ``run_dir`` (an ``OSError`` naming a missing
+    one)."""
+    return {name: hashlib.sha256((run_dir / name).read_bytes()).hexdigest() for name in SEALED}
+
+
+def write_done(run_dir: Path, final: dict[str, Any]) -> None:
+    """Mark a run finished (its last file): ``DONE`` holds its last evaluation ``final``
+    and the digest of its config and results as they are now."""
+    record = {**final, DIGEST: digest_of(run_dir)}
+    atomic_write_text(run_dir / DONE, json.dumps(record, indent=2))
+
+
+def check_digest(run_dir: Path, done: dict[str, Any]) -> bool:
+    """Raise ``RunFolderError`` unless the ``SEALED`` files of ``run_dir`` are the ones its
+    DONE (``done``, read) recorded: a file edited, replaced or removed since the run
+    finished. Returns False for a DONE without a digest (written before betrans recorded
+    one: nothing to check; ``seal`` adds it), True for a digest that matches."""
+    recorded = done.get(DIGEST)
+    if recorded is None:
+        return False
+    path = run_dir / DONE
+    if not isinstance(recorded, dict) or set(recorded) != set(SEALED):
+        raise RunFolderError(f"{path}: its {DIGEST!r} does not name {', '.join(SEALED)}")
+    for name in SEALED:
+        try:
+            now = hashlib.sha256((run_dir / name).read_bytes()).hexdigest()
+        except OSError:
+            now = None
+        if now != recorded[name]:
+            what = "is missing" if now is None else "differs from the file the run finished with"
+            raise RunFolderError(
+                f"{run_dir / name} {what} (sha256 recorded in {DONE}): edited or replaced "
+                "after the run finished; rerun it into another folder"
+            )
+    return True
+
+
+def seal(run_dir: Path) -> bool:
+    """Record the digest of its files in the DONE of a finished run that has none (one
+    finished before betrans recorded digests), so that a later edit of its config or
+    results is caught. Check the run first (``betrans.analysis.runs.load_run``): a digest
+    vouches for the files as they are. Returns False if DONE has a digest already (it is
+    checked, not replaced: ``RunFolderError`` if it does not match)."""
+    done = read_done(run_dir)
+    if check_digest(run_dir, done):
+        return False
+    write_done(run_dir, done)
+    return True
 
 
 def as_json(train: dict[str, Any]) -> dict[str, Any]:

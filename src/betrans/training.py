@@ -52,6 +52,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     remove_stale_temps,
     run_dir_for,
     set_aside_checkpoint,
+    write_done,
     write_metrics_csv,
 )
 
@@ -886,5 +887,5 @@ def open_run(trainer: Trainer, restart: bool = False) -> Trainer | None:
 
 
 def finish_run(trainer: Trainer, final: dict[str, Any]) -> None:
-    """Mark the run finished: DONE holds its last evaluation."""
-    atomic_write_text(trainer.run_dir / DONE, json.dumps(final, indent=2))
+    """Mark the run finished: DONE holds its last evaluation and the digest of its files."""
+    write_done(trainer.run_dir, final)

@@ -100,6 +100,7 @@ from betrans.rundir import (
     RunFolderError,
     atomic_write_text,
     read_config,
+    read_json,
 )
 
 SEED = 2_000_029  # held-out humans of the probe (not the eval seed 1_000_003)
@@ -576,7 +577,7 @@ def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISOD
     when it was made from the same config and probe settings, with the checkpoint it names."""
     run_dir = Path(run_dir)
     try:
-        result = json.loads((run_dir / PROBE).read_text())
+        result = read_json(run_dir / PROBE)
         train = read_config(run_dir)["train"]
     except (OSError, ValueError, KeyError):
         return None
@@ -588,7 +589,7 @@ def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISOD
     keys = {_key(train, humans, episodes, seed, ckpt)}
     # a probe.json written by an older betrans was keyed on the config as it was written
     # (before ``rundir.upgrade_config`` filled in what that version ran with)
-    raw = json.loads((run_dir / CONFIG).read_text()).get("train")
+    raw = read_json(run_dir / CONFIG).get("train")
     keys.add(_key(raw, humans, episodes, seed, ckpt))
     if train.get("device") == "cpu":  # the key of a probe.json written before 0.5.0
         older = {k: v for k, v in train.items() if k != "device"}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -254,6 +255,8 @@ def build_report(
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     runs = load_runs(runs_root)
+    for path, why in runs.problems.items():  # the report lists them too
+        print(f"betrans report: left out {path}: {why}", file=sys.stderr)
     m = Measures(runs, reps=reps, seed=seed)
     with np.errstate(divide="ignore", invalid="ignore"):
         figs = figures.all_figures(runs, m, out_dir)

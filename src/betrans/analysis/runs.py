@@ -1,7 +1,8 @@
 """Find run folders below a root, load the complete ones and group seeds together.
 
 A run folder is any folder holding ``config.json`` (see ``betrans.rundir``). It is complete
-when ``DONE``, ``metrics.csv`` and ``returns.npz`` are all there, readable and agree with
+when ``DONE``, ``metrics.csv`` and ``returns.npz`` are all there, readable, are the files
+the run finished with (the digest in ``DONE``: ``rundir.check_digest``), and agree with
 each other (``check_results``); others are listed as incomplete (with the reason when a file
 is garbled or a check fails) and never analysed, and so is a second copy of a run (the same
 ``train`` config). Scores are normalised hit rates: return / passes.
@@ -21,7 +22,16 @@ import numpy as np
 from betrans import methods as registry
 from betrans.envs.config import PRESETS
 from betrans.experiments.presets import MAIN_EXPERIMENTS  # noqa: F401 (the four panels)
-from betrans.rundir import CONFIG, DONE, METRICS, RETURNS, config_key, read_config, read_done
+from betrans.rundir import (
+    CONFIG,
+    DONE,
+    METRICS,
+    RETURNS,
+    check_digest,
+    config_key,
+    read_config,
+    read_done,
+)
 
 Variant = tuple[tuple[str, Any], ...]
 
@@ -253,10 +263,28 @@ def check_results(
         )
 
 
+#: the config.json ``train`` fields every run config has, and their types
+REQUIRED = {"method": str, "preset": str, "seed": int, "steps": int}
+
+
+def _check_train(path: Path, train: dict[str, Any]) -> None:
+    for key, kind in REQUIRED.items():
+        v = train.get(key)
+        if isinstance(v, bool) or not isinstance(v, kind):
+            got = "nothing" if key not in train else repr(v)
+            raise ValueError(
+                f"{path / CONFIG}: train.{key} must be a {kind.__name__}, got {got} (not the "
+                "config of a betrans run)"
+            )
+
+
 def load_run(path: Path) -> Run:
-    """Load one complete run folder (raises on a missing, malformed or inconsistent file)."""
+    """Load one complete run folder (raises on a missing, malformed, edited or inconsistent
+    file)."""
     train = read_config(path, values_only=True)["train"]  # its partner is a name here
     done = read_done(path)
+    check_digest(path, done)
+    _check_train(path, train)
     method = train["method"]
     entry = registry.find(method)  # None: a method not registered here; no label then
     label = entry.label_of(train.get("latent")) if entry is not None else None

@@ -381,7 +381,7 @@ class _Tracker:
         only a status view: the run folders are the truth)."""
         try:
             doc = json.loads(self.summary.read_text())
-        except (OSError, ValueError):  # missing, unreadable, not UTF-8, not JSON
+        except (OSError, ValueError, RecursionError):  # missing, unreadable, not UTF-8, not JSON
             return {}
         runs = doc.get("runs") if isinstance(doc, dict) else None
         if not isinstance(runs, list):

@@ -194,7 +194,7 @@ class PlayServer:
         try:
             message: Any = json.loads(text)
             kind = message["type"]
-        except (ValueError, TypeError, KeyError):
+        except (ValueError, TypeError, KeyError, RecursionError):
             return {"type": "notice", "message": f"not a message: {text[:80]!r}"}
         if kind == "choose":
             why = game.partner.submit(message.get("target"))
