@@ -1,6 +1,6 @@
 """What a run folder's files are trusted with: DONE's digest of the config and results (an
-edited folder is left out of the analysis, with the reason), and one-line errors for a
-config nested too deeply."""
+edited folder is left out of the analysis, with the reason), one-line errors for a config
+nested too deeply, and no run folder written for a dataset or a partner that cannot train."""
 
 import json
 import shutil
@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from tiny_runs import ARGV, tiny
 
+from betrans import datasets
 from betrans.analysis import load_runs
 from betrans.cli import main
 from betrans.rundir import CONFIG, DIGEST, DONE, METRICS, RETURNS, SEALED
@@ -172,3 +173,139 @@ def test_a_deeply_nested_config_is_one_line_in_every_command(finished, run, caps
     assert f"{d / DONE} is nested too deeply" in load_runs(root).problems[d]
     assert main([*ARGV, "--out", str(root)]) == 2
     assert f"{d / DONE} is nested too deeply" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- datasets
+
+BETRANS = dict(
+    method="betrans",
+    steps=200,
+    latent=dict(n_layer=1, n_embd=16, n_head=2, pretrain_steps=200, pretrain_updates=5),
+)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """The episodes of a recorded co-pass of tiny()'s game."""
+    pytest.importorskip("minari")
+    from betrans.envs.core import N_ACTIONS, OBS_DIM
+    from betrans.latents.base import NoLatent
+    from betrans.robots import ReactiveRobot
+    from betrans.training import play_sessions
+
+    cfg = tiny().env_config()
+    rec = datasets.Recorder(robot="reactive", seed=1)
+    bot = ReactiveRobot(cfg, 0)
+    act = lambda x, obs, info: bot.act(obs, info)  # noqa: E731
+    play_sessions(cfg, NoLatent(OBS_DIM, N_ACTIONS, cfg), act, 2, 2, 1, rec.on_step)
+    return rec.kept()
+
+
+def _set(field, index, value):
+    def change(e):
+        arr = e["infos"]["target"] if field == "target" else e[field]
+        arr[index] = value
+
+    return change
+
+
+def _short(e):
+    e["observations"] = e["observations"][:-3]
+
+
+GARBLED = {
+    "nan-observation": (_set("observations", (3, 1), np.nan), "observation nan at step 3"),
+    "huge-observation": (_set("observations", (3, 1), 1e30), r"observation 1e\+30 at step 3"),
+    "nan-reward": (_set("rewards", 2, np.nan), "reward nan at step 2 is not a finite number"),
+    "action-99": (_set("actions", 2, 99), "action 99 at step 2 is not one of 0..2"),
+    "action-minus-7": (_set("actions", 4, -7), "action -7 at step 4 is not one of 0..2"),
+    "few-observations": (_short, r"observations has shape \(11, 5\), not \(14, 5\)"),
+    "target-99": (_set("target", 5, 99), "target 99 at step 5 is not one of -1..8"),
+}
+
+
+@pytest.mark.parametrize("name", GARBLED)
+def test_a_garbled_dataset_is_refused_before_the_run_folder_is_written(
+    name, recorded, tmp_path, monkeypatch
+):
+    import copy
+
+    monkeypatch.setenv(datasets.ENV_VAR, str(tmp_path / "minari"))
+    change, message = GARBLED[name]
+    episodes = copy.deepcopy(recorded)
+    change(episodes[1])
+    path = datasets.write_dataset(episodes, name, tmp_path / "ds")
+    with pytest.raises(ValueError, match=f"dataset {path}: episode 1: {message}"):
+        train(tiny(**BETRANS, pretrain_data=str(path)), tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_garbled_dataset_is_one_line_and_the_corrected_command_trains(
+    recorded, tmp_path, monkeypatch, capsys
+):
+    import copy
+
+    monkeypatch.setenv(datasets.ENV_VAR, str(tmp_path / "minari"))
+    episodes = copy.deepcopy(recorded)
+    episodes[0]["actions"][0] = 99
+    bad = datasets.write_dataset(episodes, "bad", tmp_path / "ds")
+    good = datasets.write_dataset(recorded, "good", tmp_path / "ds")
+    argv = [*ARGV, "--method", "betrans", "--steps", "200", "--out", str(tmp_path / "out")]
+    for k, v in BETRANS["latent"].items():
+        argv += ["--latent-opt", f"{k}={v}"]
+    assert main([*argv, "--pretrain-data", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"betrans: error: dataset {bad}: episode 0: action 99") and (
+        err.count("\n") == 1
+    )
+    assert not (tmp_path / "out").exists()
+    assert main([*argv, "--pretrain-data", str(good)]) == 0
+    assert (tmp_path / "out" / "fixed-betrans-s0" / DONE).exists()
+
+
+# ---------------------------------------------------------------------------- partners
+class Refusing:
+    """A partner that raises on its first choice."""
+
+    def reset(self, rng):
+        pass
+
+    def choose(self, history) -> int:
+        raise ValueError("Refusing: no target to give")
+
+
+REFUSING = f"{__name__}:Refusing"
+
+
+@pytest.mark.parametrize("seeds", [None, "0,1"])
+def test_a_partner_that_raises_leaves_no_folder_behind(seeds, tmp_path, capsys):
+    out = tmp_path / "out"
+    argv = [*ARGV, "--out", str(out)] + (["--seeds", seeds] if seeds else [])
+    assert main([*argv, "--partner", REFUSING]) == 2
+    assert capsys.readouterr().err == "betrans: error: Refusing: no target to give\n"
+    assert not out.exists() or list(out.iterdir()) == []
+    assert main(argv) == 0  # the corrected command is not refused: nothing was left
+    assert (out / "fixed-oracle-s0" / DONE).exists()
+
+
+def test_another_config_is_refused_in_the_folder_of_an_unfinished_run(run, capsys):
+    root, d = run
+    (d / DONE).unlink()
+    assert main([*ARGV, "--out", str(root), "--partner", REFUSING]) == 2
+    assert "holds an unfinished run with a different config (partner" in capsys.readouterr().err
+    assert (d / CONFIG).exists()
+
+
+def test_a_failure_removes_only_what_it_wrote(tmp_path):
+    """A folder that held the run's config before (an earlier command's) keeps it."""
+    from betrans import partners
+    from betrans.training import config_of
+
+    with partners.trusting(REFUSING):
+        cfg = tiny(partner=REFUSING)
+        d = tmp_path / cfg.run_name()
+        d.mkdir()
+        (d / CONFIG).write_text(json.dumps(config_of(cfg)))
+        with pytest.raises(ValueError, match="no target to give"):
+            train(cfg, tmp_path, progress=False)
+    assert (d / CONFIG).exists()

@@ -516,6 +516,79 @@ def replay_config(rec: Recording) -> CoPassConfig:
 
 
 # ---------------------------------------------------------------------------- pre-training
+#: how far outside [-1, 1] a recorded observation may be (float32 rounding of the scaling)
+OBS_TOL = 1e-5
+
+
+def _first_bad(values: np.ndarray, ok: np.ndarray, what: str, valid: str) -> str | None:
+    """The first value of ``values`` where ``ok`` is false, said with where it is."""
+    bad = np.argwhere(~ok)
+    if not len(bad):
+        return None
+    at = tuple(int(i) for i in bad[0])
+    where = f"step {at[0]}" + (f", feature {at[1]}" if len(at) > 1 else "")
+    return f"{what} {float(values[at]):g} at {where} is not {valid}"
+
+
+def _whole(v: np.ndarray, low: int, high: int) -> np.ndarray:
+    return np.isfinite(v) & (v == np.round(v)) & (v >= low) & (v <= high)
+
+
+def _episode_problem(d: Any, cfg: CoPassConfig) -> str | None:
+    """What makes the recorded episode ``d`` no co-pass trajectory of ``cfg``; None if
+    nothing does."""
+    from betrans.envs.core import N_ACTIONS, OBS_DIM
+
+    t = cfg.episode_steps
+    try:
+        obs = np.asarray(d.observations, dtype=float)
+        act = np.asarray(d.actions, dtype=float)
+        rew = np.asarray(d.rewards, dtype=float)
+        tgt = np.asarray(d.infos["target"], dtype=float)
+    except (AttributeError, KeyError, TypeError, ValueError) as err:
+        return f"unreadable ({type(err).__name__}: {err})"
+    for what, arr, shape in [
+        ("observations", obs, (t + 1, OBS_DIM)),
+        ("actions", act, (t,)),
+        ("rewards", rew, (t,)),
+        ("infos/target", tgt, (t + 1,)),
+    ]:
+        if arr.shape != shape:
+            return f"{what} has shape {arr.shape}, not {shape} ({t} steps an episode)"
+    k = cfg.n_targets
+    found = [
+        _first_bad(obs, np.isfinite(obs) & (np.abs(obs) <= 1 + OBS_TOL), "observation",
+                   "a finite number in [-1, 1]"),
+        _first_bad(act, _whole(act, 0, N_ACTIONS - 1), "action", f"one of 0..{N_ACTIONS - 1}"),
+        _first_bad(rew, np.isfinite(rew) & (rew >= 0) & (rew <= 1), "reward",
+                   "a finite number in [0, 1]"),
+        _first_bad(tgt, _whole(tgt, -1, k - 1), "target", f"one of -1..{k - 1} (n_targets={k})"),
+    ]  # fmt: skip
+    return next((f for f in found if f is not None), None)
+
+
+def check_play(rec: Recording) -> None:
+    """ValueError naming the dataset and the first bad episode unless every episode is a
+    co-pass trajectory of the recording's game: ``episode_steps`` actions in 0..2, one
+    observation more, each a finite number in [-1, 1], rewards in [0, 1], targets in
+    -1..n_targets-1 (what a learner may be fed without failing, or learning from garbage)."""
+    for i in range(len(rec.episodes)):
+        why = _episode_problem(rec.episode_data(i), rec.config)
+        if why is not None:
+            raise ValueError(f"dataset {rec.name}: episode {i}: {why}")
+
+
+def pretrain_recording(
+    name: str, env_cfg: CoPassConfig, root: str | Path | None = None
+) -> Recording:
+    """The recording ``name`` to pre-train ``env_cfg``'s run on, checked whole: the same game
+    (``check_same_game``) and sound play (``check_play``); ValueError otherwise."""
+    rec = load(name, root)
+    check_same_game(rec, env_cfg, "the run")
+    check_play(rec)
+    return rec
+
+
 def pretrain_buffer(
     name: str, env_cfg: CoPassConfig, steps: int, root: str | Path | None = None
 ) -> Any:
@@ -526,8 +599,7 @@ def pretrain_buffer(
     from betrans.buffers import SequenceBuffer
     from betrans.envs.core import OBS_DIM
 
-    rec = load(name, root)
-    check_same_game(rec, env_cfg, "the run")
+    rec = pretrain_recording(name, env_cfg, root)
     length = max(len(eps) for eps in rec.sessions.values())
     # the sessions of full length (a recording's last may be shorter), aligned episode by episode
     sessions = [eps for eps in rec.sessions.values() if len(eps) == length]
@@ -567,7 +639,9 @@ __all__ = [
     "dataset_id",
     "datasets_root",
     "load",
+    "check_play",
     "pretrain_buffer",
+    "pretrain_recording",
     "replay_config",
     "write_dataset",
 ]

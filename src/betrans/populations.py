@@ -45,7 +45,14 @@ from betrans.rundir import (
     locked,
     run_dir_for,
 )
-from betrans.training import TrainConfig, Trainer, config_of, finish_run, open_run
+from betrans.training import (
+    TrainConfig,
+    Trainer,
+    config_of,
+    finish_run,
+    open_run,
+    undone_on_failure,
+)
 
 #: the most members a population may have (``--population``)
 MAX_MEMBERS = 1024
@@ -293,12 +300,14 @@ def _train_members(
     with contextlib.ExitStack() as stack:
         opened: dict[int, list[tuple[Trainer, torch.Tensor]]] = {}  # by step
         for t, state in zip(trainers, built, strict=True):
+            made = not t.run_dir.exists()
             t.run_dir.mkdir(parents=True, exist_ok=True)
             try:
                 stack.enter_context(locked(t.run_dir))
             except RunLockedError as err:
                 busy.append((t.run_dir, err))
                 continue
+            stack.enter_context(undone_on_failure(t.run_dir, made))  # no half-made folder
             had_checkpoint = (t.run_dir / CHECKPOINT).exists()
             resumed = open_run(t, restart)
             if resumed is None:  # another process finished it meanwhile

@@ -216,6 +216,25 @@ def set_aside_checkpoint(run_dir: Path) -> Path:
     return aside
 
 
+def discard_unstarted(run_dir: Path, made: bool) -> None:
+    """Undo a run that failed before its first checkpoint (call with the lock held, for a
+    folder that held no config.json before): delete the config.json, results and tb/ it
+    wrote, so that another config may train there, and, if this process ``made`` the folder,
+    the folder too (its lock last)."""
+    import shutil
+
+    for name in (DONE, METRICS, RETURNS, PROBE, CONFIG):
+        (run_dir / name).unlink(missing_ok=True)
+    shutil.rmtree(run_dir / TB, ignore_errors=True)
+    remove_stale_temps(run_dir)
+    if made:
+        (run_dir / LOCK).unlink(missing_ok=True)  # ``locked`` retries a lock file unlinked so
+        try:
+            run_dir.rmdir()
+        except OSError:  # another process's lock, or files of someone else: left as they are
+            pass
+
+
 # ---------------------------------------------------------------------------- reading
 def read_json(path: Path) -> dict[str, Any]:
     """The JSON object in ``path`` (a run folder's config.json, DONE, probe.json); a missing,
@@ -450,9 +469,9 @@ def check_run(run_dir: Path, train: dict[str, Any]) -> bool:
     if diff:
         shown = "; ".join(f.split(": ")[0] if len(f) > 80 else f for f in diff[:4])
         more = f" and {len(diff) - 4} more" if len(diff) > 4 else ""
-        state = "finished" if is_complete(run_dir) else "unfinished"
+        state = "a finished" if is_complete(run_dir) else "an unfinished"
         raise RunFolderError(
-            f"{run_dir} holds a {state} run with a different config ({shown}{more}); choose "
+            f"{run_dir} holds {state} run with a different config ({shown}{more}); choose "
             "another --out or delete the folder"
         )
     if not is_complete(run_dir):
@@ -470,16 +489,27 @@ def locked(run_dir: Path) -> Iterator[None]:
     import fcntl
 
     path = run_dir / LOCK
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
             raise RunLockedError(
                 f"{run_dir} is being trained by another process (pid {holder}); wait for it "
                 f"to end or stop it (its lock: {path})"
             ) from None
+        except BaseException:
+            os.close(fd)
+            raise
+        try:  # the lock file still the one at ``path`` (``discard_unstarted`` removes it)
+            if os.stat(path).st_ino == os.fstat(fd).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        os.close(fd)
+    try:
         pid = f"{os.getpid()}\n".encode()
         os.pwrite(fd, pid, 0)
         os.ftruncate(fd, len(pid))

@@ -10,6 +10,7 @@ time trains in a folder (it holds the folder's lock); a folder of another config
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
@@ -17,6 +18,7 @@ import pickle
 import re
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -46,6 +48,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     atomic_write_bytes,
     atomic_write_text,
     check_run,
+    discard_unstarted,
     is_complete,
     locked,
     read_config,
@@ -476,9 +479,9 @@ class Trainer:
                     f"method {cfg.method!r} does not pre-train (with these options): "
                     "pretrain_data (--pretrain-data) is for methods that do, e.g. betrans"
                 )
-            from betrans.datasets import check_same_game, load
+            from betrans.datasets import pretrain_recording
 
-            check_same_game(load(cfg.pretrain_data), env_cfg, "the run")
+            pretrain_recording(cfg.pretrain_data, env_cfg)  # the whole of it checked
         env = CoPassVectorEnv(cfg.num_envs, config=env_cfg)
         capacity = max(1, cfg.buffer_size // cfg.num_envs)
         self.buffer = SequenceBuffer(capacity, cfg.num_envs, OBS_DIM)
@@ -834,12 +837,29 @@ def train(cfg: TrainConfig, out: Path | str, progress: bool = True, restart: boo
     # nothing; no pre-training yet) before anything is written, so a bad option leaves no
     # folder behind
     trainer: Trainer | None = Trainer(cfg, run_dir)
+    made = not run_dir.exists()
     run_dir.mkdir(parents=True, exist_ok=True)
-    with locked(run_dir):
+    with locked(run_dir), undone_on_failure(run_dir, made):
         trainer = open_run(trainer, restart)
         if trainer is not None:
             finish_run(trainer, trainer.run(progress=progress))
     return run_dir
+
+
+@contextlib.contextmanager
+def undone_on_failure(run_dir: Path, made: bool) -> Iterator[None]:
+    """Hold (with the folder's lock) while a run is opened and trained: if it fails before
+    its first checkpoint (a partner that raises on its first call, an error in
+    pre-training), and the folder held no config.json before, remove what it wrote
+    (``rundir.discard_unstarted``), so that no half-made folder refuses the next command.
+    A run with a checkpoint is kept: it resumes from it."""
+    fresh = not (run_dir / CONFIG).exists()
+    try:
+        yield
+    except BaseException:
+        if fresh and not (run_dir / CHECKPOINT).exists():
+            discard_unstarted(run_dir, made)
+        raise
 
 
 def config_of(cfg: TrainConfig) -> dict[str, Any]:
