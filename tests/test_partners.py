@@ -261,6 +261,13 @@ def factory():
 '''
 
 
+def reseal(run):
+    """Record the digest of the edited files in DONE, as whoever crafts a folder can."""
+    from betrans.rundir import DIGEST, read_done, write_done
+
+    write_done(run, {k: v for k, v in read_done(run).items() if k != DIGEST})
+
+
 @pytest.fixture
 def planted(strider_run, tmp_path, monkeypatch):
     """A copy of the Strider run whose config.json names ``planted_<n>:Human``, a module on
@@ -276,6 +283,7 @@ def planted(strider_run, tmp_path, monkeypatch):
     doc = json.loads((run / "config.json").read_text())
     doc["train"].update(partner=f"{name}:Human", partner_options={})
     (run / "config.json").write_text(json.dumps(doc))
+    reseal(run)
     yield run, f"{name}:Human", tmp_path / "mods" / "IMPORTED"
     import sys
 
@@ -349,6 +357,7 @@ def test_a_run_folder_naming_a_function_runs_nothing_even_when_trusted(planted, 
     doc = json.loads((run / "config.json").read_text())
     doc["train"].update(partner="os:system", partner_options={"command": f"touch {marker}"})
     (run / "config.json").write_text(json.dumps(doc))
+    reseal(run)
     for argv in (
         ["evaluate", "--robot", str(run), "--trust-partner"],
         ["export", str(run), "--out", str(tmp_path / "exported"), "--trust-partner"],

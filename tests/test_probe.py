@@ -338,7 +338,7 @@ def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, 
 
     from betrans.analysis import build_report
     from betrans.cli import main
-    from betrans.rundir import CHECKPOINT, DONE
+    from betrans.rundir import CHECKPOINT, DIGEST, DONE, write_done
 
     root = tmp_path / "runs" / "changing" / "default"
     shutil.copytree(oracle_run, root / oracle_run.name)
@@ -362,6 +362,8 @@ def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, 
     cfg["train"]["steps"] += 1
     (kept / "config.json").write_text(json.dumps(cfg))
     assert probe.read_probe(kept) is None
+    done = {k: v for k, v in json.loads((kept / DONE).read_text()).items() if k != DIGEST}
+    write_done(kept, done)  # an edit DONE vouches for: the run is read, its probe stale
     stale = build_report(tmp_path / "kept", tmp_path / "r3", reps=50).read_text()
     assert "1 run without a checkpoint" in stale and "No probed runs" in stale
     inside = ["export-results", str(tmp_path / "runs"), "--out", str(tmp_path / "runs" / "x")]

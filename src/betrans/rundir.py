@@ -19,7 +19,8 @@ One run (``betrans.training.train``) writes one folder ``<out>/<preset>-<method>
     .lock           held (``flock``) by the one process training the run; holds its pid
 
 ``export_results`` copies what the analysis reads (config, metrics, returns, probe, DONE) of
-every complete run into another folder: the results to keep or commit, without checkpoints.
+every complete run into another folder: the results to keep or commit, without checkpoints;
+the files as they are, so DONE's digest holds in the copy.
 
 Every file but ``tb/`` is written atomically (a temporary ``.<name>.tmp<pid>`` then a rename),
 so a reader sees the old or the new file, never half of one. A write that fails removes its
