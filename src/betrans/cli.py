@@ -340,8 +340,9 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
         "--envs",
         type=int,
         default=None,
-        help="humans played in parallel, one session each (default: the run's eval_envs, or "
-        "the recording's sessions)",
+        help="humans, one session each (default: the run's eval_envs, or the recording's "
+        "sessions): held-out humans 0..N-1, the same humans whatever N (the first eval_envs "
+        "are training's)",
     )
     p.add_argument(
         "--seed",
@@ -416,6 +417,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             else cfg.eval_seed
         )
         partner = f"replay of dataset {rec.name}"
+        set_size, which = None, f"{envs} recorded sessions"
     else:
         change: dict[str, Any] = {}
         if args.partner is not None:
@@ -428,10 +430,13 @@ def _evaluate(args: argparse.Namespace) -> int:
         episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
         seed = cfg.eval_seed if args.seed is None else args.seed
         partner = describe(tc.partner, tc.partner_options)
+        # human i is the same whatever --envs: the run's set of eval_envs humans, then more
+        set_size = cfg.eval_envs
+        which = f"held-out humans 0-{envs - 1}" if envs > 1 else "held-out human 0"
     recorder = datasets.Recorder(robot=str(args.robot), seed=seed) if args.record else None
     returns = evaluate(
         cfg, policy.agent, policy.source, episodes, env_cfg=env_cfg, envs=envs, seed=seed,
-        on_step=recorder.on_step if recorder else None,
+        on_step=recorder.on_step if recorder else None, set_size=set_size,
     )  # fmt: skip
     se = float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("nan")
     result = {
@@ -442,6 +447,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         "return": float(returns.mean()),
         "return_se": se,
         "humans": envs,
+        "human_set": set_size or envs,
         "episodes": episodes,
         "seed": seed,
         "returns": returns.tolist(),
@@ -453,7 +459,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         print(
             f"{args.robot} ({cfg.method}) against {partner}: hit rate {result['hit_rate']:.3f}, "
-            f"return {result['return']:.3f} +- {se:.3f} over {envs} humans x {episodes} episodes"
+            f"return {result['return']:.3f} +- {se:.3f} over {which} x {episodes} episodes"
             + (f"; recorded {result['recorded']}" if recorder is not None else "")
         )
     return 0

@@ -151,9 +151,10 @@ class Recorder:
         )  # fmt: skip
 
     def add(self, core, obs, action, reward, next_obs, done, info, next_info, latent) -> None:
-        """One step of every environment of ``core`` (a ``CoPassCore``): the observation
-        and info before it, the action, reward, and the observation and info after it (the
-        episode's last ones when ``done``), and the robot's latent (None: no latent)."""
+        """One step of every environment of ``core`` (a ``CoPassCore``), or of its first
+        ``len(action)``: the observation and info before it, the action, reward, and the
+        observation and info after it (the episode's last ones when ``done``), and the
+        robot's latent (None: no latent)."""
         n = len(action)
         if self.config is None:
             self.config = core.cfg
@@ -175,8 +176,8 @@ class Recorder:
                 "pass_index": [np.asarray(info["pass_index"], dtype=np.int64)],
                 "latent": [],
                 "episode": np.asarray(info["episode"]).copy(),
-                "human_id": np.asarray(described["human_id"]).copy(),
-                "weights": np.asarray(described["weights"], dtype=float).reshape(n, -1).copy(),
+                "human_id": np.asarray(described["human_id"])[:n].copy(),
+                "weights": np.asarray(described["weights"], dtype=float)[:n].reshape(n, -1).copy(),
             }
         live = self._live
         live["obs"].append(np.asarray(next_obs, dtype=np.float32))

@@ -17,6 +17,7 @@ import pickle
 import re
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -327,6 +328,22 @@ class PlayedStep:
     latent: np.ndarray
     core: Any
 
+    def first(self, k: int) -> PlayedStep:
+        """This step of the first ``k`` environments alone (``core`` stays whole)."""
+        n = len(self.action)
+
+        def cut(v: Any) -> Any:
+            if isinstance(v, dict):
+                return {key: cut(x) for key, x in v.items()}
+            if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == n:
+                return v[:k]
+            return v
+
+        return PlayedStep(
+            *(cut(v) for v in (self.obs, self.action, self.reward, self.next_obs)),
+            self.done, cut(self.info), cut(self.next_info), cut(self.latent), self.core,
+        )  # fmt: skip
+
 
 def greedy(agent: DiscreteSAC) -> Act:
     """The ``act`` of a SAC agent's greedy policy."""
@@ -348,16 +365,42 @@ def evaluate(
     envs: int | None = None,
     seed: int | None = None,
     on_step: Any = None,
+    set_size: int | None = None,
 ) -> np.ndarray:
     """Greedy returns (envs * episodes,) on held-out humans, one session each: by default
     the run's partner from the evaluation stream, ``eval_envs`` humans, ``eval_episodes``
     episodes (a session), reset with ``eval_seed``; ``env_cfg``, ``envs`` and ``seed``
-    replace them (``betrans evaluate`` against another partner or a recording)."""
+    replace them (``betrans evaluate`` against another partner or a recording).
+
+    ``set_size``: the humans played together (default ``envs``: one set). With it the
+    humans are the first ``envs`` of sets of ``set_size`` (``human_set_seeds``): the first
+    set reset with ``seed``, so ``set_size=cfg.eval_envs`` makes held-out human i the same
+    human, and its returns the same, whatever ``envs`` (the first ``eval_envs`` are
+    training's evaluation)."""
     env_cfg = env_cfg if env_cfg is not None else cfg.env_config(humans="eval")
     episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
     envs = envs or cfg.eval_envs
     seed = cfg.eval_seed if seed is None else seed
-    return play_sessions(env_cfg, source, greedy(agent), envs, episodes, seed, on_step)
+    size = set_size or envs
+    act, out = greedy(agent), []
+    for start, set_seed in zip(range(0, envs, size), human_set_seeds(seed), strict=False):
+        k = min(size, envs - start)
+        step = on_step
+        if on_step is not None and k < size:
+            step = lambda s, k=k: on_step(s.first(k))  # noqa: E731
+        returns = play_sessions(env_cfg, source, act, size, episodes, set_seed, step)
+        out.append(returns.reshape(size, episodes)[:k].reshape(-1))
+    return np.concatenate(out)
+
+
+def human_set_seeds(seed: int) -> Iterator[int]:
+    """The reset seeds of the successive sets of held-out humans of ``evaluate``: ``seed``,
+    then seeds drawn from it and the set's index."""
+    yield seed
+    j = 1
+    while True:
+        yield int(np.random.SeedSequence([seed, j]).generate_state(2, np.uint64)[0] >> 2)
+        j += 1
 
 
 def build_robot(cfg: TrainConfig, device: str | None = None) -> tuple[Any, DiscreteSAC]:
