@@ -3,10 +3,19 @@ failed; `evaluate --envs N` plays held-out humans 0..N-1 whatever N; a bad robot
 before a busy port, and the trust gate and pre-training progress read alike everywhere."""
 
 import json
+import socket
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import numpy as np
+import pytest
 
 from betrans.cli import main
+
+SWEEP = ["sweep", "--quick", "--seeds", "2", "--workers", "1", "--no-progress"]
+SWEEP += ["--steps", "40", "--method", "oracle"]
 
 
 def _main(argv):
@@ -14,6 +23,106 @@ def _main(argv):
         return main(argv)
     except SystemExit as stop:
         return stop.code
+
+
+@pytest.fixture
+def hold_lock():
+    """hold_lock(run_dir): another process takes the run folder's lock, as a grid training it
+    would; returns that process (ended after the test)."""
+    procs = []
+
+    def hold(run_dir):
+        run_dir.mkdir(parents=True, exist_ok=True)
+        code = textwrap.dedent(f"""
+            import fcntl, os, sys, time
+            fd = os.open({str(run_dir / ".lock")!r}, os.O_RDWR | os.O_CREAT, 0o644)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            os.write(fd, f"{{os.getpid()}}\\n".encode())
+            print("held", flush=True)
+            time.sleep(120)
+        """)
+        proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+        procs.append(proc)
+        assert proc.stdout.readline().strip() == "held"
+        return proc
+
+    yield hold
+    for proc in procs:
+        proc.kill()
+        proc.wait()
+
+
+# ---------------------------------------------------------------------------- sweep
+def test_a_run_another_grid_trains_is_running_elsewhere_not_failed(tmp_path, capsys, hold_lock):
+    out = tmp_path / "runs"
+    assert _main([*SWEEP, "--out", str(out), "--dry-run"]) == 0
+    mine, theirs = [line for line in capsys.readouterr().out.splitlines() if "/" in line]
+    mine, theirs = Path(mine), Path(theirs)
+    other = hold_lock(theirs)
+    rc = _main([*SWEEP, "--out", str(out)])
+    captured = capsys.readouterr()
+    assert rc == 1, captured.err  # not every run is complete yet
+    assert "grid: 1 done, 1 elsewhere" in captured.out, captured.out
+    key = f"sweep/default/{theirs.name}"
+    assert f"running elsewhere {key}: " in captured.out and f"pid {other.pid}" in captured.out
+    assert "failed" not in captured.out
+    assert (mine / "DONE").exists()
+    assert not (theirs / "error.txt").exists()
+    doc = json.loads((out / "grid-summary.json").read_text())
+    statuses = {e["key"]: e["status"] for e in doc["runs"]}
+    assert statuses == {f"sweep/default/{mine.name}": "done", key: "elsewhere"}
+    assert doc["grid"]["counts"] == {"done": 1, "elsewhere": 1}
+
+
+def test_the_summary_keeps_the_word_of_the_grid_that_trains_a_run(tmp_path):
+    from tiny_runs import tiny
+
+    from betrans.experiments.grid import _Tracker, as_specs
+
+    specs = as_specs([(tiny(steps=200), tmp_path / "exp" / "v")])
+    summary = tmp_path / "grid-summary.json"
+    tracker = _Tracker(specs, summary, "local", 1, progress=False)
+    (r,) = tracker.results
+    tracker.set(r, "running")
+    owner = f"{socket.gethostname()}:1"  # the other grid, which finished the run meanwhile
+    theirs = {"key": r.key, "status": "done", "owner": owner}
+    summary.write_text(json.dumps({"runs": [theirs]}))
+    tracker.set(r, "elsewhere", 1.0, "being trained by another process (pid 1)")
+    (entry,) = json.loads(summary.read_text())["runs"]
+    assert (entry["status"], entry["owner"]) == ("done", owner)
+    theirs["status"] = "failed"  # a grid that failed it is no word on the run now
+    summary.write_text(json.dumps({"runs": [theirs]}))
+    tracker.set(r, "elsewhere", 1.0, "being trained by another process (pid 1)")
+    (entry,) = json.loads(summary.read_text())["runs"]
+    assert (entry["status"], entry["owner"]) == ("elsewhere", tracker.owner)
+
+
+def test_a_run_finished_elsewhere_by_the_grids_end_is_complete(tmp_path):
+    from tiny_runs import tiny
+
+    from betrans.experiments.grid import _Tracker, as_specs
+    from betrans.training import train
+
+    cfg = tiny(steps=200)
+    specs = as_specs([(cfg, tmp_path / "exp" / "v")])
+    tracker = _Tracker(specs, tmp_path / "grid-summary.json", "local", 1, progress=False)
+    (r,) = tracker.results
+    tracker.set(r, "elsewhere", 1.0, "being trained by another process (pid 1)")
+    train(cfg, tmp_path / "exp" / "v", progress=False)  # the other process ends it
+    tracker.settle()
+    assert (r.status, r.error) == ("skipped", None)
+
+
+def test_a_run_locked_alone_is_elsewhere(tmp_path, hold_lock):
+    from tiny_runs import tiny
+
+    from betrans.experiments.grid import ERROR, run_one
+
+    cfg = tiny(steps=200)
+    other = hold_lock(tmp_path / cfg.run_name())
+    status, _, error = run_one(cfg, str(tmp_path))
+    assert status == "elsewhere" and f"pid {other.pid}" in error
+    assert not (tmp_path / cfg.run_name() / ERROR).exists()
 
 
 # ---------------------------------------------------------------------------- evaluate

@@ -74,7 +74,7 @@ def test_grid_run_in_a_locked_folder_writes_no_error_file(tmp_path):
     run_dir.mkdir()
     with locked(run_dir):  # as if another process were training it
         status, _, error = run_one(cfg, str(tmp_path))
-    assert status == "failed"
+    assert status == "elsewhere"  # left to the process that trains it, not failed
     assert "another process" in error and f"pid {os.getpid()}" in error
     assert not (run_dir / ERROR).exists()
     assert sorted(p.name for p in run_dir.iterdir()) == [".lock"]  # nothing else written

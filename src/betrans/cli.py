@@ -731,6 +731,8 @@ def _run_specs(specs: list, args: argparse.Namespace, cost: Any = None) -> int:
     for r in result.failed:  # a folder another process holds gets no error.txt
         tb = r.run_dir / ERROR
         print(f"  failed {r.key}: {r.error}" + (f" (see {tb})" if tb.exists() else ""))
+    for r in result.elsewhere:  # not failed: the process that holds it goes on training it
+        print(f"  running elsewhere {r.key}: {r.error}")
     return 0 if result.ok else 1
 
 

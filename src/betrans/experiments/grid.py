@@ -10,12 +10,15 @@ progress=False)``:
 * a half-written run (no ``DONE``) is handed to ``train``, which resumes it from its
   checkpoint (or starts it again);
 * a run that raises is caught: its traceback goes to ``<run>/error.txt``, its status is
-  ``failed`` with the error's last line, and the other runs go on (so is a run whose folder
-  another process is training: ``train`` refuses it, naming that process's pid);
+  ``failed`` with the error's last line, and the other runs go on;
+* a run whose folder another process is training (another grid of the same runs, a
+  ``betrans train``) is left to it: status ``elsewhere``, the error naming that process's
+  pid; ``skipped`` if that process has finished it when this grid ends;
 * ``<root>/grid-summary.json`` (root: the runs' common folder, or ``summary``) is rewritten
   atomically whenever a run changes state, with the status of every run (entries of other
-  grids in the same root are kept; ``counts`` counts every entry, ``grid.counts`` this
-  grid's own; ``started`` and ``wall_s`` are the last writer's).
+  grids in the same root are kept, and so is another grid's entry of a run this grid found
+  ``elsewhere``; ``counts`` counts every entry, ``grid.counts`` this grid's own;
+  ``started`` and ``wall_s`` are the last writer's).
 
 Backends: ``local`` -- a ``ProcessPoolExecutor`` ("spawn") of ``workers`` processes (default
 ``os.cpu_count()``), each with one torch thread; nothing to start. ``ray`` -- the optional
@@ -52,10 +55,13 @@ from betrans.rundir import (
     atomic_write_text,
     cell_key,
     check_run,
+    locked,
     read_done,
 )
 
 SUMMARY = "grid-summary.json"
+#: the statuses a run of the grid ends a task with
+ENDED = ("done", "failed", "elsewhere")
 BACKENDS = ("local", "ray")
 
 
@@ -65,7 +71,7 @@ class RunResult:
 
     key: str
     run_dir: Path
-    status: str  # pending, running, done, skipped, failed, interrupted
+    status: str  # pending, running, done, skipped, failed, elsewhere, interrupted
     wall_s: float | None = None
     error: str | None = None
     spec: RunSpec | None = field(default=None, repr=False)
@@ -116,6 +122,11 @@ class GridResult:
         return self.with_status("failed")
 
     @property
+    def elsewhere(self) -> list[RunResult]:
+        """Runs another process was training (their folder's lock held) and had not finished."""
+        return self.with_status("elsewhere")
+
+    @property
     def ok(self) -> bool:
         return all(r.status in ("done", "skipped") for r in self.runs)
 
@@ -153,14 +164,35 @@ def run_task(configs: list[Any], out: str) -> list[tuple[str, float, str | None]
             train_population(configs, out, progress=False)
     except Exception as err:
         wall = (time.perf_counter() - t0) / len(configs)
-        return [
-            ("done", wall, None) if finished(d, c) else ("failed", wall, _failed(err, d))
-            for d, c in zip(run_dirs, configs, strict=True)
-        ]
+        return [_outcome(err, d, c, wall) for d, c in zip(run_dirs, configs, strict=True)]
     wall = (time.perf_counter() - t0) / len(configs)
     for d in run_dirs:
         (d / ERROR).unlink(missing_ok=True)
     return [("done", wall, None)] * len(configs)
+
+
+def _outcome(err: Exception, run_dir: Path, cfg: Any, wall: float) -> tuple[str, float, str | None]:
+    """A run's (status, wall, error) after its task raised ``err``: elsewhere if another
+    process holds its folder, done if it is finished, else failed."""
+    if isinstance(err, RunLockedError):  # a population's: which members were another's?
+        held = held_elsewhere(run_dir)
+        if held is not None:
+            return ("elsewhere", wall, str(held))
+    if finished(run_dir, cfg):
+        return ("done", wall, None)
+    return ("failed", wall, _failed(err, run_dir))
+
+
+def held_elsewhere(run_dir: Path) -> RunLockedError | None:
+    """The ``RunLockedError`` naming the process that holds ``run_dir``'s lock now, or None
+    if none does."""
+    if not run_dir.is_dir():
+        return None
+    try:
+        with locked(run_dir):
+            return None
+    except RunLockedError as err:
+        return err
 
 
 def finished(run_dir: Path, cfg: Any) -> bool:
@@ -350,19 +382,21 @@ class _Tracker:
         self.write()
 
     def set(self, r: RunResult, status: str, wall: float | None = None, error: str | None = None):
-        finished = status in ("done", "failed") and r.status in ("running", "pending")
+        finished = status in ENDED and r.status in ("running", "pending")
         r.status, r.wall_s, r.error = status, wall if wall is not None else r.wall_s, error
         if status == "failed":
             tb = r.run_dir / ERROR
             where = f" (traceback: {tb})" if tb.exists() else ""  # none in a locked folder
             self.bar.write(f"grid: FAILED {r.key}: {error}{where}")
+        elif status == "elsewhere":
+            self.bar.write(f"grid: left to another process: {r.key}: {error}")
         if finished:
             self.bar.update(1)
         self.postfix()
         self.write()
 
     def postfix(self) -> None:
-        c = {k: 0 for k in ("done", "running", "failed", "pending")}
+        c = {k: 0 for k in ("done", "running", "failed", "elsewhere", "pending")}
         for r in self.results:
             if r.status in c:
                 c[r.status] += 1
@@ -394,6 +428,10 @@ class _Tracker:
             if e.get("status") in ("running", "pending") and _owner_dead(e.get("owner")):
                 e["status"] = "interrupted"
         for r in self.results:
+            theirs = entries.get(r.key, {})
+            if r.status == "elsewhere" and theirs.get("owner") not in (None, self.owner):
+                if theirs.get("status") in ("pending", "running", "done", "skipped"):
+                    continue  # the grid that trains it tells
             entries[r.key] = {**r.to_json(self.root), "owner": self.owner}
         doc = {
             **self.meta,
@@ -406,6 +444,16 @@ class _Tracker:
             "runs": list(entries.values()),
         }
         atomic_write_text(self.summary, json.dumps(doc, indent=2))
+
+    def settle(self) -> None:
+        """At the grid's end: a run left to another process that it has finished since is
+        complete (``skipped``)."""
+        for r in self.results:
+            if r.status == "elsewhere" and r.spec is not None:
+                if finished(r.run_dir, r.spec.config):
+                    wall = read_done(r.run_dir).get("wall_s")
+                    r.status, r.error = "skipped", None
+                    r.wall_s = float(wall) if isinstance(wall, int | float) else None
 
     def interrupt(self) -> None:
         for r in self.results:
@@ -483,6 +531,7 @@ def run_grid(
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     tracker.bar.close()
+    tracker.settle()
     tracker.write()
     return GridResult(tracker.results, path, time.perf_counter() - tracker.t0)
 
