@@ -144,7 +144,7 @@ def test_held_out_human_i_is_the_same_whatever_envs(capsys):
 def test_evaluate_says_which_humans_it_played(capsys):
     argv = ["evaluate", "--robot", "pretrained:sac-changing", "--episodes", "1", "--envs", "4"]
     assert _main(argv) == 0
-    assert "over held-out humans 0-3 x 1 episodes" in capsys.readouterr().out
+    assert "over 4 humans x 1 episodes (held-out humans 0-3)" in capsys.readouterr().out
 
 
 def test_the_default_evaluation_is_trainings(tmp_path):

@@ -367,6 +367,11 @@ def _positive(name: str, value: int | None) -> int | None:
     return value
 
 
+def _span(n: int) -> str:
+    """Indices 0..n-1 as text: ``0``, ``0-3``."""
+    return "0" if n == 1 else f"0-{n - 1}"
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     import dataclasses as dc
 
@@ -432,7 +437,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         partner = describe(tc.partner, tc.partner_options)
         # human i is the same whatever --envs: the run's set of eval_envs humans, then more
         set_size = cfg.eval_envs
-        which = f"held-out humans 0-{envs - 1}" if envs > 1 else "held-out human 0"
+        which = f"held-out human{'s' if envs > 1 else ''} {_span(envs)}"
     recorder = datasets.Recorder(robot=str(args.robot), seed=seed) if args.record else None
     returns = evaluate(
         cfg, policy.agent, policy.source, episodes, env_cfg=env_cfg, envs=envs, seed=seed,
@@ -459,8 +464,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         print(
             f"{args.robot} ({cfg.method}) against {partner}: hit rate {result['hit_rate']:.3f}, "
-            f"return {result['return']:.3f} +- {se:.3f} over {which} x {episodes} episodes"
-            + (f"; recorded {result['recorded']}" if recorder is not None else "")
+            f"return {result['return']:.3f} +- {se:.3f} over {envs} humans x {episodes} episodes "
+            f"({which})" + (f"; recorded {result['recorded']}" if recorder is not None else "")
         )
     return 0
 
@@ -728,7 +733,7 @@ def _run_specs(specs: list, args: argparse.Namespace, cost: Any = None) -> int:
     print(f"grid: {counts} in {result.wall_s:.0f} s; summary {result.summary_path}")
     from betrans.rundir import ERROR
 
-    for r in result.failed:  # a folder another process holds gets no error.txt
+    for r in result.failed:
         tb = r.run_dir / ERROR
         print(f"  failed {r.key}: {r.error}" + (f" (see {tb})" if tb.exists() else ""))
     for r in result.elsewhere:  # not failed: the process that holds it goes on training it
