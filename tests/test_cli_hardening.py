@@ -184,3 +184,29 @@ def test_a_recording_of_some_held_out_humans_holds_them_alone(tmp_path):
         assert [e["metadata"]["session"] for e in kept] == [i // 2 for i in range(2 * n)]
         weights[n] = [tuple(e["metadata"]["weights"]) for e in kept]
     assert weights[2] == weights[3][:4] and weights[3] == weights[5][:6]
+
+
+# ---------------------------------------------------------------------------- robot, partner
+def test_play_names_a_bad_robot_before_a_busy_port(capsys):
+    pytest.importorskip("uvicorn")
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        rc = _main(["play", "--robot", "pretrained:nope", "--port", str(port), "--no-browser"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "--robot pretrained:nope: no pretrained robot 'nope'" in err and "--port" not in err
+
+
+def test_a_missing_pretrain_dataset_names_what_train_takes(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("minari")
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    out = tmp_path / "runs"
+    rc = _main(["train", "--method", "betrans", "--pretrain-data", "betrans/nosuch", "--out",
+                str(out), "--no-progress"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1, err
+    assert "no dataset betrans/nosuch-v0" in err and "--pretrain-data DIR/" in err
+    assert "--datasets" not in err  # a flag train does not have
+    assert not out.exists()

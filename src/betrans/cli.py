@@ -1268,10 +1268,11 @@ def _play(args: argparse.Namespace) -> int:
         ) from None
     from betrans.play.robot import resolve_robot
 
-    sock = server.bind(args.port)  # first: a port in use fails before the robot loads
+    run_dir = resolve_robot(args.robot)  # a bad --robot is named first, whatever the port
+    sock = server.bind(args.port)  # then a port in use fails before the robot loads
     try:
         app = server.PlayServer(
-            resolve_robot(args.robot),
+            run_dir,
             spec=args.robot,
             speed=args.speed,
             timeout=args.timeout,

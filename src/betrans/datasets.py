@@ -346,9 +346,10 @@ class Recording:
         return self.dataset[i]
 
 
-def load(name: str, root: str | Path | None = None) -> Recording:
+def load(name: str, root: str | Path | None = None, hint: str | None = None) -> Recording:
     """The dataset ``name`` (a Minari id under ``root``/``datasets_root``, or a dataset's
-    folder); ValueError naming it when it is missing or not a betrans recording."""
+    folder); ValueError naming it when it is missing (``hint``: how the command names
+    another folder) or not a betrans recording."""
     minari = _minari()
     from minari.dataset.minari_dataset import MinariDataset
 
@@ -363,10 +364,12 @@ def load(name: str, root: str | Path | None = None) -> Recording:
         path = datasets_root(root) / ident
         data = path / "data"
         if not data.is_dir():
+            hint = hint or (
+                f"--datasets DIR, the replay partner's --partner-opt root=DIR, or ${ENV_VAR}"
+            )
             raise ValueError(
-                f"no dataset {ident} in {datasets_root(root)} (another folder: --datasets DIR, "
-                f"the replay partner's --partner-opt root=DIR, or ${ENV_VAR}; `betrans record` "
-                "makes one)"
+                f"no dataset {ident} in {datasets_root(root)} (another folder: {hint}; "
+                "`betrans record` makes one)"
             )
     try:
         with warnings.catch_warnings():

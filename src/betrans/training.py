@@ -518,9 +518,10 @@ class Trainer:
                     f"method {cfg.method!r} does not pre-train (with these options): "
                     "pretrain_data (--pretrain-data) is for methods that do, e.g. betrans"
                 )
-            from betrans.datasets import check_same_game, load
+            from betrans.datasets import ENV_VAR, check_same_game, load
 
-            check_same_game(load(cfg.pretrain_data), env_cfg, "the run")
+            hint = f"--pretrain-data DIR/NAMESPACE/NAME-vN, the dataset's folder, or ${ENV_VAR}"
+            check_same_game(load(cfg.pretrain_data, hint=hint), env_cfg, "the run")
         env = CoPassVectorEnv(cfg.num_envs, config=env_cfg)
         capacity = max(1, cfg.buffer_size // cfg.num_envs)
         self.buffer = SequenceBuffer(capacity, cfg.num_envs, OBS_DIM)
