@@ -3,6 +3,7 @@ failed; `evaluate --envs N` plays held-out humans 0..N-1 whatever N; a bad robot
 before a busy port, and the trust gate and pre-training progress read alike everywhere."""
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -12,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from betrans import partners
 from betrans.cli import main
 
 SWEEP = ["sweep", "--quick", "--seeds", "2", "--workers", "1", "--no-progress"]
@@ -210,3 +212,68 @@ def test_a_missing_pretrain_dataset_names_what_train_takes(tmp_path, capsys, mon
     assert "no dataset betrans/nosuch-v0" in err and "--pretrain-data DIR/" in err
     assert "--datasets" not in err  # a flag train does not have
     assert not out.exists()
+
+
+PARTNER_MODULE = """
+import os
+
+from betrans.humans.partner import Partner
+
+os.environ["BETRANS_TEST_PARTNER_IMPORTS"] = str(
+    int(os.environ.get("BETRANS_TEST_PARTNER_IMPORTS", "0")) + 1
+)
+
+
+class Stay(Partner):
+    def __init__(self, n_targets=9):
+        self.row = n_targets // 2
+
+    def reset(self, rng):
+        pass
+
+    def choose(self, history):
+        return self.row
+"""
+
+
+@pytest.fixture
+def own_partner_run(tmp_path, monkeypatch):
+    """A tiny run trained against a module:Class partner (its module then forgotten) and a
+    counter of that module's imports."""
+    from tiny_runs import ARGV
+
+    (tmp_path / "cli_hardening_partner.py").write_text(PARTNER_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setenv("BETRANS_TEST_PARTNER_IMPORTS", "0")
+    monkeypatch.delenv("BETRANS_TRUST_PARTNER", raising=False)
+    out = tmp_path / "runs"
+    argv = [*ARGV, "--partner", "cli_hardening_partner:Stay", "--out", str(out)]
+    assert _main(argv) == 0
+
+    def forget():
+        sys.modules.pop("cli_hardening_partner", None)
+        partners._table.cache_clear()  # the options it read from the class
+
+    forget()
+    monkeypatch.setenv("BETRANS_TEST_PARTNER_IMPORTS", "0")
+    yield out / "fixed-oracle-s0"
+    forget()
+
+
+def _imports():
+    return int(os.environ["BETRANS_TEST_PARTNER_IMPORTS"])
+
+
+@pytest.mark.parametrize("trust", [[], ["--trust-partner"]])
+def test_evaluating_against_another_partner_imports_not_the_runs(own_partner_run, capsys, trust):
+    argv = ["evaluate", "--robot", str(own_partner_run), "--partner", "biased", "--json", *trust]
+    assert _main(argv) == 0, capsys.readouterr().err
+    assert json.loads(capsys.readouterr().out)["partner"] == "biased"
+    assert _imports() == 0 and "cli_hardening_partner" not in sys.modules
+
+
+def test_evaluating_against_the_runs_own_partner_still_asks_for_trust(own_partner_run, capsys):
+    assert _main(["evaluate", "--robot", str(own_partner_run)]) == 2
+    assert "--trust-partner" in capsys.readouterr().err and _imports() == 0
+    assert _main(["evaluate", "--robot", str(own_partner_run), "--trust-partner"]) == 0
+    assert _imports() == 1

@@ -378,7 +378,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from betrans import datasets
-    from betrans.partners import describe
+    from betrans.partners import DEFAULT, describe
     from betrans.play.robot import resolve_robot
     from betrans.training import MAX_SEED, RunPolicy, evaluate
 
@@ -386,18 +386,20 @@ def _evaluate(args: argparse.Namespace) -> int:
         _positive(f"--{flag}", getattr(args, flag))
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
         raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
-    run_dir = resolve_robot(args.robot)
+    # another partner than the run's: the run's own is not imported (nor need be trusted)
+    other = DEFAULT if args.dataset else args.partner
+    run_dir = resolve_robot(args.robot, own_partner=other is None)
     if args.record:  # a bad or taken name fails before anything is played
         taken = datasets.datasets_root(args.datasets) / datasets.dataset_id(args.record)
         if taken.exists():
             raise ValueError(f"--record {args.record}: dataset {taken} already exists")
-    policy = RunPolicy(run_dir)
+    if args.dataset and (args.partner is not None or args.partner_opt):
+        raise ValueError(
+            "--dataset replays a recorded human: give it without --partner/--partner-opt"
+        )
+    policy = RunPolicy(run_dir, partner=other, partner_options=dict(args.partner_opt))
     cfg = policy.cfg
     if args.dataset:
-        if args.partner is not None or args.partner_opt:
-            raise ValueError(
-                "--dataset replays a recorded human: give it without --partner/--partner-opt"
-            )
         rec = datasets.load(args.dataset, args.datasets)
         datasets.check_same_game(rec, cfg.env_config(), "the robot")
         env_cfg = datasets.replay_config(rec)
@@ -422,14 +424,11 @@ def _evaluate(args: argparse.Namespace) -> int:
             else cfg.eval_seed
         )
         partner = f"replay of dataset {rec.name}"
-        set_size, which = None, f"{envs} recorded sessions"
+        set_size, which = None, f"sessions {_span(envs)} of the recording"
     else:
-        change: dict[str, Any] = {}
-        if args.partner is not None:
-            change = {"partner": args.partner, "partner_options": dict(args.partner_opt)}
-        elif args.partner_opt:
-            change = {"partner_options": {**cfg.partner_options, **dict(args.partner_opt)}}
-        tc = dc.replace(cfg, **change) if change else cfg
+        tc = cfg
+        if args.partner is None and args.partner_opt:
+            tc = dc.replace(cfg, partner_options={**cfg.partner_options, **dict(args.partner_opt)})
         env_cfg = tc.env_config(humans="eval")
         envs, episodes = args.envs or cfg.eval_envs, args.episodes
         episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
@@ -529,7 +528,10 @@ def _record(args: argparse.Namespace) -> int:
         from betrans.play.robot import resolve_robot
         from betrans.training import RunPolicy
 
-        policy = RunPolicy(resolve_robot(args.robot))
+        # with --partner the run's own partner is not imported (nor need be trusted)
+        run_dir = resolve_robot(args.robot, own_partner=args.partner is None)
+        opts = dict(args.partner_opt)
+        policy = RunPolicy(run_dir, partner=args.partner, partner_options=opts)
         base = policy.cfg
     change: dict[str, Any] = {}
     for flag in ("preset", "travel_steps", "n_targets"):

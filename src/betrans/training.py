@@ -730,10 +730,28 @@ class Trainer:
 class RunPolicy:
     """The greedy robot of a run folder (trained, or as initialised when ``trained=False``),
     as a ``policy(obs, info)`` for ``betrans.envs.render.record_rollout``; its ``on_step``
-    keeps the history its latent source reads."""
+    keeps the history its latent source reads.
 
-    def __init__(self, run_dir: Path | str, trained: bool = True, num_envs: int = 1):
-        self.cfg = TrainConfig.from_dict(read_config(Path(run_dir))["train"])
+    ``partner`` (with ``partner_options``) replaces the run's partner in ``cfg``, for a
+    robot that meets another: the run's own is then neither imported nor checked for trust
+    (the robot is built from the game's settings alone)."""
+
+    def __init__(
+        self,
+        run_dir: Path | str,
+        trained: bool = True,
+        num_envs: int = 1,
+        partner: str | None = None,
+        partner_options: dict[str, Any] | None = None,
+    ):
+        train = read_config(Path(run_dir), values_only=partner is not None)["train"]
+        if partner is not None:
+            from betrans.envs.config import HUMAN_KEYS  # the run's partner's, given in env
+
+            env = {k: v for k, v in dict(train.get("env") or {}).items() if k not in HUMAN_KEYS}
+            train = {**train, "env": env, "partner": partner}
+            train["partner_options"] = dict(partner_options or {})
+        self.cfg = TrainConfig.from_dict(train)
         env_cfg = self.cfg.env_config()
         self.source, self.agent = build_robot(self.cfg)  # as the run began
         if trained:

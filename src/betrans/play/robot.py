@@ -32,10 +32,11 @@ def pretrained_names(root: Path | None = None) -> list[str]:
     return sorted(d.name for d in root.iterdir() if d.is_dir() and (d / CONFIG).is_file())
 
 
-def resolve_robot(spec: str, root: Path | None = None) -> Path:
+def resolve_robot(spec: str, root: Path | None = None, own_partner: bool = True) -> Path:
     """The run folder of ``--robot``: ``spec`` itself, or ``pretrained:NAME`` in ``root``
     (default ``pretrained_root()``). ``ValueError`` (one line, naming ``--robot``) when it
-    is no run folder or the name is not shipped (the message lists the shipped names)."""
+    is no run folder or the name is not shipped (the message lists the shipped names), or
+    names an untrusted partner when ``own_partner`` (the robot meets the run's partner)."""
     if spec.startswith(PREFIX):
         name = spec[len(PREFIX) :]
         names = pretrained_names(root)
@@ -55,7 +56,7 @@ def resolve_robot(spec: str, root: Path | None = None) -> Path:
             f"--robot {spec}: not a run folder (no {CONFIG}; `betrans train` writes one)"
         )
     try:
-        read_config(run_dir)
+        read_config(run_dir, values_only=not own_partner)
     except RunFolderError as err:
         raise ValueError(f"--robot {spec}: {err}") from None
     if not (run_dir / CHECKPOINT).is_file():
