@@ -277,3 +277,11 @@ def test_evaluating_against_the_runs_own_partner_still_asks_for_trust(own_partne
     assert "--trust-partner" in capsys.readouterr().err and _imports() == 0
     assert _main(["evaluate", "--robot", str(own_partner_run), "--trust-partner"]) == 0
     assert _imports() == 1
+
+
+def test_probe_takes_trust_partner(own_partner_run, capsys):
+    argv = ["probe", str(own_partner_run), "--humans", "4", "--episodes", "2"]
+    assert _main(argv) == 2
+    assert "--trust-partner" in capsys.readouterr().err and _imports() == 0
+    assert _main([*argv, "--trust-partner"]) == 0, capsys.readouterr().err
+    assert (own_partner_run / "probe.json").exists() and _imports() == 1

@@ -1134,6 +1134,7 @@ def _add_probe_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--humans", type=int, default=None, help="held-out humans (default 128)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per human (default 5)")
     p.add_argument("--force", action="store_true", help="recompute a fresh probe.json too")
+    _add_trust_option(p)
     p.set_defaults(func=_probe)
 
 
