@@ -285,3 +285,28 @@ def test_probe_takes_trust_partner(own_partner_run, capsys):
     assert "--trust-partner" in capsys.readouterr().err and _imports() == 0
     assert _main([*argv, "--trust-partner"]) == 0, capsys.readouterr().err
     assert (own_partner_run / "probe.json").exists() and _imports() == 1
+
+
+# ---------------------------------------------------------------------------- pre-training
+def test_pretraining_on_a_dataset_prints_its_progress(tmp_path, capsys, monkeypatch):
+    pytest.importorskip("minari")
+    from tiny_runs import ARGV
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    game = ["--travel-steps", "2", "--n-targets", "9", "--env", "passes=3"]
+    assert _main(["record", "--episodes", "4", "--session", "2", "--name", "pre", *game]) == 0
+    capsys.readouterr()
+    latent = ["n_layer=1", "n_embd=16", "n_head=2", "pretrain_steps=200", "pretrain_updates=3"]
+    bt = [x for kv in latent for x in ("--latent-opt", kv)]
+    train = [a for a in ARGV if a != "--no-progress"] + ["--method", "betrans", *bt]
+    train += ["--pretrain-data", "pre", "--steps", "200", "--out", str(tmp_path / "runs")]
+    assert _main(train) == 0
+    err = capsys.readouterr().err
+    assert "betrans: pre-training the latent source on dataset pre\n" in err, err
+    assert "betrans: pre-training data ready: " in err
+    assert "pre-training: 100%" in err and "3/3" in err  # the bar of its updates
+    assert "betrans: pre-trained in " in err
+    quiet = train[:]
+    quiet[-1] = str(tmp_path / "quiet")
+    assert _main([*quiet, "--no-progress"]) == 0
+    assert "pre-train" not in capsys.readouterr().err

@@ -491,13 +491,25 @@ def pretrain(
     request = source.pretrain_data()
     if request is None:
         return {}
+    t0 = time.perf_counter()
+    what = f"dataset {data}" if data else f"{request.steps} random-action steps"
+    _say(progress, f"pre-training the latent source on {what}")
     if data:
         from betrans.datasets import pretrain_buffer
 
         buffer = pretrain_buffer(data, env_cfg, request.steps)
     else:
         buffer = collect_random(env_cfg, request.steps, request.envs, request.seed)
-    return source.pretrain(buffer, progress=progress)
+    _say(progress, f"pre-training data ready: {buffer.size * buffer.num_envs} transitions")
+    losses = source.pretrain(buffer, progress=progress)
+    _say(progress, f"pre-trained in {time.perf_counter() - t0:.0f} s")
+    return losses
+
+
+def _say(progress: bool, message: str) -> None:
+    """A progress line on stderr (with the run's progress bar)."""
+    if progress:
+        print(f"betrans: {message}", file=sys.stderr, flush=True)
 
 
 # ---------------------------------------------------------------------------- the run

@@ -391,7 +391,16 @@ class BeTransLatent(LatentSource):
         opt = torch.optim.Adam(groups)
         self.model.train()
         out: dict[str, Tensor] = {}
-        for _ in range(c.pretrain_updates):
+        from tqdm import tqdm  # the run's bar goes to stderr: so does this one
+
+        updates = tqdm(
+            range(c.pretrain_updates),
+            disable=not progress,
+            desc="pre-training",
+            unit="update",
+            dynamic_ncols=True,
+        )
+        for _ in updates:
             tw = self.sample_windows(buffer, rng, c.batch_size)
             out = self.pretrain_losses(tw)
             if c.pretrain_dn:
@@ -401,6 +410,7 @@ class BeTransLatent(LatentSource):
             opt.zero_grad(set_to_none=True)
             out["total"].backward()
             opt.step()
+        updates.close()
         self.model.eval()
         self.version += 1
         self._copy_reader()
