@@ -342,8 +342,9 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
         "--envs",
         type=int,
         default=None,
-        help="humans played in parallel, one session each (default: the run's eval_envs, or "
-        "the recording's sessions)",
+        help="humans, one session each (default: the run's eval_envs, or the recording's "
+        "sessions): held-out humans 0..N-1, the same humans whatever N (the first eval_envs "
+        "are training's)",
     )
     p.add_argument(
         "--seed",
@@ -368,13 +369,18 @@ def _positive(name: str, value: int | None) -> int | None:
     return value
 
 
+def _span(n: int) -> str:
+    """Indices 0..n-1 as text: ``0``, ``0-3``."""
+    return "0" if n == 1 else f"0-{n - 1}"
+
+
 def _evaluate(args: argparse.Namespace) -> int:
     import dataclasses as dc
 
     import numpy as np
 
     from betrans import datasets
-    from betrans.partners import describe
+    from betrans.partners import DEFAULT, describe
     from betrans.play.robot import resolve_robot
     from betrans.training import MAX_SEED, RunPolicy, evaluate
 
@@ -382,18 +388,20 @@ def _evaluate(args: argparse.Namespace) -> int:
         _positive(f"--{flag}", getattr(args, flag))
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
         raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
-    run_dir = resolve_robot(args.robot)
+    # another partner than the run's: the run's own is not imported (nor need be trusted)
+    other = DEFAULT if args.dataset else args.partner
+    run_dir = resolve_robot(args.robot, own_partner=other is None)
     if args.record:  # a bad or taken name fails before anything is played
         taken = datasets.datasets_root(args.datasets) / datasets.dataset_id(args.record)
         if taken.exists():
             raise ValueError(f"--record {args.record}: dataset {taken} already exists")
-    policy = RunPolicy(run_dir)
+    if args.dataset and (args.partner is not None or args.partner_opt):
+        raise ValueError(
+            "--dataset replays a recorded human: give it without --partner/--partner-opt"
+        )
+    policy = RunPolicy(run_dir, partner=other, partner_options=dict(args.partner_opt))
     cfg = policy.cfg
     if args.dataset:
-        if args.partner is not None or args.partner_opt:
-            raise ValueError(
-                "--dataset replays a recorded human: give it without --partner/--partner-opt"
-            )
         rec = datasets.load(args.dataset, args.datasets)
         datasets.check_same_game(rec, cfg.env_config(), "the robot")
         env_cfg = datasets.replay_config(rec)
@@ -418,22 +426,23 @@ def _evaluate(args: argparse.Namespace) -> int:
             else cfg.eval_seed
         )
         partner = f"replay of dataset {rec.name}"
+        set_size, which = None, f"sessions {_span(envs)} of the recording"
     else:
-        change: dict[str, Any] = {}
-        if args.partner is not None:
-            change = {"partner": args.partner, "partner_options": dict(args.partner_opt)}
-        elif args.partner_opt:
-            change = {"partner_options": {**cfg.partner_options, **dict(args.partner_opt)}}
-        tc = dc.replace(cfg, **change) if change else cfg
+        tc = cfg
+        if args.partner is None and args.partner_opt:
+            tc = dc.replace(cfg, partner_options={**cfg.partner_options, **dict(args.partner_opt)})
         env_cfg = tc.env_config(humans="eval")
         envs, episodes = args.envs or cfg.eval_envs, args.episodes
         episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
         seed = cfg.eval_seed if args.seed is None else args.seed
         partner = describe(tc.partner, tc.partner_options)
+        # human i is the same whatever --envs: the run's set of eval_envs humans, then more
+        set_size = cfg.eval_envs
+        which = f"held-out human{'s' if envs > 1 else ''} {_span(envs)}"
     recorder = datasets.Recorder(robot=str(args.robot), seed=seed) if args.record else None
     returns = evaluate(
         cfg, policy.agent, policy.source, episodes, env_cfg=env_cfg, envs=envs, seed=seed,
-        on_step=recorder.on_step if recorder else None,
+        on_step=recorder.on_step if recorder else None, set_size=set_size,
     )  # fmt: skip
     se = float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("nan")
     result = {
@@ -444,6 +453,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         "return": float(returns.mean()),
         "return_se": se,
         "humans": envs,
+        "human_set": set_size or envs,
         "episodes": episodes,
         "seed": seed,
         "returns": returns.tolist(),
@@ -455,8 +465,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         print(
             f"{args.robot} ({cfg.method}) against {partner}: hit rate {result['hit_rate']:.3f}, "
-            f"return {result['return']:.3f} +- {se:.3f} over {envs} humans x {episodes} episodes"
-            + (f"; recorded {result['recorded']}" if recorder is not None else "")
+            f"return {result['return']:.3f} +- {se:.3f} over {envs} humans x {episodes} episodes "
+            f"({which})" + (f"; recorded {result['recorded']}" if recorder is not None else "")
         )
     return 0
 
@@ -520,7 +530,10 @@ def _record(args: argparse.Namespace) -> int:
         from betrans.play.robot import resolve_robot
         from betrans.training import RunPolicy
 
-        policy = RunPolicy(resolve_robot(args.robot))
+        # with --partner the run's own partner is not imported (nor need be trusted)
+        run_dir = resolve_robot(args.robot, own_partner=args.partner is None)
+        opts = dict(args.partner_opt)
+        policy = RunPolicy(run_dir, partner=args.partner, partner_options=opts)
         base = policy.cfg
     change: dict[str, Any] = {}
     for flag in ("preset", "travel_steps", "n_targets"):
@@ -724,9 +737,11 @@ def _run_specs(specs: list, args: argparse.Namespace, cost: Any = None) -> int:
     print(f"grid: {counts} in {result.wall_s:.0f} s; summary {result.summary_path}")
     from betrans.rundir import ERROR
 
-    for r in result.failed:  # a folder another process holds gets no error.txt
+    for r in result.failed:
         tb = r.run_dir / ERROR
         print(f"  failed {r.key}: {r.error}" + (f" (see {tb})" if tb.exists() else ""))
+    for r in result.elsewhere:  # not failed: the process that holds it goes on training it
+        print(f"  running elsewhere {r.key}: {r.error}")
     return 0 if result.ok else 1
 
 
@@ -1121,6 +1136,7 @@ def _add_probe_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--humans", type=int, default=None, help="held-out humans (default 128)")
     p.add_argument("--episodes", type=int, default=None, help="episodes per human (default 5)")
     p.add_argument("--force", action="store_true", help="recompute a fresh probe.json too")
+    _add_trust_option(p)
     p.set_defaults(func=_probe)
 
 
@@ -1300,10 +1316,11 @@ def _play(args: argparse.Namespace) -> int:
         ) from None
     from betrans.play.robot import resolve_robot
 
-    sock = server.bind(args.port)  # first: a port in use fails before the robot loads
+    run_dir = resolve_robot(args.robot)  # a bad --robot is named first, whatever the port
+    sock = server.bind(args.port)  # then a port in use fails before the robot loads
     try:
         app = server.PlayServer(
-            resolve_robot(args.robot),
+            run_dir,
             spec=args.robot,
             speed=args.speed,
             timeout=args.timeout,

@@ -151,9 +151,10 @@ class Recorder:
         )  # fmt: skip
 
     def add(self, core, obs, action, reward, next_obs, done, info, next_info, latent) -> None:
-        """One step of every environment of ``core`` (a ``CoPassCore``): the observation
-        and info before it, the action, reward, and the observation and info after it (the
-        episode's last ones when ``done``), and the robot's latent (None: no latent)."""
+        """One step of every environment of ``core`` (a ``CoPassCore``), or of its first
+        ``len(action)``: the observation and info before it, the action, reward, and the
+        observation and info after it (the episode's last ones when ``done``), and the
+        robot's latent (None: no latent)."""
         n = len(action)
         if self.config is None:
             self.config = core.cfg
@@ -175,8 +176,8 @@ class Recorder:
                 "pass_index": [np.asarray(info["pass_index"], dtype=np.int64)],
                 "latent": [],
                 "episode": np.asarray(info["episode"]).copy(),
-                "human_id": np.asarray(described["human_id"]).copy(),
-                "weights": np.asarray(described["weights"], dtype=float).reshape(n, -1).copy(),
+                "human_id": np.asarray(described["human_id"])[:n].copy(),
+                "weights": np.asarray(described["weights"], dtype=float)[:n].reshape(n, -1).copy(),
             }
         live = self._live
         live["obs"].append(np.asarray(next_obs, dtype=np.float32))
@@ -345,9 +346,10 @@ class Recording:
         return self.dataset[i]
 
 
-def load(name: str, root: str | Path | None = None) -> Recording:
+def load(name: str, root: str | Path | None = None, hint: str | None = None) -> Recording:
     """The dataset ``name`` (a Minari id under ``root``/``datasets_root``, or a dataset's
-    folder); ValueError naming it when it is missing or not a betrans recording."""
+    folder); ValueError naming it when it is missing (``hint``: how the command names
+    another folder) or not a betrans recording."""
     minari = _minari()
     from minari.dataset.minari_dataset import MinariDataset
 
@@ -362,10 +364,12 @@ def load(name: str, root: str | Path | None = None) -> Recording:
         path = datasets_root(root) / ident
         data = path / "data"
         if not data.is_dir():
+            hint = hint or (
+                f"--datasets DIR, the replay partner's --partner-opt root=DIR, or ${ENV_VAR}"
+            )
             raise ValueError(
-                f"no dataset {ident} in {datasets_root(root)} (another folder: --datasets DIR, "
-                f"the replay partner's --partner-opt root=DIR, or ${ENV_VAR}; `betrans record` "
-                "makes one)"
+                f"no dataset {ident} in {datasets_root(root)} (another folder: {hint}; "
+                "`betrans record` makes one)"
             )
     try:
         with warnings.catch_warnings():
@@ -579,11 +583,12 @@ def check_play(rec: Recording) -> None:
 
 
 def pretrain_recording(
-    name: str, env_cfg: CoPassConfig, root: str | Path | None = None
+    name: str, env_cfg: CoPassConfig, root: str | Path | None = None, hint: str | None = None
 ) -> Recording:
     """The recording ``name`` to pre-train ``env_cfg``'s run on, checked whole: the same game
-    (``check_same_game``) and sound play (``check_play``); ValueError otherwise."""
-    rec = load(name, root)
+    (``check_same_game``) and sound play (``check_play``); ValueError otherwise (``hint``: as
+    ``load``'s)."""
+    rec = load(name, root, hint=hint)
     check_same_game(rec, env_cfg, "the run")
     check_play(rec)
     return rec

@@ -331,6 +331,22 @@ class PlayedStep:
     latent: np.ndarray
     core: Any
 
+    def first(self, k: int) -> PlayedStep:
+        """This step of the first ``k`` environments alone (``core`` stays whole)."""
+        n = len(self.action)
+
+        def cut(v: Any) -> Any:
+            if isinstance(v, dict):
+                return {key: cut(x) for key, x in v.items()}
+            if isinstance(v, np.ndarray) and v.ndim and v.shape[0] == n:
+                return v[:k]
+            return v
+
+        return PlayedStep(
+            *(cut(v) for v in (self.obs, self.action, self.reward, self.next_obs)),
+            self.done, cut(self.info), cut(self.next_info), cut(self.latent), self.core,
+        )  # fmt: skip
+
 
 def greedy(agent: DiscreteSAC) -> Act:
     """The ``act`` of a SAC agent's greedy policy."""
@@ -352,16 +368,42 @@ def evaluate(
     envs: int | None = None,
     seed: int | None = None,
     on_step: Any = None,
+    set_size: int | None = None,
 ) -> np.ndarray:
     """Greedy returns (envs * episodes,) on held-out humans, one session each: by default
     the run's partner from the evaluation stream, ``eval_envs`` humans, ``eval_episodes``
     episodes (a session), reset with ``eval_seed``; ``env_cfg``, ``envs`` and ``seed``
-    replace them (``betrans evaluate`` against another partner or a recording)."""
+    replace them (``betrans evaluate`` against another partner or a recording).
+
+    ``set_size``: the humans played together (default ``envs``: one set). With it the
+    humans are the first ``envs`` of sets of ``set_size`` (``human_set_seeds``): the first
+    set reset with ``seed``, so ``set_size=cfg.eval_envs`` makes held-out human i the same
+    human, and its returns the same, whatever ``envs`` (the first ``eval_envs`` are
+    training's evaluation)."""
     env_cfg = env_cfg if env_cfg is not None else cfg.env_config(humans="eval")
     episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
     envs = envs or cfg.eval_envs
     seed = cfg.eval_seed if seed is None else seed
-    return play_sessions(env_cfg, source, greedy(agent), envs, episodes, seed, on_step)
+    size = set_size or envs
+    act, out = greedy(agent), []
+    for start, set_seed in zip(range(0, envs, size), human_set_seeds(seed), strict=False):
+        k = min(size, envs - start)
+        step = on_step
+        if on_step is not None and k < size:
+            step = lambda s, k=k: on_step(s.first(k))  # noqa: E731
+        returns = play_sessions(env_cfg, source, act, size, episodes, set_seed, step)
+        out.append(returns.reshape(size, episodes)[:k].reshape(-1))
+    return np.concatenate(out)
+
+
+def human_set_seeds(seed: int) -> Iterator[int]:
+    """The reset seeds of the successive sets of held-out humans of ``evaluate``: ``seed``,
+    then seeds drawn from it and the set's index."""
+    yield seed
+    j = 1
+    while True:
+        yield int(np.random.SeedSequence([seed, j]).generate_state(2, np.uint64)[0] >> 2)
+        j += 1
 
 
 def build_robot(cfg: TrainConfig, device: str | None = None) -> tuple[Any, DiscreteSAC]:
@@ -452,13 +494,25 @@ def pretrain(
     request = source.pretrain_data()
     if request is None:
         return {}
+    t0 = time.perf_counter()
+    what = f"dataset {data}" if data else f"{request.steps} random-action steps"
+    _say(progress, f"pre-training the latent source on {what}")
     if data:
         from betrans.datasets import pretrain_buffer
 
         buffer = pretrain_buffer(data, env_cfg, request.steps)
     else:
         buffer = collect_random(env_cfg, request.steps, request.envs, request.seed)
-    return source.pretrain(buffer, progress=progress)
+    _say(progress, f"pre-training data ready: {buffer.size * buffer.num_envs} transitions")
+    losses = source.pretrain(buffer, progress=progress)
+    _say(progress, f"pre-trained in {time.perf_counter() - t0:.0f} s")
+    return losses
+
+
+def _say(progress: bool, message: str) -> None:
+    """A progress line on stderr (with the run's progress bar)."""
+    if progress:
+        print(f"betrans: {message}", file=sys.stderr, flush=True)
 
 
 # ---------------------------------------------------------------------------- the run
@@ -479,9 +533,10 @@ class Trainer:
                     f"method {cfg.method!r} does not pre-train (with these options): "
                     "pretrain_data (--pretrain-data) is for methods that do, e.g. betrans"
                 )
-            from betrans.datasets import pretrain_recording
+            from betrans.datasets import ENV_VAR, pretrain_recording
 
-            pretrain_recording(cfg.pretrain_data, env_cfg)  # the whole of it checked
+            hint = f"--pretrain-data DIR/NAMESPACE/NAME-vN, the dataset's folder, or ${ENV_VAR}"
+            pretrain_recording(cfg.pretrain_data, env_cfg, hint=hint)  # the whole of it checked
         env = CoPassVectorEnv(cfg.num_envs, config=env_cfg)
         capacity = max(1, cfg.buffer_size // cfg.num_envs)
         self.buffer = SequenceBuffer(capacity, cfg.num_envs, OBS_DIM)
@@ -690,10 +745,28 @@ class Trainer:
 class RunPolicy:
     """The greedy robot of a run folder (trained, or as initialised when ``trained=False``),
     as a ``policy(obs, info)`` for ``betrans.envs.render.record_rollout``; its ``on_step``
-    keeps the history its latent source reads."""
+    keeps the history its latent source reads.
 
-    def __init__(self, run_dir: Path | str, trained: bool = True, num_envs: int = 1):
-        self.cfg = TrainConfig.from_dict(read_config(Path(run_dir))["train"])
+    ``partner`` (with ``partner_options``) replaces the run's partner in ``cfg``, for a
+    robot that meets another: the run's own is then neither imported nor checked for trust
+    (the robot is built from the game's settings alone)."""
+
+    def __init__(
+        self,
+        run_dir: Path | str,
+        trained: bool = True,
+        num_envs: int = 1,
+        partner: str | None = None,
+        partner_options: dict[str, Any] | None = None,
+    ):
+        train = read_config(Path(run_dir), values_only=partner is not None)["train"]
+        if partner is not None:
+            from betrans.envs.config import HUMAN_KEYS  # the run's partner's, given in env
+
+            env = {k: v for k, v in dict(train.get("env") or {}).items() if k not in HUMAN_KEYS}
+            train = {**train, "env": env, "partner": partner}
+            train["partner_options"] = dict(partner_options or {})
+        self.cfg = TrainConfig.from_dict(train)
         env_cfg = self.cfg.env_config()
         self.source, self.agent = build_robot(self.cfg)  # as the run began
         if trained:
