@@ -1241,6 +1241,23 @@ def _add_play_parser(sub: argparse._SubParsersAction) -> None:
         help="record each game as a Minari dataset betrans/play-<time>-g<game> in DIR (no DIR: "
         "$MINARI_DATASETS_PATH, else ~/.minari/datasets; docs/datasets.md)",
     )
+    p.add_argument(
+        "--allow-host",
+        action="append",
+        default=[],
+        metavar="HOST[:PORT]",
+        help="also answer requests addressed to HOST (on the served port, or PORT), e.g. the "
+        "machine's name on your network; repeatable; * for any (default: only 127.0.0.1, "
+        "localhost and [::1] on the served port; docs/play.md)",
+    )
+    p.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="ORIGIN",
+        help="also take games from pages of ORIGIN (http(s)://NAME[:PORT]); repeatable; * for "
+        "any (default: only pages of the allowed hosts)",
+    )
     _add_trust_option(p)
     p.set_defaults(func=_play)
 
@@ -1265,6 +1282,8 @@ def _play(args: argparse.Namespace) -> int:
             episodes=args.episodes,
             seed=args.seed,
             record=args.record,
+            allow_hosts=args.allow_host,
+            allow_origins=args.allow_origin,
         )
         server.serve(app, sock, open_browser=not args.no_browser)
     except KeyboardInterrupt:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from betrans.envs.core import CoPassCore
-from betrans.play.partner import BrowserPartner, ChoiceRequest, GameStopped, PageGone
+from betrans.play.partner import BrowserPartner, ChoiceRequest, GameStopped, PageGone, shown
 from betrans.play.robot import Robot
 
 MIN_SPEED, MAX_SPEED = 0.5, 100.0  # steps per second
@@ -30,11 +30,12 @@ def check_speed(value: Any, name: str = "--speed") -> float:
     """A speed in steps per second within [MIN_SPEED, MAX_SPEED] (``ValueError`` naming it)."""
     try:
         speed = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int past a float's
         speed = float("nan")
     if isinstance(value, bool) or not MIN_SPEED <= speed <= MAX_SPEED:
         raise ValueError(
-            f"{name} {value!r}: the speed must be {MIN_SPEED:g} to {MAX_SPEED:g} steps per second"
+            f"{name} {shown(value)}: the speed must be {MIN_SPEED:g} to {MAX_SPEED:g} steps per "
+            "second"
         )
     return speed
 

@@ -13,6 +13,7 @@ both are ``GameStopped``, which the game loop catches to end that game cleanly.
 from __future__ import annotations
 
 import queue
+import reprlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,6 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from betrans.humans.partner import PassHistory
+
+_SHORT = reprlib.Repr()
+_SHORT.maxlevel, _SHORT.maxstring, _SHORT.maxlong, _SHORT.maxother = 3, 40, 40, 40
+
+
+def shown(value: object) -> str:
+    """``repr(value)`` cut short (a 400-digit number, a deep list), for a notice's text."""
+    return _SHORT.repr(value)
 
 
 class GameStopped(Exception):
@@ -96,9 +105,12 @@ class BrowserPartner:
         if req is None:
             return "no target is awaited now"
         if not isinstance(target, int) or isinstance(target, bool):
-            return f"target must be a row number, got {target!r}"
+            return f"target must be a row number, got {shown(target)}"
         if not req.reach_lo <= target <= req.reach_hi:
-            return f"row {target} is out of reach: choose a row in {req.reach_lo}..{req.reach_hi}"
+            return (
+                f"row {shown(target)} is out of reach: choose a row in "
+                f"{req.reach_lo}..{req.reach_hi}"
+            )
         self._answers.put((target, time.perf_counter()))
         return None
 

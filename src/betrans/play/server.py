@@ -11,7 +11,11 @@ Routes (Starlette; served by uvicorn on 127.0.0.1):
   moment), ``episode`` after each episode and, last, ``over`` / ``stopped`` / ``error``
   with the final score; then it closes the socket. The page sends ``{"type": "choose",
   "target": ROW}`` and ``{"type": "speed", "value": STEPS_PER_SECOND}``; a message it
-  cannot take is answered by ``{"type": "notice", "message": ...}``.
+  cannot take (not JSON text, over ``MAX_MESSAGE`` characters, nested too deep, a value out
+  of range) is answered by ``{"type": "notice", "message": ...}`` and the game goes on.
+
+Only the server's own address and loopback names are answered, and websockets only from
+their pages (``guard.HostOriginGuard``; ``allow_hosts`` / ``allow_origins`` add to them).
 
 The game runs in its own thread (``Game.run``); it hands messages to the event loop with
 ``call_soon_threadsafe``, and the page's choices reach it through the partner's queue, so
@@ -27,23 +31,29 @@ import json
 import socket
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from starlette.applications import Starlette
+from starlette.middleware import Middleware
 from starlette.requests import Request
 from starlette.responses import HTMLResponse, JSONResponse
 from starlette.routing import Route, WebSocketRoute
 from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from betrans.play.game import Game, check_speed
+from betrans.play.guard import HostOriginGuard, check_allow_host, check_allow_origin
+from betrans.play.partner import shown
 from betrans.play.robot import Robot
 
 HOST = "127.0.0.1"
 JOIN_SECONDS = 5.0  # how long a closing page waits for its game thread to end
 SERVER_STOPPING = 1012  # the close code uvicorn gives open websockets when it shuts down
+MAX_MESSAGE = 4096  # characters of a page's message; a longer one is answered by a notice
+MAX_FRAME = 1 << 20  # bytes of a websocket message uvicorn takes; a longer one closes it
+MESSAGE_TOO_BIG = 1009  # the close code of such a message
 
 
 def log_stderr(message: str) -> None:
@@ -70,6 +80,8 @@ class PlayServer:
         seed: int | None = 0,
         log: Callable[[str], None] = log_stderr,
         record: str | None = None,
+        allow_hosts: Sequence[str] = (),
+        allow_origins: Sequence[str] = (),
     ):
         self.run_dir, self.spec = Path(run_dir), spec or str(run_dir)
         #: datasets folder each game is recorded to (given "": the default one), absolute:
@@ -86,6 +98,10 @@ class PlayServer:
         if episodes < 0:
             raise ValueError(f"--episodes {episodes!r}: must be >= 0 (0: until the page closes)")
         self.timeout, self.episodes, self.seed, self.log = timeout, episodes, seed, log
+        #: the hosts and origins answered besides the server's own (guard.py); checked now
+        one = lambda v: [v] if isinstance(v, str) else v  # noqa: E731 (a str: one entry)
+        self.allow_hosts = [check_allow_host(h) for h in one(allow_hosts)]
+        self.allow_origins = [check_allow_origin(o) for o in one(allow_origins)]
         self._spare: Robot | None = Robot(self.run_dir, self.spec)  # fails early if broken
         self.method = self._spare.method
         self.game: Game | None = None
@@ -96,7 +112,15 @@ class PlayServer:
                 Route("/", self.index),
                 Route("/api/game", self.api_game),
                 WebSocketRoute("/ws", self.websocket),
-            ]
+            ],
+            middleware=[
+                Middleware(
+                    HostOriginGuard,
+                    allow_hosts=self.allow_hosts,
+                    allow_origins=self.allow_origins,
+                    log=log,
+                )
+            ],
         )
 
     def _robot(self) -> Robot:
@@ -154,19 +178,21 @@ class PlayServer:
         reason = "the page went away"
         try:
             while True:
-                receiver = asyncio.create_task(ws.receive_text())
+                receiver = asyncio.create_task(ws.receive())
                 done, _ = await asyncio.wait(
                     {receiver, sender}, return_when=asyncio.FIRST_COMPLETED
                 )
                 if sender in done:  # the game ended and the socket is closed
                     receiver.cancel()
                     break
-                reply = self._handle(game, receiver.result())
+                reply = self._take(game, receiver.result())
                 if reply is not None:
                     await ws.send_json(reply)
         except WebSocketDisconnect as err:
             if err.code == SERVER_STOPPING:
                 reason = "the server stopped"
+            elif err.code == MESSAGE_TOO_BIG:
+                reason = f"the page sent a message over {MAX_FRAME} bytes"
         except RuntimeError:
             pass  # the socket closed under us: the page went away
         finally:
@@ -189,22 +215,44 @@ class PlayServer:
                     pass
                 return
 
+    def _take(self, game: Game, message: dict) -> dict | None:
+        """One websocket message of the page (the ASGI event): its text to ``_handle``."""
+        if message["type"] == "websocket.disconnect":
+            raise WebSocketDisconnect(message.get("code", 1000), message.get("reason"))
+        text = message.get("text")
+        if text is None:
+            return notice(
+                'a binary message cannot be taken: send JSON text, e.g. {"type": '
+                '"choose", "target": ROW}'
+            )
+        return self._handle(game, text)
+
     def _handle(self, game: Game, text: str) -> dict | None:
         """One message of the page; a notice back when it cannot be taken."""
+        if len(text) > MAX_MESSAGE:
+            return notice(
+                f"a message of {len(text)} characters is too long (at most {MAX_MESSAGE})"
+            )
         try:
             message: Any = json.loads(text)
-            kind = message["type"]
-        except (ValueError, TypeError, KeyError):
-            return {"type": "notice", "message": f"not a message: {text[:80]!r}"}
+        except (ValueError, RecursionError):  # not JSON, an int of > 4300 digits, too deep
+            message = None
+        if not isinstance(message, dict) or "type" not in message:
+            return notice(f"not a message: {text[:80]!r}")
+        kind = message["type"]
         if kind == "choose":
             why = game.partner.submit(message.get("target"))
-            return None if why is None else {"type": "notice", "message": why}
+            return None if why is None else notice(why)
         if kind == "speed":
             try:
                 return {"type": "speed", "value": game.set_speed(message.get("value"))}
             except ValueError as err:
-                return {"type": "notice", "message": str(err)}
-        return {"type": "notice", "message": f"unknown message type {kind!r}"}
+                return notice(str(err))
+        return notice(f"unknown message type {shown(kind)}")
+
+
+def notice(message: str) -> dict:
+    return {"type": "notice", "message": message}
 
 
 # ---------------------------------------------------------------------------- serving
@@ -234,6 +282,7 @@ def make_uvicorn(app: Any) -> Any:
         app,
         log_level="warning",
         ws="websockets-sansio",
+        ws_max_size=MAX_FRAME,
         lifespan="off",
         timeout_graceful_shutdown=2,
     )
