@@ -12,8 +12,10 @@ $(BIN)/betrans: pyproject.toml
 .PHONY: install run test lint bench
 install: $(BIN)/betrans
 
+# the main job: the committed 10-seed results checked, BeTrans, SAC and the Oracle trained here
+# (~5 min on 2 cores; `make run RUN_FLAGS=--quick-grid`: the whole quick grid, ~15-30 min)
 run: install
-	$(BIN)/betrans reproduce --quick --out runs/quick
+	$(BIN)/betrans main-job --out runs/main $(RUN_FLAGS)
 
 test: install
 	$(BIN)/pytest

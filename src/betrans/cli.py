@@ -1097,8 +1097,61 @@ def _add_report_parser(sub: argparse._SubParsersAction) -> None:
         help="probe at most this many runs anew (fresh probe.json files are reused; "
         "default: all complete runs of latent methods)",
     )
+    p.add_argument(
+        "--readme",
+        default=None,
+        metavar="PATH",
+        help="also write the summary (the final-score table and a verdict per claim, "
+        "summary.md) between the summary markers of this file, e.g. README.md",
+    )
     _add_trust_option(p)
     p.set_defaults(func=_report)
+
+
+def _add_main_job_parser(sub: argparse._SubParsersAction) -> None:
+    from betrans.experiments import main_job
+
+    p = sub.add_parser(
+        "main-job",
+        help="the main job (make run): the committed 10-seed results rebuilt and checked, "
+        "and BeTrans, SAC and the Oracle trained here (~5 min on 2 cores)",
+        description=textwrap.fill(
+            f"Rebuild the report of the committed 10-seed runs ({main_job.RESULTS}, no "
+            "training) and check the README's summary against it; train BeTrans, SAC and the "
+            f"Oracle on the {main_job.PRESET} preset at the quick profile's scale "
+            f"({main_job.SEEDS} seeds) and build their report; write OUT/README.md with "
+            "both. Rerunning it skips the runs already trained.",
+            79,
+        ),
+    )
+    p.add_argument("--out", default="runs/main", help="output folder (default: runs/main)")
+    p.add_argument("--seeds", type=int, default=main_job.SEEDS, help="seeds of the live comparison")
+    p.add_argument(
+        "--quick-grid",
+        action="store_true",
+        help="train the whole quick grid instead (every experiment and method, 2 seeds; "
+        "the same runs as `betrans reproduce --quick`)",
+    )
+    p.add_argument("--workers", type=int, default=None, help="worker processes (default: CPUs)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_main_job)
+
+
+def _main_job(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from betrans.experiments.main_job import MainJob
+
+    _positive("--seeds", args.seeds)
+    _positive("--workers", args.workers)
+    job = MainJob(
+        Path(args.out),
+        seeds=args.seeds,
+        workers=args.workers,
+        quick_grid=args.quick_grid,
+        progress=not args.no_progress,
+    )
+    return job.run()
 
 
 def _add_probe_parser(sub: argparse._SubParsersAction) -> None:
@@ -1209,6 +1262,12 @@ def _report(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-probes must be an integer >= 0, got {args.max_probes}")
     report = _build_report(root, out, max_probes=args.max_probes)
     print(f"report: {report}")
+    if args.readme is not None:
+        from betrans.analysis.report import SUMMARY
+        from betrans.analysis.summary import write_readme
+
+        changed = write_readme(args.readme, (out / SUMMARY).read_text())
+        print(f"{args.readme}: summary {'rewritten' if changed else 'unchanged'}")
     return 0
 
 
@@ -1290,6 +1349,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_reproduce_parser(sub)
     _add_sweep_parser(sub)
     _add_report_parser(sub)
+    _add_main_job_parser(sub)
     _add_probe_parser(sub)
     _add_export_parser(sub)
     _add_export_results_parser(sub)

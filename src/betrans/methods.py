@@ -143,7 +143,8 @@ ORACLE = Method(
     display="Oracle",
     summary="one-hot of the human's true target (an upper bound)",
     order=0,
-    colour="black",
+    # not black: its standard-error ribbon would be the grey of SAC's
+    colour="tab:brown",
     linestyle="--",
     role="oracle",
 )

@@ -7,7 +7,9 @@ this module never changes the caller's matplotlib backend.
   held-out hit rate over seeds with a standard-error ribbon, Oracle dashed;
 - ``sweep_travel_steps`` / ``sweep_targets``: time to converge and final hit rate against N
   or K (difficulty K/N on the top axis), with bootstrap intervals;
-- ``latent``: BeTrans learning curves with discrete and continuous latents;
+- ``latent``: BeTrans learning curves with discrete and continuous latents (claim 7; where
+  the ``latent`` experiment has only discrete runs, the continuous runs the claim compares
+  them with, ``claims.continuous_stand_in``);
 - ``aggregate_iqm``: final-score IQM per method over the four experiments (stratified
   bootstrap intervals), and per experiment.
 A panel whose runs are missing says "no runs".
@@ -23,6 +25,7 @@ from matplotlib.ticker import FormatStrFormatter
 
 from betrans import methods as registry
 from betrans.analysis import stats
+from betrans.analysis.claims import continuous_stand_in
 from betrans.analysis.measures import Measures, describe_variant
 from betrans.analysis.runs import MAIN_EXPERIMENTS, Group, RunSet
 
@@ -51,6 +54,12 @@ def label_colour(method: str, label, i: int) -> str:
     return given.get(label, LABEL_COLOURS[i % len(LABEL_COLOURS)])
 
 
+def _title(method: str) -> str:
+    """A method's name in the figures (its title: ``BeTrans``)."""
+    m = registry.find(method)
+    return m.title if m is not None else method
+
+
 def _style(g: Group) -> dict:
     m = registry.find(g.method)
     return {"color": colour(g.method), "linestyle": m.linestyle if m is not None else "-"}
@@ -75,7 +84,7 @@ def _curve(ax, g: Group, label: str | None = None, colour: str | None = None) ->
     style = _style(g)
     if colour is not None:
         style["color"] = colour
-    ax.plot(g.steps, mean, label=label or f"{g.label} (n={len(g.runs)})", lw=1.6, **style)
+    ax.plot(g.steps, mean, label=label or f"{g.name} (n={len(g.runs)})", lw=1.6, **style)
     ax.fill_between(g.steps, mean - se, mean + se, color=style["color"], alpha=0.18, lw=0)
 
 
@@ -101,25 +110,34 @@ def _shared_legend(fig, axes) -> None:
         )
 
 
-def learning_curves(runs: RunSet, out_dir: Path) -> list[Path]:
-    fig = Figure(figsize=(16, 4.2))
-    axes = fig.subplots(1, 4)  # not sharey: an empty first panel would hide the labels
-    for ax, exp in zip(axes, MAIN_EXPERIMENTS, strict=True):
+def learning_curves(
+    runs: RunSet,
+    out_dir: Path,
+    experiments: tuple[str, ...] | list[str] = MAIN_EXPERIMENTS,
+    name: str = "learning_curves",
+) -> list[Path]:
+    """A panel per experiment (the paper's four by default): mean held-out hit rate over
+    seeds of each method, standard-error ribbons."""
+    experiments = list(experiments) or list(MAIN_EXPERIMENTS)
+    fig = Figure(figsize=(4 * len(experiments), 4.2))
+    # not sharey: an empty first panel would hide the labels
+    axes = fig.subplots(1, len(experiments), squeeze=False)[0]
+    for ax, exp in zip(axes, experiments, strict=True):
         groups = [g for m in runs.methods if (g := runs.group(exp, m)) is not None]
-        ax.set_title(TITLES[exp] + (f" ({_seeds(groups)})" if groups else ""), fontsize=10)
+        ax.set_title(TITLES.get(exp, exp) + (f" ({_seeds(groups)})" if groups else ""), fontsize=10)
         if not groups:
             _no_runs(ax)
             continue
         for g in groups:
-            _curve(ax, g, g.label)
+            _curve(ax, g, g.name)
         _steps_axis(ax)
         ax.set_xlabel("env steps")
         ax.set_ylim(-0.03, 1.05)
     axes[0].set_ylabel("held-out hit rate (return / passes)")
     _shared_legend(fig, axes)
     fig.suptitle("Mean over seeds; ribbon = standard error", fontsize=9)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
-    return _save(fig, out_dir, "learning_curves")
+    fig.tight_layout(rect=(0, 0.07 if len(experiments) > 2 else 0.12, 1, 1))
+    return _save(fig, out_dir, name)
 
 
 def _sweep_series(runs: RunSet, experiment: str) -> dict[tuple, list[Group]]:
@@ -131,18 +149,29 @@ def _sweep_series(runs: RunSet, experiment: str) -> dict[tuple, list[Group]]:
 
 
 def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) -> list[Path]:
-    fig = Figure(figsize=(11, 4.2))
-    ax_t, ax_f = fig.subplots(1, 2)
+    """Time to converge and final hit rate against the swept value; where no series
+    converges at any point within its budget, the final hit rate alone (its title says so)."""
     series = _sweep_series(runs, experiment)
     xlabel = {"travel_steps": "travel steps N", "n_targets": "targets K"}[key]
     if not series:
-        for ax, what in ((ax_t, "time to converge"), (ax_f, "final hit rate")):
+        fig = Figure(figsize=(11, 4.2))
+        for ax, what in zip(
+            fig.subplots(1, 2), ("time to converge", "final hit rate"), strict=True
+        ):
             ax.set_title(f"{experiment}: {what}", fontsize=10)
             _no_runs(ax)
         fig.tight_layout()
         return _save(fig, out_dir, experiment.replace("-", "_"))
     groups = [g for gs in series.values() for g in gs]
     budget = max(g.steps[-1] for g in groups)
+    times = {id(g): m.time(g) for g in groups}
+    any_reached = any(np.isfinite(t.point) for t in times.values())
+    if any_reached:
+        fig = Figure(figsize=(11, 4.2))
+        ax_t, ax_f = fig.subplots(1, 2)
+    else:
+        fig = Figure(figsize=(6.5, 4.4))
+        ax_t, ax_f = None, fig.subplots(1, 1)
     xs = sorted({g.params[key] for g in groups})
     span = max(xs) - min(xs) + 1
     # the points with a margin (a sweep of one point is not drawn at the axes' edge)
@@ -153,12 +182,16 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
         x = np.array([g.params[key] for g in gs], dtype=float)
         x = x + (i - (len(series) - 1) / 2) * 0.01 * span  # keep overlapping bars readable
         style = _style(gs[0])
-        t = [m.time(g) for g in gs]
         f = [m.final(g) for g in gs]
+        ax_f.plot(x, [v.point for v in f], marker="o", label=gs[0].name, **style)
+        ax_f.vlines(x, [v.lo for v in f], [v.hi for v in f], color=style["color"], alpha=0.6)
+        if ax_t is None:
+            continue
+        t = [times[id(g)] for g in gs]
         tp = np.array([v.point for v in t])
         reached = np.isfinite(tp)
         # the line joins converged points only; "not reached" is an x on the budget line
-        ax_t.plot(x, np.where(reached, tp, np.nan), marker="o", label=gs[0].label, **style)
+        ax_t.plot(x, np.where(reached, tp, np.nan), marker="o", **style)
         lo = np.minimum([v.lo for v in t], budget)
         hi = np.minimum([v.hi for v in t], budget)
         ax_t.vlines(x[reached], lo[reached], hi[reached], color=style["color"], alpha=0.6)
@@ -171,21 +204,33 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
                 color=style["color"],
                 zorder=3,
             )
-        ax_f.plot(x, [v.point for v in f], marker="o", label=gs[0].label, **style)
-        ax_f.vlines(x, [v.lo for v in f], [v.hi for v in f], color=style["color"], alpha=0.6)
-    ax_t.axhline(budget, color="0.5", lw=0.8, ls=":")
-    ax_t.text(
-        min(xs), budget, " training budget (x = not reached)", va="bottom", fontsize=7, color="0.4"
-    )
-    ax_t.set_ylim(bottom=0, top=budget * 1.08)
-    ax_t.set_ylabel("time to converge (env steps)")
-    ax_t.set_title("Time to converge", fontsize=10)
     ax_f.set_ylabel("final hit rate (IQM over seeds)")
-    ax_f.set_title("Final hit rate", fontsize=10)
     ax_f.set_ylim(-0.03, 1.05)
+    if ax_t is not None:
+        from matplotlib.lines import Line2D
+
+        ax_t.axhline(budget, color="0.5", lw=0.8, ls=":")
+        # the budget and the "not reached" marker in a legend: text on the line would
+        # cover the markers drawn on it
+        ax_t.legend(
+            [Line2D([], [], color="0.5", lw=0.8, ls=":", marker="x", ms=6, mfc="0.5")],
+            [f"training budget, {budget:,.0f} (x: not reached)"],
+            fontsize=7,
+            loc="lower right",
+        )
+        ax_t.set_ylim(bottom=0, top=budget * 1.08)
+        ax_t.set_ylabel("time to converge (env steps)")
+        ax_t.set_title("Time to converge", fontsize=10)
+        ax_f.set_title("Final hit rate", fontsize=10)
+    else:
+        ax_f.set_title(
+            f"Final hit rate (no method converged at any point\nwithin its {budget:,.0f} env "
+            "steps: no time to converge to draw)",
+            fontsize=9,
+        )
     other = "n_targets" if key == "travel_steps" else "travel_steps"
     fixed = sorted({g.params[other] for g in groups})
-    for ax in (ax_t, ax_f):
+    for ax in (a for a in (ax_t, ax_f) if a is not None):
         ax.set_xlabel(xlabel)
         ax.set_xticks(xs)
         ax.set_xlim(left, right)
@@ -216,7 +261,7 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
     symbol = "K" if other == "n_targets" else "N"
     note = ", ".join(f"{symbol}={v}" for v in fixed)
     fig.suptitle(f"{experiment} ({note}; bars = 95% bootstrap intervals over seeds)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    fig.tight_layout(rect=(0, 0.07 if ax_t is not None else 0.1, 1, 1))
     return _save(fig, out_dir, experiment.replace("-", "_"))
 
 
@@ -237,15 +282,24 @@ def latent(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
     fig = Figure(figsize=(5 * len(variants), 3.8))
     axes = fig.subplots(1, len(variants), squeeze=False)
     for ax, v in zip(axes[0], variants, strict=True):
-        ax.set_title("BeTrans latents" + (f": {describe_variant(v)}" if v else ""), fontsize=10)
+        ax.set_title(
+            "Claim 7: BeTrans, continuous vs discrete latent"
+            + (f"\n{describe_variant(v)}" if v else ""),
+            fontsize=10,
+        )
         shown = False
         for i, kind in enumerate(kinds):
             g = runs.group("latent", "betrans", v, label=kind) if v else None
+            where = ""
+            if g is None and kind == "continuous" and v:  # the runs the claim compares with
+                discrete = runs.group("latent", "betrans", v, label="discrete")
+                g = continuous_stand_in(m, discrete) if discrete is not None else None
+                where = f"; the `{g.experiment}` runs" if g is not None else ""
             if g is not None:
                 t = m.time(g)
                 when = f"converged at {t.point:,.0f}" if np.isfinite(t.point) else "not converged"
                 c = label_colour("betrans", kind, i)
-                _curve(ax, g, f"{kind} (n={len(g.runs)}; {when})", c)
+                _curve(ax, g, f"{kind} (n={len(g.runs)}; {when}{where})", c)
                 if np.isfinite(t.point):
                     ax.axvline(t.point, color=c, ls=":", lw=1)
                 shown = True
@@ -256,7 +310,7 @@ def latent(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
         ax.set_xlabel("env steps")
         ax.set_ylabel("held-out hit rate")
         ax.set_ylim(-0.03, 1.05)
-        ax.legend(fontsize=8, loc="lower right")
+        ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     return _save(fig, out_dir, "latent")
 
@@ -290,11 +344,11 @@ def aggregate_iqm(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
                 ms=4,
                 color=colour(k),
                 capsize=2,
-                label=None if labelled else k,
+                label=None if labelled else g.name,
             )
             labelled = True
     if methods:
-        ax_a.set_yticks(range(len(methods)), methods)
+        ax_a.set_yticks(range(len(methods)), [_title(k) for k in methods])
         ax_a.set_xlim(-0.03, 1.15)
         ax_a.set_xlabel("IQM of final hit rate (all experiments)")
         ax_a.set_title("Aggregate (tasks used at right)", fontsize=9)

@@ -823,10 +823,14 @@ def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Pa
     names = []
     for g, _, n in rows:
         variant = describe_variant(g.variant).removeprefix(f"{g.experiment}, ")
-        names.append(f"{g.experiment} | {variant} | {g.label} ({n} seed{'s' * (n > 1)})")
+        names.append(f"{g.experiment} | {variant} | {g.name} ({n} seed{'s' * (n > 1)})")
     y = np.arange(len(rows))
-    fig = Figure(figsize=(13, 0.42 * len(rows) + 1.6), layout="constrained")
+    fig = Figure(figsize=(13, 0.5 * len(rows) + 1.8), layout="constrained")
     axes = fig.subplots(1, len(FIGURE_PHASES) + 1, sharey=True, squeeze=False)[0]
+    for ax in axes:  # every other row shaded: a row's bars read across the three panels
+        for i in range(1, len(rows), 2):
+            ax.axhspan(i - 0.5, i + 0.5, color="0.93", zorder=0, lw=0)
+        ax.set_ylim(len(rows) - 0.5, -0.5)
     height = 0.8 / len(PROBE_BARS)
     gains = [
         m.get(f"{p}:{k}", nan) for _, m, _ in rows for p in FIGURE_PHASES for k, _ in PROBE_BARS
@@ -839,8 +843,9 @@ def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Pa
             ax.barh(y + off, vals, height, label=label, color=f"C{i}")
         ax.axvline(0, color="k", lw=0.8)
         ax.set_xlim(lo - 0.05, hi + 0.05)  # the phases on one scale
-        ax.set_title(f"{phase}: gain in next-target accuracy", fontsize=8)
-        ax.tick_params(labelsize=7)
+        ax.set_title(f"{phase}: gain in next-target accuracy", fontsize=9)
+        ax.set_xlabel("accuracy of [s, x] minus that of [s]", fontsize=8)
+        ax.tick_params(labelsize=8)
     ax = axes[-1]
     for i, (k, label) in enumerate((("trained", "clock from v: trained"),
                                     ("untrained", "clock from v: untrained"))):  # fmt: skip
@@ -849,16 +854,16 @@ def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Pa
     chance = [m.get("clock:chance", nan) for _, m, _ in rows]
     ax.vlines(chance, y - 0.45, y + 0.45, colors="k", label="chance (majority)")
     ax.set_xlim(0, 1.05)
-    ax.set_title("episode clock decoded from v (MLP)", fontsize=8)
-    ax.tick_params(labelsize=7)
-    axes[0].set_yticks(y, names, fontsize=7)
-    axes[0].invert_yaxis()
+    ax.set_title("episode clock decoded from v (MLP)", fontsize=9)
+    ax.set_xlabel("accuracy", fontsize=8)
+    ax.tick_params(labelsize=8)
+    axes[0].set_yticks(y, names, fontsize=8)
     handles, labels = [], []
     for a in (axes[0], axes[-1]):  # the gain panels share their bars' legend
         h, lab = a.get_legend_handles_labels()
         handles += h
         labels += lab
-    fig.legend(handles, labels, fontsize=7, loc="outside lower center", ncols=3)
+    fig.legend(handles, labels, fontsize=8, loc="outside lower center", ncols=3)
     fig.suptitle(
         "What each latent knows beyond the state: MLP probes of the next target (held-out)",
         fontsize=10,

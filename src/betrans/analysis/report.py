@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from betrans import methods as registry
-from betrans.analysis import figures, probe, stats
+from betrans.analysis import figures, probe, stats, summary
 from betrans.analysis.claims import MIN_SEEDS, Claim, evaluate_claims
 from betrans.analysis.measures import (
     LATE,
@@ -60,6 +60,10 @@ DEFINITIONS = f"""\
   only with its point estimate inside the stated band and its interval excluding 0; an
   interval that merely overlaps the band is inconclusive.
 """
+
+
+#: the summary beside report.md: the final-score table and one line per claim
+SUMMARY = "summary.md"
 
 
 def _partner_of(train: dict) -> str:
@@ -201,6 +205,7 @@ def write_report(
         lines += [f"### {name}", "", f"![{name}]({png}) ([svg]({svg}))", ""]
     path = out_dir / "report.md"
     atomic_write_text(path, "\n".join(lines).rstrip() + "\n")
+    atomic_write_text(out_dir / SUMMARY, "\n".join(summary.summary_lines(runs, m, claims)) + "\n")
     return path
 
 

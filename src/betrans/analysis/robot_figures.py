@@ -1,9 +1,11 @@
 """The paper's "snapshots" and "traces" figures from a trained run, beside its untrained start.
 
-The run shown is BeTrans's best seed in the ``fixed`` experiment when there is one (else
-BeTrans's best in another of the paper's main experiments, else the best run of any method
-in ``fixed``, else of any experiment): its robot as initialised (same seed, no training) and
-as trained play five episodes with held-out humans, greedily.
+The run shown is a typical seed of BeTrans in the ``fixed`` experiment when there is one
+(else of BeTrans in another of the paper's main experiments, else of any method in
+``fixed``, else of any experiment): the seed whose final hit rate is the median of its
+group's (the upper of the middle two for an even count), not the best. Its robot as
+initialised (same seed, no training) and as trained play five episodes with held-out humans,
+greedily; each figure's title names the run, the preset and why that seed.
 """
 
 from __future__ import annotations
@@ -30,8 +32,51 @@ def pick_run(runs: RunSet) -> Run | None:
         complete,
     ):
         if pool:
-            return max(pool, key=lambda r: (r.final, -r.seed))
+            return typical(_largest_group(pool))
     return None
+
+
+def _largest_group(pool: list[Run]) -> list[Run]:
+    """The runs of one cell (experiment, variant, method, label) of ``pool``: the one with
+    the most seeds, the first in ``pool``'s order on a tie."""
+    cells: dict[tuple, list[Run]] = {}
+    for r in pool:
+        cells.setdefault((r.experiment, r.variant, r.method, r.variant_label), []).append(r)
+    return max(cells.values(), key=len)
+
+
+def typical(runs: list[Run]) -> Run:
+    """The run of median final hit rate (the upper middle one for an even count; ties by
+    seed)."""
+    ranked = sorted(runs, key=lambda r: (r.final, r.seed))
+    return ranked[len(ranked) // 2]
+
+
+def describe_pick(run: Run, runs: RunSet | None = None) -> str:
+    """Which run the figures show and why: its experiment, preset, N and K, seed, and its
+    final hit rate against its group's."""
+    from betrans.analysis.measures import describe_variant
+    from betrans.analysis.runs import Group
+
+    same = [
+        r
+        for r in (runs.runs if runs is not None else [run])
+        if (r.experiment, r.variant, r.method, r.variant_label)
+        == (run.experiment, run.variant, run.method, run.variant_label)
+    ]
+    name = Group(run.experiment, run.variant, run.method, run.variant_label).name
+    finals = sorted(r.final for r in same)
+    why = (
+        f"the median of its {len(same)} seeds' final hit rates ({finals[0]:.2f} to "
+        f"{finals[-1]:.2f}), not the best"
+        if len(same) > 1
+        else "its only seed"
+    )
+    return (
+        f"{name}, experiment `{run.experiment}`, preset {describe_variant(run.variant)}, "
+        f"seed {run.seed}: "
+        f"final hit rate {run.final:.2f}, {why}"
+    )
 
 
 def robot_figures(runs: RunSet, out_dir: Path) -> dict[str, list[Path]]:
@@ -50,17 +95,20 @@ def robot_figures(runs: RunSet, out_dir: Path) -> dict[str, list[Path]]:
     rollouts = {}
     for trained, policy in zip((False, True), policies, strict=True):
         env = CoPassVectorEnv(1, config=policy.cfg.env_config(humans="eval"))
-        label = f"{'Trained' if trained else 'Untrained'} {run.method} (seed {run.seed})"
+        label = f"{'Trained' if trained else 'Untrained'} (seed {run.seed})"
         rollouts[label] = record_rollout(
             env, policy, episodes=EPISODES, seed=SEED, on_step=policy.on_step
         )
+    which = describe_pick(run, runs)
+    snapshots = plot_snapshots(list(rollouts.values())[-1])
+    head = snapshots.get_suptitle()
+    snapshots.suptitle(f"{head}\n{which}", fontsize=9)
+    traces = plot_traces(rollouts)
+    traces.suptitle(f"The ball's traces, five episodes with held-out humans\n{which}", fontsize=9)
     paths: dict[str, list[Path]] = {"snapshots": [], "traces": []}
-    trained_rollout = list(rollouts.values())[-1]
-    for ext in ("png", "svg"):
-        path = out_dir / f"snapshots.{ext}"
-        plot_snapshots(trained_rollout, path=path)
-        paths["snapshots"].append(path)
-        path = out_dir / f"traces.{ext}"
-        plot_traces(rollouts, path=path, title=f"{run.experiment}: {run.method}")
-        paths["traces"].append(path)
+    for name, fig in (("snapshots", snapshots), ("traces", traces)):
+        for ext in ("png", "svg"):
+            path = out_dir / f"{name}.{ext}"
+            fig.savefig(path, dpi=150, bbox_inches="tight")
+            paths[name].append(path)
     return paths

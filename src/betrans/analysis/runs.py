@@ -76,6 +76,18 @@ class Group:
         return f"{self.method} ({self.variant_label})"
 
     @property
+    def name(self) -> str:
+        """The method as every figure names it: its title (``BeTrans``), with the variant
+        label only where it is not the method's default (``BeTrans (discrete)``)."""
+        m = registry.find(self.method)
+        if m is None:
+            return self.label
+        default = m.label_of({}) if m.label is not None else None
+        if self.variant_label is None or self.variant_label == default:
+            return m.title
+        return f"{m.title} ({self.variant_label})"
+
+    @property
     def seeds(self) -> list[int]:
         return sorted(r.seed for r in self.runs)
 

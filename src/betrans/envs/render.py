@@ -391,11 +391,56 @@ def plot_snapshots(
         ax.add_patch(ball)
         ax.set_title(f"({'abcd'[p]}) {names[p]} snapshot\nt = {r.t[s]}", fontsize=8)
     axes[0].set_ylabel("row", fontsize=8)
+    fig.legend(
+        *_snapshot_legend(before is not None),
+        loc="outside lower center",
+        ncol=4,
+        fontsize=7,
+        frameon=False,
+    )
     what = "from the robot to the human" if kind == "return" else "from the human to the robot"
     e = r.episode[steps[0]] + 1
     fig.suptitle(f"Co-pass, the ball moving {what} (episode {e}, N={n}, K={k})", fontsize=9)
     _save(fig, path, svg)
     return fig
+
+
+def _snapshot_legend(returned: bool) -> tuple[list, list[str]]:
+    """What the snapshots draw: the two sides and paddles, the ball, its trail, the pass
+    before it (a return's, ``returned``) and the human's target."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    ball = dict(marker="o", ls="", mfc=_MPL["ball"], mec=_MPL["ball_edge"])
+    handles = [
+        Patch(facecolor="#e8effb", edgecolor=_MPL["robot"], label="robot's side and paddle"),
+        Patch(facecolor="#fbeee6", edgecolor=_MPL["human"], label="human's side and paddle"),
+        Line2D([], [], ms=9, **ball),
+        Line2D(
+            [],
+            [],
+            color=_MPL["ball_edge"],
+            lw=0.8,
+            ls=":",
+            marker="o",
+            ms=4,
+            mfc=_MPL["ball"],
+            mec="none",
+        ),  # fmt: skip
+        Line2D([], [], color="0.65", lw=1.0, ls="--"),
+        Patch(fill=False, edgecolor=_MPL["target"], linestyle="--", label="target"),
+    ]
+    labels = [
+        "robot: left side, blue paddle",
+        "human: right side, orange paddle",
+        "ball",
+        "ball's trail in this flight",
+        "the pass it returns",
+        "human's target row (robot's side)",
+    ]
+    if not returned:
+        del handles[4], labels[4]
+    return handles, labels
 
 
 def trace_segments(rollout: Rollout) -> list[dict[str, Any]]:

@@ -78,6 +78,7 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
         "refresh_share": share,
         "pretrain": pre,
         "evaluation": per_episode * episodes,
+        "episode": per_episode,
     }
 
 
@@ -189,11 +190,18 @@ class Estimate:
     per_run: dict[str, float] = dataclasses.field(default_factory=dict)
     #: the most seeds of a cell one task trains together
     population: int = 1
+    #: the unit costs measured for each cell (``unit_costs``)
+    units: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)
 
     def run_cost(self, cfg: Any) -> float:
         """Estimated seconds of one run of ``cfg`` (a ``TrainConfig``; 0 for a cell not
         measured): the grid's ``cost``, so that it starts the longest tasks first."""
         return self.per_run.get(cell_key(cfg.to_dict()), 0.0)
+
+    def episode_cost(self, cfg: Any) -> float:
+        """Measured seconds of one evaluation episode of ``cfg``'s cell (its ``eval_envs``
+        humans at once; 0 for a cell not measured)."""
+        return self.units.get(cell_key(cfg.to_dict()), {}).get("episode", 0.0)
 
     def wall_seconds(self, workers: int) -> float:
         """The grid's span with ``workers`` workers: its tasks, longest first, each handed
@@ -249,5 +257,12 @@ def estimate(
     tasks = [sum(t for _, t in task) for task in in_tasks(runs, lambda run: run[0], population)]
     total = sum(tasks)
     return Estimate(
-        len(configs), len(measured), total, time.perf_counter() - t0, tasks, dict(runs), population
+        len(configs),
+        len(measured),
+        total,
+        time.perf_counter() - t0,
+        tasks,
+        dict(runs),
+        population,
+        measured,
     )
