@@ -823,7 +823,8 @@ def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Pa
     names = []
     for g, _, n in rows:
         variant = describe_variant(g.variant).removeprefix(f"{g.experiment}, ")
-        names.append(f"{g.experiment} | {variant} | {g.name} ({n} seed{'s' * (n > 1)})")
+        method = getattr(g, "name", g.label)  # the figures' name of the method
+        names.append(f"{g.experiment} | {variant} | {method} ({n} seed{'s' * (n > 1)})")
     y = np.arange(len(rows))
     fig = Figure(figsize=(13, 0.5 * len(rows) + 1.8), layout="constrained")
     axes = fig.subplots(1, len(FIGURE_PHASES) + 1, sharey=True, squeeze=False)[0]
