@@ -143,20 +143,18 @@ def test_the_live_comparison_is_betrans_sac_and_the_oracle_on_one_quick_preset(t
     assert len(grid) > len(specs) and {s.config.steps for s in grid} == {10_000}
 
 
-def test_the_report_estimate_counts_the_probes_of_latent_runs_and_the_robot_figures():
+def test_the_report_estimate_counts_the_robot_figures_episodes():
     from types import SimpleNamespace
+
+    from betrans.analysis.robot_figures import EPISODES
 
     class Est:
         def episode_cost(self, cfg):
-            return 0.01
+            return {"sac": 0.01, "betrans": 0.03}[cfg.method]
 
-    def spec(method):
-        return SimpleNamespace(config=SimpleNamespace(method=method, eval_envs=16))
-
-    base = main_job.report_seconds([spec("sac")], Est())
-    more = main_job.report_seconds([spec("sac"), spec("betrans")], Est())
-    assert base > 0 and more > base
-    assert main_job.report_seconds([spec("oracle")], Est()) == pytest.approx(base)
+    specs = [SimpleNamespace(config=SimpleNamespace(method=k)) for k in ("sac", "betrans")]
+    seconds = main_job.report_seconds(specs, Est())
+    assert seconds == pytest.approx(main_job.FIGURES_S + 2 * EPISODES * 0.03)
 
 
 def test_the_estimate_keeps_each_cells_episode_cost():

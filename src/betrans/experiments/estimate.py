@@ -7,7 +7,8 @@ one round of the latent source's own training, its pre-training (sources with a
 ``pretrain_updates`` option, BeTrans: the random-action data collected once, then one warm
 update times the run's count), and one evaluation. ``estimate`` multiplies them by
 the run's counts (env steps, SAC updates from the update schedule, source rounds,
-evaluations) and sums over the grid. Where a source's work per SAC batch grows with what is
+evaluations), adds what runs measured beyond those (``RUN_OVERHEAD``) and sums over the
+grid. Where a source's work per SAC batch grows with what is
 stored (LILI's and RNN-LILI's encoders read one history per distinct episode of a batch), its
 late-run cost is measured apart (``LatentSource.late_sac_latents``). It is an estimate: other
 costs at the start of a run (short sequences, a small buffer) can differ from later ones, and
@@ -26,6 +27,13 @@ from typing import Any
 
 from betrans.experiments.grid import in_tasks
 from betrans.rundir import cell_key
+
+#: what runs cost beyond the sum of their measured unit costs (worker start-up, buffers that
+#: grow, logging, checkpoints): the main job's 9 quick runs took 331 CPU s where their unit
+#: costs, measured in CPU time, summed to 243 (1.36x; 2-core AMD EPYC, 2026-12-21), and the
+#: quick grid on an idle 2-core Xeon took 13.7 min against an estimated 0.16 h (1.43x);
+#: docs/reproduce.md, "How long it takes here"
+RUN_OVERHEAD = 1.3
 
 
 def median_time(fn: Callable[[], Any], reps: int, warmup: int = 1) -> float:
@@ -225,7 +233,7 @@ class Estimate:
             f"{self.runs} runs ({self.configs} distinct configurations; {tasks}); estimated "
             f"{self.cpu_seconds / 3600:.2f} h of one worker, about {h:.2f} h with {workers} "
             f"workers on this machine (unit costs measured in {self.measured_s:.0f} s under its "
-            "current load)"
+            f"current load, x {RUN_OVERHEAD} for what runs cost beyond them)"
         )
 
 
@@ -253,7 +261,7 @@ def estimate(
             if progress:
                 progress(f"measuring {cfg.method} ({len(measured) + 1})")
             measured[key] = unit_costs(cfg, members=min(population, seeds[key]))
-        runs.append((key, run_seconds(cfg, measured[key], start)))
+        runs.append((key, RUN_OVERHEAD * run_seconds(cfg, measured[key], start)))
     tasks = [sum(t for _, t in task) for task in in_tasks(runs, lambda run: run[0], population)]
     total = sum(tasks)
     return Estimate(

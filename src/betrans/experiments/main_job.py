@@ -7,8 +7,8 @@ here, in minutes.
 2. **A live comparison**: BeTrans against plain SAC and the Oracle on one preset
    (``changing``: the human's target changes within episodes) at the quick profile's scale
    (N=2, K=9, 3 passes, 10k env steps, the quick BeTrans), a few seeds, trained here; its
-   learning curves, final hit rates, the robot figures of its BeTrans and the probes of its
-   latents.
+   learning curves, final hit rates and the robot figures of a typical BeTrans seed (not
+   the probes: ``betrans probe`` adds them, ~15 s a run).
 3. ``OUT/README.md``: both, with the times measured, and what to run next.
 
 With ``quick_grid`` the live part is the whole quick grid instead (``betrans reproduce
@@ -34,6 +34,9 @@ SEEDS = 3
 POPULATION = 2
 RESULTS = Path("results/paper")
 README = Path("README.md")
+#: seconds of the live report's figures and tables (measured: 1.4 CPU s for the figures of
+#: the 9 live runs, 2026-12-21), with loading and writing
+FIGURES_S = 5.0
 
 
 def live_specs(
@@ -135,30 +138,22 @@ def estimate_live(specs: list, population: int) -> Any:
 
 
 def report_seconds(specs: list, est: Any) -> float:
-    """Estimated seconds of the live part's report: probing each latent run plays
-    ``probe.HUMANS x probe.EPISODES`` held-out episodes (at the run's measured cost of an
-    evaluation episode) and fits its probes, about as long again; the robot figures play
-    ``2 x robot_figures.EPISODES``; the figures and tables are a few seconds."""
-    from betrans import methods as registry
-    from betrans.analysis import probe
+    """Estimated seconds of the live part's report: the robot figures play
+    ``2 x robot_figures.EPISODES`` episodes of one human (at most a measured evaluation
+    episode's cost each); the figures and tables take a few seconds. The live runs are not
+    probed (``betrans probe`` does it, ~15 s a BeTrans run here)."""
     from betrans.analysis.robot_figures import EPISODES
 
-    total = 5.0  # figures, tables, loading
-    for s in specs:
-        cfg = s.config
-        per_episode = est.episode_cost(cfg)
-        if registry.get(cfg.method).role != "oracle" and cfg.method != "sac":
-            total += 2 * probe.HUMANS * probe.EPISODES / max(1, cfg.eval_envs) * per_episode
     robot = max((est.episode_cost(s.config) for s in specs), default=0.0)
-    return total + 2 * EPISODES * robot
+    return FIGURES_S + 2 * EPISODES * robot
 
 
 def live_report(root: Path) -> Path:
-    """The live runs' report (figures, report.md, probes, robot figures) and a one-panel
+    """The live runs' report (figures, report.md, robot figures; no probes) and a one-panel
     learning-curve figure of the live preset (``live_curves.png``)."""
     from betrans.analysis import build_report, figures, load_runs
 
-    report = build_report(root, root / "report")
+    report = build_report(root, root / "report", max_probes=0)
     runs = load_runs(root)
     exps = [e for e in figures.TITLES if any(g.experiment == e for g in runs.groups)]
     figures.learning_curves(runs, root / "report", experiments=exps, name="live_curves")
@@ -258,7 +253,6 @@ def write_overview(
         ("live_curves.png", "learning curves (mean over seeds, standard-error ribbon)"),
         ("traces.png", "the ball's traces, an untrained against the trained BeTrans"),
         ("snapshots.png", "four snapshots of one pass of the trained BeTrans"),
-        ("probe.png", "what each latent knows of the human's next target"),
     ):
         if (shown / name).exists():
             lines += [f"- {what_it_is}: ![{name}]({rel(shown / name)})"]
@@ -271,6 +265,8 @@ def write_overview(
         "2 seeds; ~15-30 min on 2 cores): the pipeline, not the paper's verdicts.",
         "- `betrans reproduce --profile paper --experiments changing`: one experiment of "
         "`results/paper` anew (10 seeds, hours on 2 cores; docs/reproduce.md).",
+        f"- `betrans probe {live}/{PRESET}/default/{PRESET}-betrans-s0`: what that "
+        "robot's latent knows of the human's next target (~15 s a run).",
         "- `betrans play --robot pretrained:betrans-changing`: play the human yourself.",
     ]
     path = job.out / "README.md"
