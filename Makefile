@@ -13,7 +13,7 @@ $(BIN)/betrans: pyproject.toml
 install: $(BIN)/betrans
 
 # the main job: the committed 10-seed results checked, BeTrans, SAC and the Oracle trained here
-# (~5 min on 2 cores; `make run RUN_FLAGS=--quick-grid`: the whole quick grid, ~15-30 min)
+# (~3.5 min on 2 idle cores; `make run RUN_FLAGS=--quick-grid`: the whole quick grid, ~15-30 min)
 run: install
 	$(BIN)/betrans main-job --out runs/main $(RUN_FLAGS)
 

@@ -163,8 +163,10 @@ def test_the_estimate_keeps_each_cells_episode_cost():
 
     specs = main_job.live_specs("runs", seeds=1)
     cfg = specs[0].config
-    est = Estimate(1, 1, 1.0, 0.0, units={cell_key(cfg.to_dict()): {"episode": 0.25}})
-    assert est.episode_cost(cfg) == 0.25 and est.episode_cost(specs[1].config) == 0.0
+    episodes = cfg.eval_episodes or cfg.env_config().session_episodes
+    est = Estimate(1, 1, 1.0, 0.0, units={cell_key(cfg.to_dict()): {"evaluation": 2.0}})
+    assert est.episode_cost(cfg) == pytest.approx(2.0 / episodes)
+    assert est.episode_cost(specs[1].config) == 0.0
 
 
 # ---------------------------------------------------------------------------- figures
@@ -239,8 +241,8 @@ def test_the_robot_figures_show_a_typical_seed_and_say_so(tmp_path):
     run = pick_run(runs)
     assert run.seed == 3  # finals 0.2, 0.5, 0.7, 0.9: the upper middle one, not the best
     text = describe_pick(run, runs)
-    assert text.startswith("BeTrans, experiment `fixed`, preset fixed, N=5, K=15")
-    assert "seed 3" in text and "median of its 4 seeds' final hit rates (0.20 to 0.90)" in text
+    assert text.startswith("BeTrans, `fixed` (fixed, N=5, K=15")
+    assert "seed 3" in text and "the median of its 4 seeds (finals 0.20 to 0.90)" in text
 
 
 def test_the_snapshots_have_a_legend():
@@ -262,3 +264,36 @@ def test_the_snapshots_have_a_legend():
 def test_every_method_has_its_own_colour():
     colours = [figures.colour(k) for k in registry.names()]
     assert len(set(colours)) == len(colours)
+
+
+@pytest.mark.slow
+def test_the_main_job_end_to_end_at_a_tiny_scale(small_grid, tmp_path):
+    """Both parts on tiny runs (1 seed of 400 env steps, small networks): the overview names
+    what it trained and where its figures are; a second run trains nothing."""
+    tiny = {
+        "steps": 400, "learning_starts": 100, "eval_every": 200, "eval_envs": 2,
+        "eval_episodes": 2, "sac": {"hidden": 16, "batch_size": 16},
+        "latent": {"n_layer": 1, "n_embd": 16, "n_head": 2, "pretrain_steps": 400,
+                   "pretrain_updates": 5, "update_every": 100, "updates_per_round": 2},
+    }  # fmt: skip
+    readme = tmp_path / "README.md"
+    readme.write_text(f"{summary.BEGIN}\n{summary.END}\n")
+    job = main_job.MainJob(tmp_path / "out", results=small_grid, readme=readme, seeds=1,
+                           workers=1, progress=False, overrides=tiny)  # fmt: skip
+    assert job.run() == 0
+    text = (tmp_path / "out" / "README.md").read_text()
+    assert "summary DIFFERS" in text and "| fixed |" in text  # the committed part's table
+    assert "3 runs trained, 0 already done, 0 failed" in text
+    for name in ("live_curves.png", "traces.png", "snapshots.png"):
+        assert f"(live/report/{name})" in text
+        assert (tmp_path / "out" / "live" / "report" / name).exists()
+    assert [p.name for p in job.phases] == [
+        "report of the committed runs",
+        "estimate",
+        "training",
+        "report of the runs trained here",
+    ]
+    again = main_job.MainJob(tmp_path / "out", results=small_grid, readme=readme, seeds=1,
+                             workers=1, progress=False, overrides=tiny)  # fmt: skip
+    assert again.run() == 0
+    assert "0 runs trained, 3 already done" in (tmp_path / "out" / "README.md").read_text()

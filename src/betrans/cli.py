@@ -1114,7 +1114,7 @@ def _add_main_job_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "main-job",
         help="the main job (make run): the committed 10-seed results rebuilt and checked, "
-        "and BeTrans, SAC and the Oracle trained here (~5 min on 2 cores)",
+        "and BeTrans, SAC and the Oracle trained here (~3.5 min on 2 idle cores)",
         description=textwrap.fill(
             f"Rebuild the report of the committed 10-seed runs ({main_job.RESULTS}, no "
             "training) and check the README's summary against it; train BeTrans, SAC and the "

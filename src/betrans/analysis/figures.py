@@ -119,7 +119,7 @@ def learning_curves(
     """A panel per experiment (the paper's four by default): mean held-out hit rate over
     seeds of each method, standard-error ribbons."""
     experiments = list(experiments) or list(MAIN_EXPERIMENTS)
-    fig = Figure(figsize=(4 * len(experiments), 4.2))
+    fig = Figure(figsize=(max(6.5, 4 * len(experiments)), 4.2))
     # not sharey: an empty first panel would hide the labels
     axes = fig.subplots(1, len(experiments), squeeze=False)[0]
     for ax, exp in zip(axes, experiments, strict=True):

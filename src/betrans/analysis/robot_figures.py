@@ -11,6 +11,7 @@ greedily; each figure's title names the run, the preset and why that seed.
 from __future__ import annotations
 
 import sys
+import textwrap
 from pathlib import Path
 
 from betrans.analysis.runs import MAIN_EXPERIMENTS, Run, RunSet
@@ -67,14 +68,13 @@ def describe_pick(run: Run, runs: RunSet | None = None) -> str:
     name = Group(run.experiment, run.variant, run.method, run.variant_label).name
     finals = sorted(r.final for r in same)
     why = (
-        f"the median of its {len(same)} seeds' final hit rates ({finals[0]:.2f} to "
-        f"{finals[-1]:.2f}), not the best"
+        f"the median of its {len(same)} seeds (finals {finals[0]:.2f} to {finals[-1]:.2f}), "
+        "not the best"
         if len(same) > 1
         else "its only seed"
     )
     return (
-        f"{name}, experiment `{run.experiment}`, preset {describe_variant(run.variant)}, "
-        f"seed {run.seed}: "
+        f"{name}, `{run.experiment}` ({describe_variant(run.variant)}), seed {run.seed}: "
         f"final hit rate {run.final:.2f}, {why}"
     )
 
@@ -99,7 +99,7 @@ def robot_figures(runs: RunSet, out_dir: Path) -> dict[str, list[Path]]:
         rollouts[label] = record_rollout(
             env, policy, episodes=EPISODES, seed=SEED, on_step=policy.on_step
         )
-    which = describe_pick(run, runs)
+    which = textwrap.fill(describe_pick(run, runs), 90)  # the title no wider than the panels
     snapshots = plot_snapshots(list(rollouts.values())[-1])
     head = snapshots.get_suptitle()
     snapshots.suptitle(f"{head}\n{which}", fontsize=9)

@@ -86,7 +86,6 @@ def unit_costs(cfg: Any, members: int = 1) -> dict[str, float]:
         "refresh_share": share,
         "pretrain": pre,
         "evaluation": per_episode * episodes,
-        "episode": per_episode,
     }
 
 
@@ -209,7 +208,9 @@ class Estimate:
     def episode_cost(self, cfg: Any) -> float:
         """Measured seconds of one evaluation episode of ``cfg``'s cell (its ``eval_envs``
         humans at once; 0 for a cell not measured)."""
-        return self.units.get(cell_key(cfg.to_dict()), {}).get("episode", 0.0)
+        episodes = cfg.eval_episodes or cfg.env_config().session_episodes
+        evaluation = self.units.get(cell_key(cfg.to_dict()), {}).get("evaluation", 0.0)
+        return evaluation / max(1, episodes)
 
     def wall_seconds(self, workers: int) -> float:
         """The grid's span with ``workers`` workers: its tasks, longest first, each handed

@@ -102,11 +102,15 @@ class MainJob:
             self.results, paper_dir, max_probes=0))  # fmt: skip
         check = readme_check(self.readme, paper_dir)
         say(f"     {check}")
-        live = self.out / ("quick-grid" if self.quick_grid else "live")
+        live = self.out / "live"  # --quick-grid then skips the runs already trained
         specs = live_specs(live, self.seeds, self.quick_grid, self.overrides)
         population = 10 if self.quick_grid else POPULATION
-        say(f"2/3: training {len(specs)} runs here; measuring unit costs for the estimate")
-        est = self._timed("estimate", lambda: estimate_live(specs, population))
+        from betrans.experiments.grid import finished
+
+        todo = [sp for sp in specs if not finished(sp.run_dir, sp.config)]
+        say(f"2/3: training {len(todo)} runs here ({len(specs) - len(todo)} already done); "
+            "measuring unit costs for the estimate")  # fmt: skip
+        est = self._timed("estimate", lambda: estimate_live(todo, population))
         grid_s, report_s = est.wall_seconds(workers), report_seconds(specs, est)
         left = grid_s + report_s
         say(
@@ -132,9 +136,12 @@ def say(text: str) -> None:
 
 
 def estimate_live(specs: list, population: int) -> Any:
+    """The estimate of the runs still to do (each from the step its checkpoint holds)."""
     from betrans.experiments.estimate import estimate
+    from betrans.rundir import steps_done
 
-    return estimate([s.config for s in specs], population=population)
+    starts = [steps_done(s.run_dir) for s in specs]
+    return estimate([s.config for s in specs], population=population, starts=starts)
 
 
 def report_seconds(specs: list, est: Any) -> float:
@@ -242,10 +249,10 @@ def write_overview(
         "",
         *_final_rows(live),
         "",
-        "A few seeds at a tenth of the paper's budget on a small co-pass: this shows the "
-        "question (how much of the gap between SAC, which cannot know its partner, and the "
-        "Oracle, which is told the target, does BeTrans close?), not its answer; the "
-        "10-seed results above are that.",
+        "A few seeds of 10k env steps (the paper's runs: 200k) on a small co-pass (N=2, K=9, "
+        "3 passes): this shows the question (how much of the gap between SAC, which cannot "
+        "know its partner, and the Oracle, which is told the target, does BeTrans close?), "
+        "not its answer; the 10-seed results above are that.",
         "",
     ]
     shown = live / "report"
