@@ -297,3 +297,7 @@ def test_the_main_job_end_to_end_at_a_tiny_scale(small_grid, tmp_path):
                              workers=1, progress=False, overrides=tiny)  # fmt: skip
     assert again.run() == 0
     assert "0 runs trained, 3 already done" in (tmp_path / "out" / "README.md").read_text()
+    elsewhere = main_job.MainJob(tmp_path / "out", results=tmp_path / "none", readme=None,
+                                 seeds=1, workers=1, progress=False, overrides=tiny)  # fmt: skip
+    assert elsewhere.run() == 0
+    assert "not rebuilt" in (tmp_path / "out" / "README.md").read_text()

@@ -84,6 +84,8 @@ class MainJob:
     #: TrainConfig fields set in every live run (``live_specs``)
     overrides: dict[str, Any] | None = None
     phases: list[Phase] = field(default_factory=list)
+    #: whether part 1 rebuilt the committed runs' report
+    rebuilt: bool = False
 
     def _timed(self, name: str, fn: Any) -> Any:
         t0, c0 = time.perf_counter(), cpu_seconds()
@@ -98,9 +100,13 @@ class MainJob:
         workers = self.workers or os.cpu_count() or 1
         paper_dir = self.out / "paper-report"
         say(f"1/3: the committed results: rebuilding the report of {self.results} (no training)")
-        self._timed("report of the committed runs", lambda: build_report(
-            self.results, paper_dir, max_probes=0))  # fmt: skip
-        check = readme_check(self.readme, paper_dir)
+        if Path(self.results).is_dir():
+            self._timed("report of the committed runs", lambda: build_report(
+                self.results, paper_dir, max_probes=0))  # fmt: skip
+            check = readme_check(self.readme, paper_dir)
+            self.rebuilt = True
+        else:
+            check = f"no {self.results} here (run it in the repository's root): not rebuilt"
         say(f"     {check}")
         live = self.out / "live"  # --quick-grid then skips the runs already trained
         specs = live_specs(live, self.seeds, self.quick_grid, self.overrides)
@@ -236,7 +242,7 @@ def write_overview(
         "",
         check + ".",
         "",
-        (paper_dir / SUMMARY).read_text().strip(),
+        (paper_dir / SUMMARY).read_text().strip() if job.rebuilt else "",
         "",
         f"Every claim, with its measurements: [{rel(paper_dir / 'report.md')}]"
         f"({rel(paper_dir / 'report.md')}); the four-panel learning curves: "
