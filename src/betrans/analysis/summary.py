@@ -88,7 +88,7 @@ def final_table(runs: RunSet, m: Measures) -> list[str]:
 
 def verdict_lines(claims: list[Claim]) -> list[str]:
     """One line per claim: its number, title and verdict."""
-    return [f"- Claim {c.number} ({c.title.lower()}): **{c.verdict}**" for c in claims]
+    return [f"- Claim {c.number}, {c.title.lower()}: **{c.verdict}**" for c in claims]
 
 
 def versions(runs: RunSet) -> str:
