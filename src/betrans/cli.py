@@ -140,7 +140,8 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="LABEL",
         help=f"the method's variant label: shorthand for --latent-opt OPTION=LABEL with the "
-        f"method's label option ({labels}; e.g. --latent discrete for betrans's kind)",
+        f"method's label option ({labels}; e.g. --latent discrete for betrans's kind); not "
+        "given: the option's own default",
     )
     p.add_argument(
         "--sac",
@@ -151,7 +152,9 @@ def _add_train_parser(sub: argparse._SubParsersAction) -> None:
         metavar="KEY=VALUE",
         help="SAC option as KEY=VALUE, the same as --sac.KEY VALUE (repeatable)",
     )
-    p.add_argument("--out", default="runs", help="folder that receives the run folder")
+    p.add_argument(
+        "--out", default="runs", help="folder that receives the run folder (default: runs)"
+    )
     p.add_argument(
         "--seeds",
         default=None,
@@ -275,7 +278,10 @@ def _partners(args: argparse.Namespace) -> int:
 
     for k in partners.all_partners():
         print(f"{k.name}: {k.summary or k.source}")
-        _print_options("--partner-opt", partners.option_table(k))
+        table = partners.option_table(k)
+        _print_options("--partner-opt", table)
+        if not table:
+            print("  (no --partner-opt options)")
     return 0
 
 
@@ -322,11 +328,12 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
         "--robot", required=True, metavar="RUN_DIR|pretrained:NAME",
         help="a run folder (betrans train), or pretrained:NAME for a shipped robot",
     )  # fmt: skip
-    _add_partner_options(p, "the robot plays against (default: the run's own)")
+    _add_partner_options(p, "the robot plays against", default="the run's own")
     _add_trust_option(p)
     p.add_argument(
         "--dataset", default=None, metavar="NAME",
-        help="replay this recorded human (a dataset of betrans record/play) instead of a partner",
+        help="replay this recorded human (a dataset of betrans record/play) instead of a partner "
+        "(default: none, play the partner)",
     )  # fmt: skip
     _add_datasets_option(p)
     p.add_argument(
@@ -354,7 +361,7 @@ def _add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
         "--record",
         default=None,
         metavar="NAME",
-        help="also record the play as dataset NAME (under --datasets)",
+        help="also record the play as dataset NAME (under --datasets; default: no recording)",
     )
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.set_defaults(func=_evaluate)
@@ -469,7 +476,7 @@ def _add_record_parser(sub: argparse._SubParsersAction) -> None:
         "dataset (docs/datasets.md): the robot's observations, actions and rewards, the "
         "human's targets, the robot's latent, the partner's name and the co-pass settings.",
     )
-    _add_partner_options(p, "plays the human (default: biased)")
+    _add_partner_options(p, "plays the human")
     _add_trust_option(p)
     p.add_argument("--episodes", type=int, required=True, help="episodes to record, in all")
     p.add_argument(
@@ -560,13 +567,31 @@ def _record(args: argparse.Namespace) -> int:
 
 
 def _add_demo_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="play co-pass with scripted robots and print hit rates")
-    p.add_argument("--preset", default="fixed", choices=sorted(PRESETS))
-    p.add_argument("--travel-steps", type=int, default=5)
-    p.add_argument("--n-targets", type=int, default=15)
-    p.add_argument("--episodes", type=int, default=50)
+    p = sub.add_parser(
+        "demo",
+        help="play co-pass with scripted robots and print hit rates",
+        description="Play co-pass (no training, seconds) with the scripted robots (oracle, "
+        "reactive, stay, random) against the paper's simulated human and print each robot's hit "
+        "rate, then how often held-out humans change their target against the oracle robot, "
+        "drifting and first-wave (docs/copass.md).",
+    )
     p.add_argument(
-        "--humans", type=int, default=64, help="held-out humans for the drift figures (default 64)"
+        "--preset", default="fixed", choices=sorted(PRESETS), help="co-pass preset (default: fixed)"
+    )
+    p.add_argument(
+        "--travel-steps",
+        type=int,
+        default=5,
+        help="N, steps the ball needs between the paddles (default: 5)",
+    )
+    p.add_argument(
+        "--n-targets", type=int, default=15, help="K, target rows on the robot's side (default: 15)"
+    )
+    p.add_argument(
+        "--episodes", type=int, default=50, help="episodes per robot for its hit rate (default: 50)"
+    )
+    p.add_argument(
+        "--humans", type=int, default=64, help="held-out humans for the drift figures (default: 64)"
     )
     p.set_defaults(func=_demo)
 
@@ -600,18 +625,20 @@ def _demo(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------- grids
 def _add_grid_options(p: argparse.ArgumentParser) -> None:
+    from betrans.experiments.grid import POPULATION
+
     p.add_argument(
         "--backend",
         default="local",
         choices=["local", "ray"],
         help="local: a pool of worker processes on this machine; ray: Ray tasks (pip install "
-        "'betrans[ray]'), on a private local Ray unless --address is given",
+        "'betrans[ray]'), on a private local Ray unless --address is given (default: local)",
     )
     p.add_argument(
         "--address",
         default=None,
         help="Ray cluster to join: 'auto' (the cluster this machine belongs to) or "
-        "'ray://HOST:10001'; default: start a local Ray with --workers CPUs",
+        "'ray://HOST:10001' (default: with --backend ray, a private local Ray of --workers CPUs)",
     )
     p.add_argument(
         "--workers",
@@ -625,8 +652,8 @@ def _add_grid_options(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="M",
         help="train up to M seeds of a cell together as one task, their SAC updates stacked "
-        "(betrans.populations; the same numbers as solo runs, less time; default 10; 1: "
-        "every run on its own)",
+        f"(betrans.populations; the same numbers as solo runs, less time; 1: every run on its "
+        f"own; default: {POPULATION})",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
@@ -635,21 +662,21 @@ def _add_grid_options(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--device",
         default="cpu",
-        help="where every run computes: cpu (default), cuda, cuda:N or auto (cuda where torch "
-        "sees a GPU, else cpu); with --backend ray each task then asks Ray for one GPU "
-        "(betrans.devices)",
+        help="where every run computes: cpu, cuda, cuda:N or auto (cuda where torch sees a GPU, "
+        "else cpu); with --backend ray each task then asks Ray for one GPU (betrans.devices; "
+        "default: cpu)",
     )
     _add_partner_options(p, "every run trains and is evaluated against")
 
 
-def _add_partner_options(p: argparse.ArgumentParser, what: str) -> None:
+def _add_partner_options(p: argparse.ArgumentParser, what: str, default: str = "biased") -> None:
     p.add_argument(
         "--partner",
         default=None,
         metavar="NAME",
-        help=f"who {what}: biased (the paper's simulated human, the default), replay, "
-        "module:Class, or a name registered under the betrans.partners entry points "
-        "(`betrans partners` lists them and their options)",
+        help=f"who {what}: biased (the paper's simulated human), replay, module:Class, or a "
+        "name registered under the betrans.partners entry points (`betrans partners` lists "
+        f"them and their options; default: {default})",
     )
     p.add_argument(
         "--partner-opt",
@@ -797,7 +824,9 @@ def _add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         "--no-estimate",
         action="store_true",
         help="start at once, without first measuring unit costs to print the estimated time "
-        "(--dry-run never measures)",
+        "(--dry-run never measures); without it, a grid of the default profile estimated at "
+        "over an hour asks first (or, with no terminal, is refused) unless --profile full is "
+        "given",
     )
     _add_grid_options(p)
     p.set_defaults(func=_reproduce)
@@ -924,12 +953,49 @@ def _reproduce(args: argparse.Namespace) -> int:
         variants=args.variant,
     )
     est = None if args.no_estimate or args.dry_run else _print_estimate(specs, args)
+    if est is not None and args.profile is None and not args.quick and not _confirmed(est, args):
+        return 1
     rc = _run_specs(specs, args, cost=est.run_cost if est else None)
     if args.dry_run or args.no_report:
         return rc
     report = _build_report(out, out / "report")
     print(f"report: {report}")
     return rc
+
+
+#: estimated hours of a grid above which `reproduce` without --profile asks before it starts
+CONFIRM_HOURS = 1.0
+_INSTEAD = (
+    "run `betrans reproduce --quick` instead (the quick profile, minutes; what `make run` runs) "
+    "or `betrans reproduce --profile paper` (the paper's game sized for 2 cores), or give "
+    "--profile full to run this grid"
+)
+
+
+def _confirmed(est: Any, args: argparse.Namespace) -> bool:
+    """Whether to start the default (full) profile's grid of estimate ``est``: at once when
+    it takes at most CONFIRM_HOURS here; else the answer to a y/N question on a terminal,
+    and a ValueError saying what to run instead when there is no terminal to ask."""
+    import os
+
+    workers = args.workers or os.cpu_count() or 1
+    hours = est.wall_seconds(workers) / 3600
+    if hours <= CONFIRM_HOURS:
+        return True
+    what = (
+        f"the full profile (the default, the paper's protocol) is estimated at {hours:.1f} h "
+        f"with {workers} workers on this machine"
+    )
+    if not sys.stdin.isatty():
+        raise ValueError(f"{what}; not started: {_INSTEAD}")
+    try:
+        answer = input(f"betrans: {what}. Start it? [y/N] ")
+    except EOFError:
+        answer = ""
+    if answer.strip().lower() in ("y", "yes"):
+        return True
+    print(f"betrans: not started; {_INSTEAD}", file=sys.stderr)
+    return False
 
 
 def _sweep_specs(args: argparse.Namespace) -> list:
@@ -1047,28 +1113,35 @@ def _add_sweep_parser(sub: argparse._SubParsersAction) -> None:
             "when interrupted. Example: betrans sweep --param travel_steps=5,10 "
             "--method betrans,sac --seeds 10"
         ),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument(
         "--param",
         action="append",
         default=[],
         metavar="KEY=V1,V2",
-        help="a swept parameter and its values; repeat for more axes",
+        help="a swept parameter and its values; repeat for more axes (default: none, one point "
+        "of the profile's settings)",
     )
-    p.add_argument("--method", default="betrans", help="comma-separated methods")
+    p.add_argument("--method", default="betrans", help="comma-separated methods (default: betrans)")
     p.add_argument(
         "--seeds",
         default="10",
-        help="seeds per point: a count S (seeds 0..S-1, default 10) or the seeds, e.g. 5-9",
+        help="seeds per point: a count S (seeds 0..S-1) or the seeds, e.g. 5-9 (default: 10)",
     )
-    p.add_argument("--preset", default="fixed", choices=sorted(PRESETS), help="paper experiment")
     p.add_argument(
-        "--steps", type=int, default=None, help="env steps per run (None: the profile's)"
+        "--preset",
+        default="fixed",
+        choices=sorted(PRESETS),
+        help="co-pass preset, the paper's experiment (default: fixed)",
+    )
+    p.add_argument(
+        "--steps", type=int, default=None, help="env steps per run (default: the profile's)"
     )
     _add_profile_options(p, "start from this profile's settings")
-    p.add_argument("--name", default="sweep", help="experiment name (folder under --out)")
-    p.add_argument("--out", default="runs", help="root folder of the runs")
+    p.add_argument(
+        "--name", default="sweep", help="experiment name, its folder under --out (default: sweep)"
+    )
+    p.add_argument("--out", default="runs", help="root folder of the runs (default: runs)")
     _add_grid_options(p)
     p.set_defaults(func=_sweep)
 
@@ -1224,9 +1297,13 @@ def _add_play_parser(sub: argparse._SubParsersAction) -> None:
         "--robot", required=True, metavar="RUN_DIR|pretrained:NAME",
         help="a run folder (betrans train), or pretrained:NAME for a shipped robot",
     )  # fmt: skip
-    p.add_argument("--port", type=int, default=8765, help="port on 127.0.0.1 (0: any free one)")
+    p.add_argument(
+        "--port", type=int, default=8765, help="port on 127.0.0.1 (0: any free one; default: 8765)"
+    )
     p.add_argument("--no-browser", action="store_true", help="do not open the browser")
-    p.add_argument("--speed", type=float, default=5.0, help="steps per second (0.5 to 100)")
+    p.add_argument(
+        "--speed", type=float, default=5.0, help="steps per second, 0.5 to 100 (default: 5)"
+    )
     p.add_argument(
         "--timeout", type=float, default=60.0, help="seconds to wait for each choice (default 60)"
     )
@@ -1239,7 +1316,8 @@ def _add_play_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="DIR",
         help="record each game as a Minari dataset betrans/play-<time>-g<game> in DIR (no DIR: "
-        "$MINARI_DATASETS_PATH, else ~/.minari/datasets; docs/datasets.md)",
+        "$MINARI_DATASETS_PATH, else ~/.minari/datasets; docs/datasets.md; default: no "
+        "recording)",
     )
     _add_trust_option(p)
     p.set_defaults(func=_play)
@@ -1275,11 +1353,29 @@ def _play(args: argparse.Namespace) -> int:
     return 0
 
 
+_START = """\
+where to start:
+  betrans demo                     the game and its scripted robots, no training (seconds)
+  betrans play --robot pretrained:betrans-fixed
+                                   play the human yourself against a shipped robot
+  betrans train --method betrans   train one robot (betrans train --help for every option)
+  betrans reproduce --quick        the paper's experiments at a small scale, and the report
+                                   (minutes; --profile paper: hours; the default full: days)
+  betrans COMMAND --help           what a command does and its options with their defaults
+
+docs/ has the details: copass.md (the game), training.md, reproduce.md, play.md."""
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from betrans import __version__
+
     parser = _Parser(
         prog="betrans",
         description="BeTrans: robots that collaborate with a non-stationary human (co-pass).",
+        epilog=_START,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"betrans {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_train_parser(sub)
     _add_methods_parser(sub)

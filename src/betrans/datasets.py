@@ -414,6 +414,13 @@ class ReplayPartner:
     it did against the robot it was recorded with."""
 
     def __init__(self, dataset: str | None = None, root: str = "", n_targets: int | None = None):
+        """
+        Args:
+            dataset: the recording to play back, a dataset id as betrans record or play wrote
+                it (required)
+            root: folder of the datasets ("": $MINARI_DATASETS_PATH, else ~/.minari/datasets)
+            n_targets: the game's K, which must be the recording's (set by the game)
+        """
         if not dataset:
             raise ValueError("the replay partner needs a dataset: --partner-opt dataset=NAME")
         self.recording = rec = load(dataset, root or None)

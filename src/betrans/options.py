@@ -2,7 +2,8 @@
 defaults and one-line docs, shared by config validation, the CLI and the method registry.
 
 ``option_table(cls)`` reads a dataclass; ``signature_table(fn, skip)`` reads the keyword
-parameters of a function (a ``LatentSource`` without an options dataclass). ``coerce(spec,
+parameters of a function (a ``LatentSource`` without an options dataclass), each documented
+by its line in the function's ``Args:`` docstring section. ``coerce(spec,
 value)`` turns a string (as the CLI gives it) into the field's type and checks a value that is
 not a string against it, raising ``ValueError`` naming the field.
 """
@@ -125,20 +126,47 @@ def option_table(cls: type, owner: str | None = None) -> dict[str, Option]:
     return out
 
 
+def arg_docs(fn: Any) -> dict[str, str]:
+    """The parameter docs of ``fn``'s docstring ``Args:`` section (``name: text``, continued
+    on more indented lines), each joined into one line."""
+    docs: dict[str, list[str]] = {}
+    lines = (inspect.getdoc(fn) or "").splitlines()
+    if "Args:" not in (line.strip() for line in lines):
+        return {}
+    start = [line.strip() for line in lines].index("Args:") + 1
+    indent, name = None, None
+    for line in lines[start:]:
+        if not line.strip():
+            continue
+        depth = len(line) - len(line.lstrip())
+        indent = depth if indent is None else indent
+        if depth < indent:  # the section ended
+            break
+        head, sep, rest = line.strip().partition(":")
+        if depth == indent and sep and head.isidentifier():
+            name = head
+            docs[name] = [rest.strip()]
+        elif name is not None:
+            docs[name].append(line.strip())
+    return {k: " ".join(" ".join(v).split()) for k, v in docs.items()}
+
+
 def signature_table(fn: Any, skip: int, owner: str) -> dict[str, Option]:
-    """Keyword parameters of ``fn`` after its first ``skip`` parameters (``self`` counted)."""
+    """Keyword parameters of ``fn`` after its first ``skip`` parameters (``self`` counted),
+    documented from its ``Args:`` docstring section (``arg_docs``)."""
     sig = inspect.signature(fn)
     try:
         hints = typing.get_type_hints(fn)
     except Exception:  # unresolvable annotations: fall back to the defaults' types
         hints = {}
+    docs = arg_docs(fn)
     out = {}
     for p in list(sig.parameters.values())[skip:]:
         if p.kind in (p.VAR_KEYWORD, p.VAR_POSITIONAL):
             continue
         default = _MISSING if p.default is p.empty else p.default
         tp = hints.get(p.name, Any if default in (_MISSING, None) else type(default))
-        out[p.name] = Option(p.name, tp, default, "", owner)
+        out[p.name] = Option(p.name, tp, default, docs.get(p.name, ""), owner)
     return out
 
 

@@ -87,7 +87,9 @@ BIASED = PartnerKind(
     DEFAULT,
     "betrans.humans.biased:BiasedHuman",
     options="betrans.humans.biased:BiasedOptions",
-    summary="the paper's simulated human (time-invariant, low- and high-frequency parts)",
+    summary="the paper's simulated human: a preferred row, the robot's most intercepted row "
+    "and its latest hit or miss, each offset so that the human keeps changing (drift=true, the "
+    "default; drift=false: the first-wave human)",
 )
 REPLAY = PartnerKind(
     "replay",

@@ -117,9 +117,9 @@ class TrainConfig:
     eval_seed: int = 1_000_003
     # torch threads (set deliberately: 1 is fastest for these small networks)
     threads: int = 1
-    # where the networks and the hot path's tensors live: cpu, cuda or cuda:N (auto on the
-    # command line: cuda where torch sees a GPU); the game, the replay buffer and the random
-    # streams stay on the CPU (betrans.devices)
+    # where the networks and the hot path's tensors live: cpu, cuda or cuda:N, and on the
+    # command line also auto (cuda where torch sees a GPU, else cpu); the game, the replay
+    # buffer and the random streams stay on the CPU (betrans.devices)
     device: str = "cpu"
     # discrete SAC hyperparameters
     sac: SACConfig = field(default_factory=SACConfig)

@@ -53,6 +53,10 @@ class LaggedFollower(_Checkpointed):
     _STATE = ("lag", "offset")
 
     def __init__(self, lag: int = 2):
+        """
+        Args:
+            lag: how many arrivals back the robot's row is taken from, 1..100
+        """
         self.lag = check_int("lag", lag, 1, 100)
         self.offset = 0
 
@@ -74,6 +78,11 @@ class Alternator(_Checkpointed):
     _STATE = ("per", "rows")
 
     def __init__(self, per: str = "episode"):
+        """
+        Args:
+            per: "episode" (the row changes at each episode of the session) or "pass" (at
+                each pass)
+        """
         if per not in ("episode", "pass"):
             raise ValueError(f"per must be 'episode' or 'pass', got {per!r}")
         self.per = per
