@@ -489,13 +489,14 @@ class NanHuman(VectorReturns):
 
 
 @pytest.mark.parametrize("cls", [NegativeHuman, NanHuman])
-def test_training_against_a_partner_of_bad_targets_fails_in_one_line(cls, tmp_path, capsys):
+def test_training_against_a_partner_of_bad_targets_fails_in_one_line(
+    cls, tmp_path, capsys, tiny_argv
+):
     """Such a VectorPartner trained to DONE with exit status 0."""
-    from tiny_runs import ARGV
 
     from betrans.cli import main
 
-    argv = [*ARGV, "--partner", f"{__name__}:{cls.__name__}", "--out", str(tmp_path)]
+    argv = [*tiny_argv, "--partner", f"{__name__}:{cls.__name__}", "--out", str(tmp_path)]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"betrans: error: partner {cls.__name__}.choose_batch returned target")
@@ -664,10 +665,18 @@ def test_bad_action_single_env(action):
 
 
 def test_good_actions_of_every_integer_kind():
-    env = CoPassEnv()
+    """Each integer kind of action moves the robot as the plain int it equals (0 down, 1
+    stay, 2 up), and plays the same step as that int."""
+    env, twin = CoPassEnv(), CoPassEnv()
     env.reset(seed=0)
+    twin.reset(seed=0)
     for a in (0, 1, 2, np.int64(1), np.int8(2), np.array(0), True):
-        env.step(a)
+        row = int(env.core.robot_row[0])
+        obs, reward, term, trunc, _ = env.step(a)
+        assert env.core.robot_row[0] == row + int(a) - 1, a
+        want = twin.step(int(a))
+        np.testing.assert_array_equal(obs, want[0])
+        assert (reward, term, trunc) == want[1:4]
 
 
 @pytest.mark.parametrize(
@@ -683,11 +692,22 @@ def test_bad_actions_vector_env(actions):
 
 
 def test_vector_env_accepts_other_integer_arrays():
-    venv = CoPassVectorEnv(4)
+    """int8, int32 and a list of ints move each robot as the int64 array of the same values."""
+    venv, twin = CoPassVectorEnv(4), CoPassVectorEnv(4)
     venv.reset(seed=0)
-    venv.step(np.array([0, 1, 2, 1], dtype=np.int8))
-    venv.step([0, 1, 2, 1])
-    venv.step(np.array([0.0, 1.0, 2.0, 1.0]).astype(np.int32))
+    twin.reset(seed=0)
+    centre = venv.core.robot_row.copy()
+    moves = [
+        np.array([0, 1, 2, 1], dtype=np.int8),
+        [0, 1, 2, 1],
+        np.array([0.0, 1.0, 2.0, 1.0]).astype(np.int32),
+    ]
+    for k, actions in enumerate(moves, start=1):
+        obs, reward, term, trunc, _ = venv.step(actions)
+        np.testing.assert_array_equal(venv.core.robot_row, centre + k * np.array([-1, 0, 1, 0]))
+        want = twin.step(np.array([0, 1, 2, 1], dtype=np.int64))
+        for got, ref in zip((obs, reward, term, trunc), want[:4], strict=True):
+            np.testing.assert_array_equal(got, ref)
 
 
 def test_copies_and_pickles_play_on_identically():
