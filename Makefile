@@ -1,4 +1,5 @@
-# Two commands do all the set-up on a fresh machine: `make run` and `make test`.
+# Two commands do all the set-up on a fresh machine: `make run` and `make test`
+# (`make test-learning`: the learning checks the default test run leaves out).
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -9,7 +10,7 @@ $(BIN)/betrans: pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(BIN)/betrans
 
-.PHONY: install run test lint bench
+.PHONY: install run test test-learning lint bench
 install: $(BIN)/betrans
 
 run: install
@@ -17,6 +18,11 @@ run: install
 
 test: install
 	$(BIN)/pytest
+
+# the learning checks (tests/learning/), each test to the worker free first: the BeTrans
+# module's three seeds are most of their time
+test-learning: install
+	$(BIN)/pytest -m "learning and not slow" --dist load
 
 lint: install
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

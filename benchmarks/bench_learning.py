@@ -8,13 +8,15 @@ docstrings and docs/methods.md quote).
         [--sac-opt latent_init=zero] [--methods betrans] [--steps 24000]
         [--experiment changing] [--keep DIR]
 
-Configurations (from the tests, so they cannot drift apart):
+Configurations (the learning checks' own, from ``betrans.testing``, so they cannot drift
+apart):
 
-* ``sac``: tests/test_learning.py (fixed, N=2, K=9, one pass, 10k env steps): oracle, sac;
-* ``lili``: tests/test_lili.py (fixed, N=2, K=9, 2 passes, 10k env steps): sac, lili,
-  rnn-lili;
-* ``betrans``: tests/test_betrans.py (changing, N=2, K=9, 5 passes, 8k env steps): sac,
-  betrans;
+* ``sac``: tests/learning/test_oracle_sac_learning.py (fixed, N=2, K=9, one pass, 10k env
+  steps): oracle, sac;
+* ``lili``: tests/learning/test_lili_learning.py (fixed, N=2, K=9, 2 passes, 10k env steps):
+  sac, lili, rnn-lili;
+* ``betrans``: tests/learning/test_betrans_learning.py (changing, N=2, K=9, 5 passes, 8k env
+  steps): sac, betrans;
 * ``quick``, ``paper``: a run of that grid profile (``betrans reproduce --profile``) in
   ``--experiment`` (default changing): sac, betrans. ``quick`` is the quick grid's scale
   (N=2, K=9, 3 passes, 10k env steps), ``paper`` the paper's default co-pass (N=5, K=15,
@@ -30,13 +32,11 @@ Each run uses one thread; ``--workers`` runs that many at a time.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
-TESTS = str(Path(__file__).resolve().parents[1] / "tests")
 METHODS = {
     "sac": ("oracle", "sac"),
     "lili": ("sac", "lili", "rnn-lili"),
@@ -59,11 +59,7 @@ def config(
     steps: int | None = None,
     experiment: str = "changing",
 ):
-    sys.path.insert(0, TESTS)
-    import test_betrans
-    import test_learning
-    import test_lili
-
+    from betrans import testing
     from betrans.experiments.presets import expand
     from betrans.training import TrainConfig
 
@@ -71,11 +67,11 @@ def config(
         (spec,) = expand([experiment], profile=name, seeds=[seed], methods=[method])
         cfg = spec.config
     elif name == "sac":
-        cfg = test_learning.small(method, seed=seed)
+        cfg = testing.sac_learning(method, seed=seed)
     elif name == "lili":
-        cfg = TrainConfig(method=method, **{**test_lili.LEARN, "seed": seed})
+        cfg = testing.lili_learning(method, seed)
     else:
-        cfg = test_betrans.learn_config(method, seed)
+        cfg = testing.betrans_learning(method, seed)
     d = cfg.to_dict()
     if partner == "biased":
         d["partner_options"] = {**d["partner_options"], "drift": drift}

@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import tempfile
 import threading
 import time
@@ -30,11 +29,9 @@ from pathlib import Path
 import numpy as np
 from websockets.sync.client import connect
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from tiny_runs import tiny  # noqa: E402
-
-from betrans.play.server import PlayServer, bind, make_uvicorn, url_of  # noqa: E402
-from betrans.training import train  # noqa: E402
+from betrans.play.server import PlayServer, bind, make_uvicorn, url_of
+from betrans.testing import tiny
+from betrans.training import train
 
 
 def tiny_run(out: Path) -> Path:

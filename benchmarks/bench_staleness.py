@@ -4,29 +4,27 @@
 
 BeTrans's SAC batches read latents from a store written at acting time and re-encoded with
 the current transformer after each fine-tuning round, ``refresh_fraction`` of the stored
-steps per round. This trains the learning-test configuration of tests/test_betrans.py
-(changing preset, N=2, K=9, 5 passes, 8000 env steps, 1-layer transformer of width 32) for
+steps per round. This trains the BeTrans learning check's configuration
+(``betrans.testing.betrans_learning``, tests/learning/test_betrans_learning.py: changing
+preset, N=2, K=9, 5 passes, 8000 env steps, 1-layer transformer of width 32) for
 each fraction and seed and prints the final held-out hit rate and the wall time.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_betrans import learn_config  # noqa: E402
-
-from betrans.training import Trainer  # noqa: E402
+from betrans.testing import betrans_learning
+from betrans.training import Trainer
 
 
 def run(fraction: float, seed: int) -> tuple[float, float]:
-    cfg = learn_config("betrans", seed, refresh_fraction=fraction)
+    cfg = betrans_learning("betrans", seed, refresh_fraction=fraction)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         hit = Trainer(cfg, Path(tmp)).run(progress=False)["eval_hit_rate"]

@@ -1,15 +1,25 @@
-"""Shared test settings.
+"""Shared test settings and fixtures.
 
 Hypothesis runs derandomized (same examples every run, no database). Each pytest-xdist worker
 uses one torch thread, so the two workers on a 2-core machine do not oversubscribe it.
+
+The tests under tests/learning/ train robots for minutes and check what they learn; they are
+marked ``learning`` here, which the default run leaves out (``make test-learning`` runs
+them). The tiny run's configuration (seconds to train) is ``betrans.testing.tiny``, shared
+with the benchmarks; the fixtures below hand it to a test.
 """
 
 import os
+from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import pytest  # noqa: E402
 import torch  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402
+
+from betrans import testing  # noqa: E402
+from betrans.training import Trainer  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -22,3 +32,45 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow],
 )
 settings.load_profile("betrans")
+
+LEARNING = Path(__file__).parent / "learning"
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if LEARNING in Path(item.path).parents:
+            item.add_marker(pytest.mark.learning)
+
+
+@pytest.fixture(scope="session")
+def tiny():
+    """``tiny(**changes)``: the tiny Oracle run's TrainConfig (``betrans.testing.tiny``)."""
+    return testing.tiny
+
+
+@pytest.fixture(scope="session")
+def tiny_argv() -> tuple[str, ...]:
+    """The tiny run on the command line: ``main([*tiny_argv, "--out", DIR])``."""
+    return tuple(testing.TINY_ARGV)
+
+
+@pytest.fixture
+def crash_at_checkpoint(monkeypatch):
+    """``crash_at_checkpoint(n, patch=monkeypatch)``: make the n-th checkpoint of the next
+    train() the last thing it does (a KeyboardInterrupt right after it, as a kill would);
+    returns the original ``Trainer.save_checkpoint``."""
+
+    def crash(n: int, patch=monkeypatch):
+        original = Trainer.save_checkpoint
+        calls = {"n": 0}
+
+        def save(self):
+            original(self)
+            calls["n"] += 1
+            if calls["n"] == n:
+                raise KeyboardInterrupt
+
+        patch.setattr(Trainer, "save_checkpoint", save)
+        return original
+
+    return crash

@@ -10,7 +10,6 @@ import uuid
 import numpy as np
 import pytest
 import torch
-from tiny_runs import ARGV, METHOD_RUNS, crash_at_checkpoint, tiny
 
 import betrans
 from betrans import plain
@@ -19,6 +18,7 @@ from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.experiments import run_grid
 from betrans.rundir import CheckpointError
+from betrans.testing import METHOD_RUNS
 from betrans.training import CHECKPOINT, DONE, RunPolicy, Trainer, train
 
 torch.set_num_threads(1)
@@ -131,9 +131,9 @@ RESUME = METHOD_RUNS
 
 
 @pytest.mark.parametrize("kw", RESUME.values(), ids=RESUME.keys())
-def test_resume_equals_uninterrupted(kw, tmp_path, monkeypatch):
+def test_resume_equals_uninterrupted(kw, tmp_path, monkeypatch, tiny, crash_at_checkpoint):
     whole = rows(train(tiny(**kw), tmp_path / "whole", progress=False))
-    original = crash_at_checkpoint(monkeypatch, 2)  # the checkpoint at env step 200
+    original = crash_at_checkpoint(2)  # the checkpoint at env step 200
     with pytest.raises(KeyboardInterrupt):
         train(tiny(**kw), tmp_path / "cut", progress=False)
     run = tmp_path / "cut" / tiny(**kw).run_name()
@@ -154,12 +154,11 @@ class Exploit:
         return (os.system, (f"touch {self.marker}",))
 
 
-def make_crafted(tmp_path):
-    """A run folder of tiny() (its config.json, no DONE) whose checkpoint.pt runs a shell
+def make_crafted(tmp_path, cfg):
+    """A run folder of ``cfg`` (its config.json, no DONE) whose checkpoint.pt runs a shell
     command when unpickled; returns (run folder, the file that command would create)."""
-    run = tmp_path / tiny().run_name()
+    run = tmp_path / cfg.run_name()
     run.mkdir(parents=True)
-    cfg = tiny()
     (run / "config.json").write_text(
         json.dumps({"betrans_version": betrans.__version__, "train": cfg.to_dict()}, default=str)
     )
@@ -170,17 +169,17 @@ def make_crafted(tmp_path):
     return run, marker
 
 
-def test_the_crafted_checkpoint_is_a_real_exploit(tmp_path):
-    run, marker = make_crafted(tmp_path)
+def test_the_crafted_checkpoint_is_a_real_exploit(tmp_path, tiny):
+    run, marker = make_crafted(tmp_path, tiny())
     torch.load(run / CHECKPOINT, weights_only=False)  # what betrans did before
     assert marker.exists()
 
 
-def test_resuming_a_crafted_checkpoint_runs_no_code(tmp_path, capsys):
-    run, marker = make_crafted(tmp_path)
+def test_resuming_a_crafted_checkpoint_runs_no_code(tmp_path, capsys, tiny, tiny_argv):
+    run, marker = make_crafted(tmp_path, tiny())
     with pytest.raises(CheckpointError, match=str(run / CHECKPOINT)):
         train(tiny(), tmp_path, progress=False)
-    assert main([*ARGV, "--out", str(tmp_path)]) == 2
+    assert main([*tiny_argv, "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert str(run / CHECKPOINT) in err and "--restart" in err and "it would import" in err
     assert len(err.strip().splitlines()) == 1 and "weights_only" not in err  # not torch's advice
@@ -205,23 +204,25 @@ def _saved(obj):
 
 
 @pytest.mark.parametrize("make", CORRUPT.values(), ids=CORRUPT.keys())
-def test_corrupt_checkpoint_is_named_and_restart_trains_to_the_end(make, tmp_path, capsys):
+def test_corrupt_checkpoint_is_named_and_restart_trains_to_the_end(
+    make, tmp_path, capsys, tiny, tiny_argv, crash_at_checkpoint
+):
     whole = rows(train(tiny(), tmp_path / "whole", progress=False))
     out = tmp_path / "cut"
     with pytest.MonkeyPatch.context() as mp:
-        crash_at_checkpoint(mp, 2)
+        crash_at_checkpoint(2, mp)
         with pytest.raises(KeyboardInterrupt):
             train(tiny(), out, progress=False)
     run = out / tiny().run_name()
     bad = make((run / CHECKPOINT).read_bytes())
     (run / CHECKPOINT).write_bytes(bad)
     capsys.readouterr()
-    assert main([*ARGV, "--out", str(out)]) == 2
+    assert main([*tiny_argv, "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert str(run / CHECKPOINT) in err and "--restart" in err
     assert len(err.strip().splitlines()) == 1 and "weights_only" not in err
     assert not (run / DONE).exists()
-    assert main([*ARGV, "--out", str(out), "--restart"]) == 0
+    assert main([*tiny_argv, "--out", str(out), "--restart"]) == 0
     assert (run / DONE).exists()
     aside = list(run.glob(f"{CHECKPOINT}.corrupt-*"))
     assert len(aside) == 1 and aside[0].read_bytes() == bad  # kept for inspection
@@ -229,8 +230,8 @@ def test_corrupt_checkpoint_is_named_and_restart_trains_to_the_end(make, tmp_pat
     assert len(list((run / "tb").iterdir())) == 1  # the old events were removed
 
 
-def test_restart_keeps_a_good_checkpoint(tmp_path, monkeypatch):
-    original = crash_at_checkpoint(monkeypatch, 2)
+def test_restart_keeps_a_good_checkpoint(tmp_path, monkeypatch, tiny, crash_at_checkpoint):
+    original = crash_at_checkpoint(2)
     with pytest.raises(KeyboardInterrupt):
         train(tiny(), tmp_path, progress=False)
     monkeypatch.setattr(Trainer, "save_checkpoint", original)
@@ -243,11 +244,11 @@ def test_restart_keeps_a_good_checkpoint(tmp_path, monkeypatch):
 
 
 def test_a_run_continued_by_another_version_keeps_every_version_that_trained_it(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, tiny, crash_at_checkpoint
 ):
     """config.json names the version that wrote it; a run interrupted under one version and
     continued under another says so (``trained_with``) rather than forget the first."""
-    original = crash_at_checkpoint(monkeypatch, 2)
+    original = crash_at_checkpoint(2)
     with pytest.raises(KeyboardInterrupt):
         train(tiny(), tmp_path, progress=False)
     monkeypatch.setattr(Trainer, "save_checkpoint", original)
@@ -261,11 +262,13 @@ def test_a_run_continued_by_another_version_keeps_every_version_that_trained_it(
     assert doc["trained_with"] == ["0.4.9", betrans.__version__]
 
 
-def test_grid_fails_a_run_with_a_corrupt_checkpoint_in_one_line(tmp_path):
+def test_grid_fails_a_run_with_a_corrupt_checkpoint_in_one_line(
+    tmp_path, tiny, crash_at_checkpoint
+):
     out = tmp_path / "tiny" / "default"
     cfg = tiny(experiment="tiny")
     with pytest.MonkeyPatch.context() as mp:
-        crash_at_checkpoint(mp, 2)
+        crash_at_checkpoint(2, mp)
         with pytest.raises(KeyboardInterrupt):
             train(cfg, out, progress=False)
     ckpt = out / cfg.run_name() / CHECKPOINT
@@ -276,15 +279,15 @@ def test_grid_fails_a_run_with_a_corrupt_checkpoint_in_one_line(tmp_path):
     assert str(ckpt) in r.error and "--restart" in r.error and "\n" not in r.error
 
 
-def test_run_policy_names_a_missing_checkpoint(tmp_path):
-    run, _ = make_crafted(tmp_path)
+def test_run_policy_names_a_missing_checkpoint(tmp_path, tiny):
+    run, _ = make_crafted(tmp_path, tiny())
     (run / CHECKPOINT).unlink()
     with pytest.raises(CheckpointError, match=f"{run / CHECKPOINT} is missing"):
         RunPolicy(run)
     RunPolicy(run, trained=False)  # the untrained robot needs no checkpoint
 
 
-def test_report_without_robot_figures_when_no_checkpoint_loads(tmp_path, capsys):
+def test_report_without_robot_figures_when_no_checkpoint_loads(tmp_path, capsys, tiny):
     from betrans.analysis import build_report
 
     run = train(tiny(method="oracle"), tmp_path / "runs" / "fixed" / "default", progress=False)

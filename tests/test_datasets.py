@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-from tiny_runs import ARGV, tiny
 
 from betrans import datasets
 from betrans.cli import main
@@ -96,9 +95,9 @@ def test_record_command_writes_a_dataset_of_simulated_play(tmp_path, capsys):
 
 
 @pytest.fixture(scope="module")
-def robot(tmp_path_factory):
+def robot(tmp_path_factory, tiny_argv):
     out = tmp_path_factory.mktemp("runs")
-    assert main([*ARGV, "--preset", "changing", "--partner-opt", "stochastic=true",
+    assert main([*tiny_argv, "--preset", "changing", "--partner-opt", "stochastic=true",
                  "--out", str(out)]) == 0  # fmt: skip
     return out / "changing-oracle-s0"
 
@@ -134,7 +133,7 @@ def test_evaluate_a_robot_against_a_recorded_human(robot, tmp_path, capsys):
     )
 
 
-def test_betrans_pretrains_on_a_dataset_deterministically(tmp_path):
+def test_betrans_pretrains_on_a_dataset_deterministically(tmp_path, tiny):
     from betrans.training import train
 
     cfg = CoPassConfig(travel_steps=2, n_targets=9, preset="fixed", passes=3)

@@ -1,5 +1,6 @@
 """The experiment grids: presets expand to the paper's runs; the runner runs, skips, resumes,
-survives a crash, on local processes and on Ray; the reproduce/sweep/report commands."""
+survives a crash, on local processes (on Ray: tests/learning/test_ray_grid.py); the
+reproduce/sweep/report commands."""
 
 import dataclasses
 import json
@@ -15,39 +16,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from betrans import methods
-from betrans.agents.sac import SACConfig
+from betrans import methods, testing
 from betrans.cli import main
 from betrans.experiments import expand, run_grid
 from betrans.experiments.grid import ERROR, SUMMARY
 from betrans.experiments.presets import FULL, PAPER, QUICK, check_difficulty, paper_methods
 from betrans.latents.base import LatentSource
 from betrans.methods import Method
+from betrans.testing import tiny_grid
 from betrans.training import DONE, TrainConfig
 
 
-def tiny(method: str, seed: int, **kw) -> TrainConfig:
-    base = dict(
-        method=method,
-        seed=seed,
-        preset="fixed",
-        steps=400,
-        travel_steps=2,
-        n_targets=9,
-        env={"passes": 3},
-        learning_starts=100,
-        eval_every=200,
-        eval_envs=2,
-        eval_episodes=2,
-        sac=SACConfig(hidden=16, batch_size=16),
-        experiment="tiny",
-    )
-    base.update(kw)
-    return TrainConfig(**base)
-
-
-def tiny_grid(root):
-    return [(tiny(m, s), root / "tiny" / "default") for m in ("oracle", "sac") for s in (0, 1)]
+def cell(method: str, seed: int, **kw) -> TrainConfig:
+    """A run of the tiny grid: the tiny run (``betrans.testing.tiny``) of experiment "tiny"."""
+    return testing.tiny(method=method, seed=seed, experiment="tiny", **kw)
 
 
 def summary(root) -> dict:
@@ -175,7 +157,7 @@ def crash_method():
 def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
     runs = tiny_grid(tmp_path)
     # a run that raises inside the worker, after training began (checkpoints written)
-    runs.append((tiny("crash", 0), tmp_path / "tiny" / "bad"))
+    runs.append((cell("crash", 0), tmp_path / "tiny" / "bad"))
     res = run_grid(runs, backend="local", workers=2, progress=False)
     assert res.summary_path == tmp_path / SUMMARY
     assert len(res.done) == 4 and len(res.failed) == 1 and not res.ok
@@ -201,12 +183,12 @@ def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
     assert Counter(e["status"] for e in s.values()) == {"done": 2, "skipped": 2, "failed": 1}
 
     # a finished run whose config no longer matches is reported, not silently reused
-    changed = [(tiny("oracle", 0, learning_starts=200), tmp_path / "tiny" / "default")]
+    changed = [(cell("oracle", 0, learning_starts=200), tmp_path / "tiny" / "default")]
     res3 = run_grid(changed, backend="local", workers=1, progress=False)
     assert [r.status for r in res3.runs] == ["failed"]
     assert "different config" in res3.runs[0].error
     # ... but a larger budget runs it on from its checkpoint
-    longer = [(tiny("oracle", 1, steps=600), tmp_path / "tiny" / "default")]
+    longer = [(cell("oracle", 1, steps=600), tmp_path / "tiny" / "default")]
     res4 = run_grid(longer, backend="local", workers=1, progress=False)
     assert [r.status for r in res4.runs] == ["done"]
     assert json.loads((res4.runs[0].run_dir / DONE).read_text())["env_step"] == 600
@@ -226,7 +208,7 @@ def test_a_task_that_fails_before_continuing_a_finished_run_is_failed_not_done(
     from betrans.experiments.grid import run_task
     from betrans.training import train
 
-    cfg = tiny("oracle", 0)
+    cfg = cell("oracle", 0)
     train(cfg, tmp_path, progress=False)
     assert run_task([cfg], str(tmp_path)) == [("done", pytest.approx(0, abs=60), None)]
 
@@ -244,7 +226,7 @@ def test_a_task_that_fails_before_continuing_a_finished_run_is_failed_not_done(
 def test_the_grid_trains_the_seeds_of_a_cell_as_one_population(tmp_path):
     from betrans.experiments.grid import RunResult, as_specs, longest_first, tasks_of
 
-    runs = tiny_grid(tmp_path) + [(tiny("oracle", 2), tmp_path / "tiny" / "default")]
+    runs = tiny_grid(tmp_path) + [(cell("oracle", 2), tmp_path / "tiny" / "default")]
     results = [RunResult(s.key, s.run_dir, "pending", spec=s) for s in as_specs(runs)]
     seeds = [[(r.spec.config.method, r.spec.config.seed) for r in t] for t in tasks_of(results, 2)]
     assert seeds == [[("oracle", 0), ("oracle", 1)], [("oracle", 2)], [("sac", 0), ("sac", 1)]]
@@ -266,18 +248,6 @@ def test_the_grid_trains_the_seeds_of_a_cell_as_one_population(tmp_path):
                     assert float(u) == pytest.approx(float(v), rel=1e-5, abs=1e-5), k
     with pytest.raises(ValueError, match="population must be an integer >= 1"):
         run_grid(tiny_grid(tmp_path), population=0)
-
-
-def test_ray_grid(tmp_path):
-    ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    try:
-        res = run_grid(tiny_grid(tmp_path), backend="ray", progress=False)
-    finally:
-        ray.shutdown()
-    assert res.ok and len(res.done) == 4
-    assert all((r.run_dir / DONE).exists() for r in res.runs)
-    assert {e["status"] for e in summary(tmp_path).values()} == {"done"}
 
 
 def test_run_grid_bad_input(tmp_path, monkeypatch):

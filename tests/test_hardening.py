@@ -10,11 +10,12 @@ import pytest
 from betrans.cli import main
 from betrans.experiments.grid import ERROR, run_one
 from betrans.rundir import locked
-from betrans.training import DONE, TrainConfig
+from betrans.testing import TINY_ARGV
+from betrans.training import DONE
 
-TINY = ["--steps", "40", "--learning-starts", "20", "--eval-every", "40", "--eval-envs", "1"]
-TINY += ["--eval-episodes", "1", "--travel-steps", "2", "--n-targets", "9", "--env", "passes=2"]
-TINY += ["--sac", "hidden=16", "--sac", "batch_size=8", "--no-progress"]
+# the tiny run's options (after `train`), cut to 40 env steps and one evaluation episode
+TINY = [*TINY_ARGV[1:], "--steps", "40", "--learning-starts", "20", "--eval-every", "40"]
+TINY += ["--eval-envs", "1", "--eval-episodes", "1"]
 
 
 def _main(argv):
@@ -26,7 +27,7 @@ def _main(argv):
 
 def test_latent_source_range_error_writes_nothing_and_the_fix_trains(tmp_path, capsys):
     out = tmp_path / "runs"
-    argv = ["train", "--method", "lili", *TINY, "--out", str(out)]
+    argv = ["train", *TINY, "--method", "lili", "--out", str(out)]
     rc = _main([*argv, "--latent-opt", "reads=nothing"])
     err = capsys.readouterr().err
     assert rc == 2
@@ -68,8 +69,8 @@ def test_unwritable_out_is_one_error_line(command, where, tmp_path, capsys):
     assert a_file.read_text() == "not a folder\n"
 
 
-def test_grid_run_in_a_locked_folder_writes_no_error_file(tmp_path):
-    cfg = TrainConfig(steps=40, learning_starts=20, eval_every=40, eval_envs=1, eval_episodes=1)
+def test_grid_run_in_a_locked_folder_writes_no_error_file(tmp_path, tiny):
+    cfg = tiny(steps=40, learning_starts=20, eval_every=40, eval_envs=1, eval_episodes=1)
     run_dir = tmp_path / cfg.run_name()
     run_dir.mkdir()
     with locked(run_dir):  # as if another process were training it
@@ -141,9 +142,7 @@ def test_steps_short_of_one_evaluation_are_warned(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("garbage", [b"[]", b"\xff\xfe", b'{"runs": [3, {"no": "key"}]}'])
-def test_a_garbled_grid_summary_does_not_stop_the_grid(tmp_path, garbage):
-    from tiny_runs import tiny
-
+def test_a_garbled_grid_summary_does_not_stop_the_grid(tmp_path, garbage, tiny):
     from betrans.experiments import run_grid
 
     summary = tmp_path / "grid-summary.json"
@@ -154,10 +153,8 @@ def test_a_garbled_grid_summary_does_not_stop_the_grid(tmp_path, garbage):
     assert [e["status"] for e in doc["runs"]] == ["done"]
 
 
-def test_the_summary_counts_every_run_it_lists_and_this_grids_apart(tmp_path):
+def test_the_summary_counts_every_run_it_lists_and_this_grids_apart(tmp_path, tiny):
     """Two grids of one root share grid-summary.json: its counts cover both grids' runs."""
-    from tiny_runs import tiny
-
     from betrans.experiments import run_grid
 
     summary = tmp_path / "grid-summary.json"

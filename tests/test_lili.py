@@ -1,4 +1,5 @@
-"""LILI and RNN-LILI: encoder inputs, latent timing, losses, the run, and a learning check."""
+"""LILI and RNN-LILI: encoder inputs, latent timing, losses, the run (the learning check is
+tests/learning/test_lili_learning.py)."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents import make_source
 from betrans.latents.lili import LILILatent, RNNLILILatent
-from betrans.training import Rollout, TrainConfig, Trainer, train
+from betrans.training import Rollout, TrainConfig, train
 
 torch.set_num_threads(1)
 METHODS = ["lili", "rnn-lili"]
@@ -247,48 +248,3 @@ def test_run_folder_metrics_and_determinism(tmp_path):
     assert [{k: v for k, v in r.items() if k not in drop} for r in rows] == [
         {k: v for k, v in r.items() if k not in drop} for r in rows_b
     ]
-
-
-# ---------------------------------------------------------------------------- learning
-# Fixed preset, N = 2, K = 9, 2 passes (T = 9): the first pass of an episode needs a
-# prediction of the human, so a model of the previous episode pays. Measured (seed 0,
-# 16 held-out humans x 10 episodes, max return 2): after 10k env steps SAC 0.12 +- 0.03;
-# reading the whole previous episode (reads="all", the default) LILI 0.475, RNN-LILI 0.50;
-# reading only its arrivals (reads="arrivals") LILI 0.74 +- 0.07, RNN-LILI 0.70 +- 0.08.
-LEARN = dict(
-    preset="fixed",
-    travel_steps=2,
-    n_targets=9,
-    # the first-wave human (see test_lili_beats_sac_on_held_out_humans)
-    env={"passes": 2, "drift": False},
-    num_envs=8,
-    steps=10_000,
-    learning_starts=1_000,
-    eval_every=10_000,
-    eval_envs=16,
-    eval_episodes=10,
-    seed=0,
-    sac={"hidden": 64},
-)
-MARGIN = 0.3  # held-out return over plain SAC (about 4 standard errors)
-
-
-@pytest.fixture(scope="module")
-def sac_return(tmp_path_factory) -> float:
-    trainer = Trainer(TrainConfig(method="sac", **LEARN), tmp_path_factory.mktemp("sac"))
-    return trainer.run(progress=False)["eval_return"]
-
-
-@pytest.mark.parametrize("method", METHODS)
-def test_lili_beats_sac_on_held_out_humans(method, sac_return, tmp_path):
-    """On the first-wave human (``drift=False``): its next episode is a function of the
-    previous one alone, which is LILI's premise. Re-checked on the drifting human (the
-    default since 0.2.0), the margin does not hold at this budget (hit rates, seeds 0/1/2:
-    SAC 0.23/0.46/0.04, LILI 0.24/0.48/0.05, RNN-LILI 0.33/0.46/0.07): its offsets take a
-    second episode to see, and even with ``history=2`` (LILI 0.24/0.70/0.16, RNN-LILI
-    0.14/0.40/0.07) the seed-to-seed spread exceeds the gap. With no margin established on
-    the drifting human, this test pins the machinery on a human for which the latent is
-    known to pay."""
-    trainer = Trainer(TrainConfig(method=method, **LEARN), tmp_path)
-    ret = trainer.run(progress=False)["eval_return"]
-    assert ret >= sac_return + MARGIN, (method, ret, sac_return)

@@ -8,7 +8,6 @@ import pickle
 
 import numpy as np
 import pytest
-from tiny_runs import ARGV, tiny
 
 from betrans import partners
 from betrans.cli import main
@@ -39,14 +38,16 @@ STEPS = ["--preset", "changing"]  # a choice at every pass: the partner is asked
 
 
 @pytest.fixture(scope="module")
-def strider_run(tmp_path_factory):
+def strider_run(tmp_path_factory, tiny_argv):
     out = tmp_path_factory.mktemp("runs")
-    argv = [*ARGV, *STEPS, "--partner", SPEC, "--partner-opt", "stride=2", "--out", str(out)]
+    argv = [*tiny_argv, *STEPS, "--partner", SPEC, "--partner-opt", "stride=2", "--out", str(out)]
     assert main(argv) == 0
     return out / "changing-oracle-s0"
 
 
-def test_a_partner_class_of_a_test_module_is_trained_against_through_the_cli(strider_run):
+def test_a_partner_class_of_a_test_module_is_trained_against_through_the_cli(
+    strider_run, tiny, tiny_argv
+):
     train = json.loads((strider_run / "config.json").read_text())["train"]
     assert train["partner"] == SPEC and train["partner_options"] == {"stride": 2}
     assert (strider_run / "DONE").exists() and (strider_run / "checkpoint.pt").exists()
@@ -64,7 +65,7 @@ def test_a_partner_class_of_a_test_module_is_trained_against_through_the_cli(str
     assert [type(p).__name__ for p in inner] == ["Strider", "Strider"]
     assert {p.stride for p in inner} == {2}
     # the same command again: a finished run of the same config, not retrained
-    argv = [*ARGV, *STEPS, "--partner", SPEC, "--partner-opt", "stride=2"]
+    argv = [*tiny_argv, *STEPS, "--partner", SPEC, "--partner-opt", "stride=2"]
     assert main([*argv, "--out", str(strider_run.parent)]) == 0
     # another partner in the same folder is another run: refused, naming the field
     with pytest.raises(ValueError, match="partner_options.stride"):
@@ -90,15 +91,15 @@ def test_evaluate_scores_a_run_against_its_partner_or_another(strider_run, capsy
     assert "against biased(stochastic=True): hit rate" in text and "3 humans x 1 episodes" in text
 
 
-def test_training_against_a_user_partner_resumes_exactly(tmp_path, monkeypatch):
+def test_training_against_a_user_partner_resumes_exactly(
+    tmp_path, monkeypatch, tiny, crash_at_checkpoint
+):
     """A user Partner without state_dict is checkpointed by its attributes."""
-    from tiny_runs import crash_at_checkpoint
-
     from betrans.training import train
 
     cfg = tiny(preset="changing", partner=SPEC, partner_options={"stride": 1})
     whole = train(cfg, tmp_path / "whole", progress=False)
-    original = crash_at_checkpoint(monkeypatch, 2)
+    original = crash_at_checkpoint(2)
     with pytest.raises(KeyboardInterrupt):
         train(cfg, tmp_path / "cut", progress=False)
     monkeypatch.setattr("betrans.training.Trainer.save_checkpoint", original)
@@ -128,8 +129,8 @@ OPT = ["--partner", SPEC, "--partner-opt"]
         (["--env", "partner=biased"], "set it directly (--partner)"),
     ],
 )  # fmt: skip
-def test_bad_partner_settings_are_one_line_errors(argv, message, tmp_path, capsys):
-    assert main([*ARGV, "--out", str(tmp_path), *argv]) == 2
+def test_bad_partner_settings_are_one_line_errors(argv, message, tmp_path, capsys, tiny_argv):
+    assert main([*tiny_argv, "--out", str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err
     assert err.startswith("betrans: error: ") and err.count("\n") == 1
     assert message in err
@@ -167,7 +168,7 @@ def test_the_human_settings_moved_to_the_biased_partner_every_old_way_still_work
     CoPassVectorEnv(2, config=cfg).load_state_dict(state)
 
 
-def test_a_runtime_registered_partner_travels_to_grid_workers_in_the_pickled_config():
+def test_a_runtime_registered_partner_travels_to_grid_workers_in_the_pickled_config(tiny):
     kind = partners.PartnerKind("strider-test", SPEC, summary="registered at runtime")
     partners.register(kind, replace=True)
     try:
@@ -195,7 +196,7 @@ def test_sweep_and_reproduce_take_the_partner(tmp_path, capsys):
     assert main([*argv, "--out", str(tmp_path)]) == 0
 
 
-def test_a_grid_worker_trains_against_a_test_module_partner(tmp_path):
+def test_a_grid_worker_trains_against_a_test_module_partner(tmp_path, tiny):
     """The spawned worker imports the partner by module:Class (the test folder is on its
     path, as the parent's is)."""
     from betrans.experiments.grid import run_grid
@@ -328,10 +329,12 @@ def test_a_run_folders_module_partner_is_not_imported_unless_trusted(planted, tm
 
 
 @pytest.mark.parametrize("attr", ["factory", "PLANTED_NOT_THERE", "Path"])
-def test_a_partner_that_is_no_partner_class_is_refused_naming_it(planted, attr, tmp_path, capsys):
+def test_a_partner_that_is_no_partner_class_is_refused_naming_it(
+    planted, attr, tmp_path, capsys, tiny_argv
+):
     _, spec, _ = planted
     module = spec.split(":")[0]
-    argv = [*ARGV, "--partner", f"{module}:{attr}", "--out", str(tmp_path / "runs")]
+    argv = [*tiny_argv, "--partner", f"{module}:{attr}", "--out", str(tmp_path / "runs")]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("betrans: error: ") and err.count("\n") == 1, err
@@ -340,7 +343,9 @@ def test_a_partner_that_is_no_partner_class_is_refused_naming_it(planted, attr, 
     assert want.get(attr, "cannot be imported") in err
 
 
-def test_a_run_folder_naming_a_function_runs_nothing_even_when_trusted(planted, tmp_path, capsys):
+def test_a_run_folder_naming_a_function_runs_nothing_even_when_trusted(
+    planted, tmp_path, capsys, tiny_argv
+):
     """A config.json with partner os:system made evaluate, export and report run its
     partner_options.command (then fail: "the partner factory made a int"): a function is no
     partner class, so nothing runs, trusted or not."""
@@ -364,7 +369,7 @@ def test_a_run_folder_naming_a_function_runs_nothing_even_when_trusted(planted, 
     assert main(report) == 0  # untrusted: the report without the robot figures
     capsys.readouterr()
     command = ["--partner", "os:system", "--partner-opt", f"command=touch {marker}"]
-    assert main([*ARGV, *command, "--out", str(tmp_path / "runs")]) == 2
+    assert main([*tiny_argv, *command, "--out", str(tmp_path / "runs")]) == 2
     assert "'os:system' is a builtin_function_or_method, not a class" in capsys.readouterr().err
     with pytest.raises(ValueError, match="'os:system' is a builtin_function_or_method, not a"):
         CoPassConfig(partner="os:system", partner_options={"command": f"touch {marker}"})

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from starlette.testclient import TestClient
-from tiny_runs import ARGV
 from websockets.sync.client import connect
 
 from betrans.cli import main
@@ -34,10 +33,10 @@ WAIT = 60.0  # seconds: the bound on every wait of these tests (a slow 2-core ma
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> Path:
+def run_dir(tmp_path_factory, tiny_argv) -> Path:
     """A tiny trained oracle run folder (seconds to train), as `betrans train` writes it."""
     out = tmp_path_factory.mktemp("runs")
-    assert main([*ARGV, "--out", str(out)]) == 0
+    assert main([*tiny_argv, "--out", str(out)]) == 0
     (found,) = out.iterdir()
     return found
 

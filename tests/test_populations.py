@@ -5,7 +5,6 @@ import csv
 import numpy as np
 import pytest
 import torch
-from tiny_runs import ARGV, METHOD_RUNS, crash_at_checkpoint, tiny
 
 from betrans.cli import main
 from betrans.populations import (
@@ -15,6 +14,7 @@ from betrans.populations import (
     train_population,
 )
 from betrans.rundir import CHECKPOINT, DONE, ERROR, RunLockedError, locked
+from betrans.testing import METHOD_RUNS
 from betrans.training import Trainer, train
 
 RUNS = {"sac": dict(method="sac"), **METHOD_RUNS}
@@ -42,7 +42,7 @@ def assert_same_run(a, b, tol=1e-5):
 
 
 @pytest.mark.parametrize("kw", RUNS.values(), ids=RUNS.keys())
-def test_a_member_is_the_solo_run_of_its_seed(kw, tmp_path):
+def test_a_member_is_the_solo_run_of_its_seed(kw, tmp_path, tiny):
     cfgs = [tiny(seed=s, **kw) for s in (0, 1)]
     for c in cfgs:
         train(c, tmp_path / "solo", progress=False)
@@ -54,7 +54,7 @@ def test_a_member_is_the_solo_run_of_its_seed(kw, tmp_path):
     assert rows(dirs[0])[-1]["updates"] == "76"
 
 
-def test_members_are_independent(tmp_path):
+def test_members_are_independent(tmp_path, tiny):
     """Seed 1's run is the same whether seed 0 (another member) is beside it or not."""
     with_0 = train_population([tiny(seed=s) for s in (0, 1, 2)], tmp_path / "a", progress=False)
     without = train_population([tiny(seed=s) for s in (1, 2)], tmp_path / "b", progress=False)
@@ -64,11 +64,13 @@ def test_members_are_independent(tmp_path):
 
 
 @pytest.mark.parametrize("n", [3, 4], ids=["killed-between-members", "killed-after-all"])
-def test_a_killed_population_resumes_to_the_same_numbers(n, tmp_path, monkeypatch):
+def test_a_killed_population_resumes_to_the_same_numbers(
+    n, tmp_path, monkeypatch, tiny, crash_at_checkpoint
+):
     cfgs = [tiny(seed=s) for s in (0, 1)]
     whole = train_population(cfgs, tmp_path / "whole", progress=False)
     # the checkpoints: 1-2 at env step 0 (members 0, 1), 3-4 at step 200, 5-6 at 400
-    original = crash_at_checkpoint(monkeypatch, n)
+    original = crash_at_checkpoint(n)
     with pytest.raises(KeyboardInterrupt):
         train_population(cfgs, tmp_path / "cut", progress=False)
     cut = [tmp_path / "cut" / c.run_name() for c in cfgs]
@@ -79,7 +81,7 @@ def test_a_killed_population_resumes_to_the_same_numbers(n, tmp_path, monkeypatc
         assert_same_run(a, b, tol=1e-6)
 
 
-def test_a_finished_member_is_skipped(tmp_path):
+def test_a_finished_member_is_skipped(tmp_path, tiny):
     done = train(tiny(seed=1), tmp_path, progress=False)
     before = (done / DONE).stat().st_mtime_ns
     dirs = train_population([tiny(seed=s) for s in (0, 1, 2)], tmp_path, progress=False)
@@ -87,7 +89,7 @@ def test_a_finished_member_is_skipped(tmp_path):
     assert all((d / DONE).exists() for d in dirs)
 
 
-def test_a_finished_population_runs_on_to_a_larger_budget(tmp_path):
+def test_a_finished_population_runs_on_to_a_larger_budget(tmp_path, tiny):
     """Members finished at 400 steps and run on to 800 are the solo runs of 800 steps."""
     dirs = train_population([tiny(seed=s) for s in (0, 1)], tmp_path / "pop", progress=False)
     longer = [tiny(seed=s, steps=800) for s in (0, 1)]
@@ -97,7 +99,7 @@ def test_a_finished_population_runs_on_to_a_larger_budget(tmp_path):
         assert rows(d)[-1]["env_step"] == "800"
 
 
-def test_a_member_another_process_trains_is_left_to_it(tmp_path):
+def test_a_member_another_process_trains_is_left_to_it(tmp_path, tiny):
     """The others train; the error names the busy member's folder, which is left as it was."""
     cfgs = [tiny(seed=s) for s in (0, 1, 2)]
     busy = tmp_path / cfgs[1].run_name()
@@ -115,7 +117,7 @@ def test_a_member_another_process_trains_is_left_to_it(tmp_path):
             train_population(longer, tmp_path, progress=False)
 
 
-def test_population_size_splits_the_seeds(tmp_path):
+def test_population_size_splits_the_seeds(tmp_path, tiny):
     dirs = train_population(
         [tiny(seed=s) for s in (0, 1, 2)], tmp_path / "split", progress=False, population=2
     )
@@ -123,7 +125,7 @@ def test_population_size_splits_the_seeds(tmp_path):
     assert_same_run(dirs[2], solo)
 
 
-def test_bad_populations_are_clear_errors(tmp_path):
+def test_bad_populations_are_clear_errors(tmp_path, tiny):
     assert parse_seeds("0-3,7") == [0, 1, 2, 3, 7]
     assert parse_seeds("5") == [5]
     with pytest.raises(ValueError, match=r"--seeds: the range 3-1 is empty"):
@@ -147,13 +149,13 @@ def test_bad_populations_are_clear_errors(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def test_train_seeds_on_the_command_line(tmp_path, capsys):
-    assert main([*ARGV, "--out", str(tmp_path), "--seeds", "0-1"]) == 0
+def test_train_seeds_on_the_command_line(tmp_path, capsys, tiny_argv):
+    assert main([*tiny_argv, "--out", str(tmp_path), "--seeds", "0-1"]) == 0
     out = capsys.readouterr().out
     for s in (0, 1):
         assert (tmp_path / f"fixed-oracle-s{s}" / DONE).exists()
         assert f"fixed-oracle-s{s}: held-out return" in out
-    assert main([*ARGV, "--out", str(tmp_path), "--seeds", "3-1"]) == 2
+    assert main([*tiny_argv, "--out", str(tmp_path), "--seeds", "3-1"]) == 2
     assert "--seeds: the range 3-1 is empty" in capsys.readouterr().err
-    assert main([*ARGV, "--out", str(tmp_path), "--seeds", "0-1", "--seed", "3"]) == 2
+    assert main([*tiny_argv, "--out", str(tmp_path), "--seeds", "0-1", "--seed", "3"]) == 2
     assert "give --seed or --seeds, not both" in capsys.readouterr().err

@@ -6,7 +6,6 @@ import json
 import numpy as np
 import pytest
 import torch
-from tiny_runs import tiny
 
 from betrans.cli import main
 from betrans.envs.copass import CoPassVectorEnv
@@ -45,7 +44,7 @@ def actions(run_dir, steps: int = 60) -> np.ndarray:
 
 
 @pytest.mark.parametrize("method", ["sac", "lili", "betrans"])
-def test_an_exported_robot_acts_and_scores_as_its_run(method, tmp_path):
+def test_an_exported_robot_acts_and_scores_as_its_run(method, tmp_path, tiny):
     run = train(tiny(method=method, latent=LATENT.get(method, {})), tmp_path, progress=False)
     robot = export_robot(run, tmp_path / "robot")
     assert sorted(p.name for p in robot.iterdir()) == sorted(
@@ -59,7 +58,7 @@ def test_an_exported_robot_acts_and_scores_as_its_run(method, tmp_path):
     assert evaluate_run(robot)["eval_hit_rate"] == pytest.approx(recorded["eval_hit_rate"])
 
 
-def test_export_command_and_its_errors(tmp_path, capsys):
+def test_export_command_and_its_errors(tmp_path, capsys, tiny):
     run = train(tiny(), tmp_path, progress=False)
     assert main(["export", str(run), "--out", str(tmp_path / "robot")]) == 0
     out = capsys.readouterr().out

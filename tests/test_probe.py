@@ -239,21 +239,10 @@ def test_tables_and_figure_tolerate_a_probe_json_without_the_gains(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def oracle_run(tmp_path_factory):
-    from betrans.training import TrainConfig, train
+def oracle_run(tmp_path_factory, tiny):
+    from betrans.training import train
 
-    cfg = TrainConfig(
-        method="oracle",
-        preset="changing",
-        travel_steps=2,
-        n_targets=9,
-        env={"passes": 3},
-        steps=600,
-        learning_starts=200,
-        eval_every=300,
-        eval_envs=2,
-        eval_episodes=1,
-    )
+    cfg = tiny(preset="changing", eval_episodes=1)
     return train(cfg, tmp_path_factory.mktemp("runs"), progress=False)
 
 
@@ -368,16 +357,15 @@ def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, 
     assert main(inside) == 2  # one line naming the folder, not a copy into itself
 
 
-def test_cli_prints_the_table_and_refuses_a_run_without_latent(oracle_run, tmp_path, capsys):
+def test_cli_prints_the_table_and_refuses_a_run_without_latent(oracle_run, tmp_path, capsys, tiny):
     from betrans.cli import main
-    from betrans.training import TrainConfig, train
+    from betrans.training import train
 
     assert main(["probe", str(oracle_run), "--humans", "8", "--episodes", "1"]) == 0
     out = capsys.readouterr().out
     assert f"| {oracle_run.name} | oracle | start |" in out and "| miss |" in out
     assert "trained gain" in out and "clock from v" in out and "| all |" not in out
-    cfg = TrainConfig(method="sac", travel_steps=2, n_targets=5, env={"passes": 2}, steps=40,
-                      learning_starts=20, eval_every=40, eval_envs=1, eval_episodes=1)  # fmt: skip
+    cfg = tiny(method="sac", steps=40, learning_starts=20, eval_every=40, eval_envs=1)
     sac = train(cfg, tmp_path, progress=False)
     assert main(["probe", str(sac)]) == 2
     assert "has no latent to probe" in capsys.readouterr().err

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from tiny_runs import ARGV, crash_at_checkpoint, tiny
 
 from betrans.analysis.runs import load_runs
 from betrans.cli import main
@@ -52,9 +51,9 @@ sys.exit(main(sys.argv[2:]))
 """
 
 
-def test_second_writer_of_a_run_folder_is_refused_with_the_holders_pid(tmp_path):
+def test_second_writer_of_a_run_folder_is_refused_with_the_holders_pid(tmp_path, tiny_argv):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    argv = [*ARGV, "--out", str(tmp_path)]
+    argv = [*tiny_argv, "--out", str(tmp_path)]
     gate = tmp_path / "gate"
     first = subprocess.Popen(
         [sys.executable, "-c", GATED, str(gate), *argv],
@@ -91,8 +90,8 @@ def test_second_writer_of_a_run_folder_is_refused_with_the_holders_pid(tmp_path)
 
 
 # ---------------------------------------------------------------------------- another config
-def test_finished_run_rerun_with_another_config_is_refused(tmp_path, capsys):
-    argv = [*ARGV, "--out", str(tmp_path)]
+def test_finished_run_rerun_with_another_config_is_refused(tmp_path, capsys, tiny, tiny_argv):
+    argv = [*tiny_argv, "--out", str(tmp_path)]
     assert main(argv) == 0
     capsys.readouterr()
     done = (tmp_path / "fixed-oracle-s0" / DONE).read_text()
@@ -108,8 +107,10 @@ def test_finished_run_rerun_with_another_config_is_refused(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------- resume repairs
-def test_resume_after_the_final_checkpoint_rewrites_truncated_results(tmp_path, monkeypatch):
-    original = crash_at_checkpoint(monkeypatch, 3)  # evaluations at 0, 200, 400: the last one
+def test_resume_after_the_final_checkpoint_rewrites_truncated_results(
+    tmp_path, monkeypatch, tiny, crash_at_checkpoint
+):
+    original = crash_at_checkpoint(3)  # evaluations at 0, 200, 400: the last one
     with pytest.raises(KeyboardInterrupt):
         train(tiny(), tmp_path, progress=False)
     run = tmp_path / "fixed-oracle-s0"
@@ -126,8 +127,10 @@ def test_resume_after_the_final_checkpoint_rewrites_truncated_results(tmp_path, 
     np.testing.assert_array_equal(np.load(run / "returns.npz")["returns"], returns)
 
 
-def test_stale_temporary_files_are_removed_on_resume(tmp_path, monkeypatch):
-    original = crash_at_checkpoint(monkeypatch, 2)
+def test_stale_temporary_files_are_removed_on_resume(
+    tmp_path, monkeypatch, tiny, crash_at_checkpoint
+):
+    original = crash_at_checkpoint(2)
     with pytest.raises(KeyboardInterrupt):
         train(tiny(), tmp_path, progress=False)
     run = tmp_path / "fixed-oracle-s0"
@@ -270,7 +273,7 @@ GARBLED_CONFIGS = {
 
 
 @pytest.mark.parametrize("text", GARBLED_CONFIGS.values(), ids=GARBLED_CONFIGS.keys())
-def test_garbled_config_is_named(tmp_path, text):
+def test_garbled_config_is_named(tmp_path, text, tiny):
     run = tmp_path / "fixed-oracle-s0"
     run.mkdir()
     (run / "config.json").write_text(text)
@@ -278,7 +281,7 @@ def test_garbled_config_is_named(tmp_path, text):
         train(tiny(), tmp_path, progress=False)
 
 
-def test_garbled_done_is_named(tmp_path):
+def test_garbled_done_is_named(tmp_path, tiny):
     run = tmp_path / "fixed-oracle-s0"
     write_config(run, tiny())
     (run / DONE).write_text('{"eval_ret')
@@ -286,7 +289,7 @@ def test_garbled_done_is_named(tmp_path):
         train(tiny(), tmp_path, progress=False)
 
 
-def test_grid_fails_locked_and_garbled_runs_with_the_reason(tmp_path):
+def test_grid_fails_locked_and_garbled_runs_with_the_reason(tmp_path, tiny):
     from betrans.rundir import locked
 
     out = tmp_path / "tiny" / "default"

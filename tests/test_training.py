@@ -14,24 +14,6 @@ from betrans.training import DONE, TrainConfig, Trainer, train
 torch.set_num_threads(1)
 
 
-def tiny(**kw) -> TrainConfig:
-    base = dict(
-        method="oracle",
-        preset="changing",
-        steps=1200,
-        travel_steps=2,
-        n_targets=9,
-        env={"passes": 3},
-        learning_starts=200,
-        eval_every=400,
-        eval_envs=4,
-        eval_episodes=2,
-        sac=SACConfig(hidden=32, batch_size=32),
-    )
-    base.update(kw)
-    return TrainConfig(**base)
-
-
 def rows(run_dir):
     with open(run_dir / "metrics.csv") as f:
         out = list(csv.DictReader(f))
@@ -40,9 +22,9 @@ def rows(run_dir):
     return out
 
 
-def test_run_folder_contents(tmp_path):
+def test_run_folder_contents(tmp_path, tiny):
     run = train(tiny(), tmp_path, progress=False)
-    assert run.name == "changing-oracle-s0"
+    assert run.name == "fixed-oracle-s0"
     for name in ["config.json", "metrics.csv", "returns.npz", "checkpoint.pt", DONE]:
         assert (run / name).exists(), name
     assert any((run / "tb").iterdir())
@@ -50,13 +32,13 @@ def test_run_folder_contents(tmp_path):
     assert config["train"]["method"] == "oracle" and "betrans_version" in config
     assert TrainConfig.from_dict(config["train"]) == tiny()
     metrics = rows(run)
-    assert [int(r["env_step"]) for r in metrics] == [0, 400, 800, 1200]
+    assert [int(r["env_step"]) for r in metrics] == [0, 200, 400]
     returns = np.load(run / "returns.npz")["returns"]
-    assert returns.shape == (4, 4 * 2)  # evaluations x (held-out humans x episodes)
+    assert returns.shape == (3, 2 * 2)  # evaluations x (held-out humans x episodes)
     assert float(metrics[-1]["eval_return"]) == pytest.approx(returns[-1].mean())
 
 
-def test_same_seed_same_metrics(tmp_path):
+def test_same_seed_same_metrics(tmp_path, tiny):
     a = rows(train(tiny(), tmp_path / "a", progress=False))
     b = rows(train(tiny(), tmp_path / "b", progress=False))
     assert a == b
@@ -64,21 +46,12 @@ def test_same_seed_same_metrics(tmp_path):
     assert a != c
 
 
-def test_resume_equals_uninterrupted(tmp_path, monkeypatch):
+def test_resume_equals_uninterrupted(tmp_path, monkeypatch, tiny, crash_at_checkpoint):
     whole = rows(train(tiny(), tmp_path / "whole", progress=False))
-    calls = {"n": 0}
-    original = Trainer.save_checkpoint
-
-    def crash_after_second(self):
-        original(self)
-        calls["n"] += 1
-        if calls["n"] == 2:  # checkpoint at env step 400 is on disk: die here
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(Trainer, "save_checkpoint", crash_after_second)
+    original = crash_at_checkpoint(2)  # the checkpoint at env step 200 is on disk: die there
     with pytest.raises(KeyboardInterrupt):
         train(tiny(), tmp_path / "cut", progress=False)
-    run = tmp_path / "cut" / "changing-oracle-s0"
+    run = tmp_path / "cut" / "fixed-oracle-s0"
     assert not (run / DONE).exists()
     assert len(rows(run)) == 2
     monkeypatch.setattr(Trainer, "save_checkpoint", original)
@@ -86,45 +59,45 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch):
     assert rows(run) == whole
 
 
-def test_finished_run_is_not_retrained(tmp_path, monkeypatch):
-    train(tiny(steps=400), tmp_path, progress=False)
+def test_finished_run_is_not_retrained(tmp_path, monkeypatch, tiny):
+    train(tiny(steps=200), tmp_path, progress=False)
     monkeypatch.setattr(Trainer, "run", lambda *a, **k: pytest.fail("retrained"))
-    train(tiny(steps=400), tmp_path, progress=False)
+    train(tiny(steps=200), tmp_path, progress=False)
 
 
-def test_changed_config_in_same_folder_is_refused(tmp_path):
-    train(tiny(steps=400), tmp_path, progress=False)
-    (tmp_path / "changing-oracle-s0" / DONE).unlink()
+def test_changed_config_in_same_folder_is_refused(tmp_path, tiny):
+    train(tiny(steps=200), tmp_path, progress=False)
+    (tmp_path / "fixed-oracle-s0" / DONE).unlink()
     with pytest.raises(ValueError, match="different config"):
-        train(tiny(steps=400, learning_starts=300), tmp_path, progress=False)
+        train(tiny(steps=200, learning_starts=150), tmp_path, progress=False)
 
 
-def test_a_finished_run_runs_on_to_a_larger_budget(tmp_path, monkeypatch):
-    """steps=400 and then steps=1200 in the same folder is the run of steps=1200: it goes on
+def test_a_finished_run_runs_on_to_a_larger_budget(tmp_path, monkeypatch, tiny):
+    """steps=200 and then steps=400 in the same folder is the run of steps=400: it goes on
     from the checkpoint (not from the start) and ends with that run's every number."""
-    whole = rows(train(tiny(steps=1200), tmp_path / "whole", progress=False))
-    run = train(tiny(steps=400), tmp_path / "on", progress=False)
+    whole = rows(train(tiny(steps=400), tmp_path / "whole", progress=False))
+    run = train(tiny(steps=200), tmp_path / "on", progress=False)
     loads = []
     load = Trainer.load_checkpoint
     monkeypatch.setattr(Trainer, "load_checkpoint", lambda t, p: (load(t, p), loads.append(t.step)))
-    assert train(tiny(steps=1200), tmp_path / "on", progress=False) == run
-    assert loads == [400] and rows(run) == whole  # it went on from its step 400
-    assert json.loads((run / "config.json").read_text())["train"]["steps"] == 1200
-    assert json.loads((run / DONE).read_text())["env_step"] == 1200
+    assert train(tiny(steps=400), tmp_path / "on", progress=False) == run
+    assert loads == [200] and rows(run) == whole  # it went on from its step 200
+    assert json.loads((run / "config.json").read_text())["train"]["steps"] == 400
+    assert json.loads((run / DONE).read_text())["env_step"] == 400
     # finished now: a third call trains nothing
     monkeypatch.setattr(Trainer, "run", lambda *a, **k: pytest.fail("retrained"))
-    train(tiny(steps=1200), tmp_path / "on", progress=False)
+    train(tiny(steps=400), tmp_path / "on", progress=False)
 
 
-def test_a_budget_only_grows_and_needs_the_checkpoint(tmp_path):
-    run = train(tiny(steps=800), tmp_path, progress=False)
-    with pytest.raises(ValueError, match="different config.*steps: 800 -> 400"):
-        train(tiny(steps=400), tmp_path, progress=False)
+def test_a_budget_only_grows_and_needs_the_checkpoint(tmp_path, tiny):
+    run = train(tiny(steps=400), tmp_path, progress=False)
+    with pytest.raises(ValueError, match="different config.*steps: 400 -> 200"):
+        train(tiny(steps=200), tmp_path, progress=False)
     with pytest.raises(ValueError, match="different config"):  # longer, and another change
-        train(tiny(steps=1200, learning_starts=300), tmp_path, progress=False)
+        train(tiny(steps=600, learning_starts=150), tmp_path, progress=False)
     (run / "checkpoint.pt").unlink()
-    with pytest.raises(ValueError, match="finished at steps=800 without its checkpoint.pt"):
-        train(tiny(steps=1200), tmp_path, progress=False)
+    with pytest.raises(ValueError, match="finished at steps=400 without its checkpoint.pt"):
+        train(tiny(steps=600), tmp_path, progress=False)
     assert (run / DONE).exists()  # the refused run is left as it was
 
 
@@ -144,7 +117,7 @@ def test_a_budget_only_grows_and_needs_the_checkpoint(tmp_path):
         ({"latent": {"foo": 1}}, "latent options"),
     ],
 )
-def test_bad_input_names_the_parameter(kw, name, tmp_path):
+def test_bad_input_names_the_parameter(kw, name, tmp_path, tiny):
     with pytest.raises(ValueError, match=name):
         cfg = tiny(**kw)
         Trainer(cfg, tmp_path)
@@ -157,44 +130,14 @@ def test_cli_reports_bad_values_cleanly(capsys, tmp_path):
         main(["train", "--method", "nope"])
 
 
-def test_cli_train_end_to_end(tmp_path, capsys):
-    argv = [
-        "train",
-        "--method",
-        "sac",
-        "--preset",
-        "fixed",
-        "--steps",
-        "400",
-        "--out",
-        str(tmp_path),
-        "--travel-steps",
-        "2",
-        "--n-targets",
-        "9",
-        "--env",
-        "passes=2",
-        "--learning-starts",
-        "100",
-        "--eval-every",
-        "200",
-        "--eval-envs",
-        "2",
-        "--eval-episodes",
-        "2",
-        "--sac",
-        "hidden=16",
-        "--sac",
-        "batch_size=16",
-        "--no-progress",
-    ]
-    assert main(argv) == 0
+def test_cli_train_end_to_end(tmp_path, capsys, tiny_argv):
+    assert main([*tiny_argv, "--method", "sac", "--out", str(tmp_path)]) == 0
     assert "held-out return" in capsys.readouterr().out
     assert (tmp_path / "fixed-sac-s0" / DONE).exists()
 
 
 @pytest.mark.parametrize("preset", ["fixed", "long-history"])
-def test_evaluation_plays_whole_held_out_sessions(preset):
+def test_evaluation_plays_whole_held_out_sessions(preset, tiny):
     """By default each held-out human plays its whole session, so in long-history most of
     the scored episodes (10..29) have the human's full 10-episode window in force."""
     from betrans.training import build_robot, evaluate
@@ -211,7 +154,7 @@ def test_evaluation_plays_whole_held_out_sessions(preset):
     assert evaluate(cfg, agent, source, episodes=3).shape == (cfg.eval_envs * 3,)
 
 
-def test_update_budget_is_one_flag_away(tmp_path):
+def test_update_budget_is_one_flag_away(tmp_path, tiny):
     """--update-every / --updates-per-round override the schedule's SAC update budget."""
     base = dict(steps=1200, learning_starts=200, eval_every=1200)
     runs = {

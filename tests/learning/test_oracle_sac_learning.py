@@ -17,23 +17,10 @@ import pytest
 import torch
 
 from betrans.robots import hit_rate
-from betrans.training import TrainConfig, train
+from betrans.testing import sac_learning
+from betrans.training import train
 
 torch.set_num_threads(1)
-
-
-def small(method: str, **kw) -> TrainConfig:
-    return TrainConfig(
-        method=method,
-        preset="fixed",
-        steps=10_000,
-        travel_steps=2,
-        n_targets=9,
-        env={"passes": 1},
-        learning_starts=1000,
-        eval_every=5000,
-        **kw,
-    )
 
 
 def final_hit_rate(run_dir) -> float:
@@ -44,7 +31,9 @@ def final_hit_rate(run_dir) -> float:
 @pytest.fixture(scope="module")
 def learned(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
-    return {m: final_hit_rate(train(small(m), out, progress=False)) for m in ["oracle", "sac"]}
+    return {
+        m: final_hit_rate(train(sac_learning(m), out, progress=False)) for m in ["oracle", "sac"]
+    }
 
 
 def test_oracle_reaches_95_percent_of_the_maximum(learned):
@@ -52,7 +41,7 @@ def test_oracle_reaches_95_percent_of_the_maximum(learned):
 
 
 def test_plain_sac_reaches_reactive_level_but_not_the_oracle(learned):
-    cfg = small("sac").env_config(humans="eval")
+    cfg = sac_learning("sac").env_config(humans="eval")
     reactive = hit_rate(cfg, "reactive", 100)
     random = hit_rate(cfg, "random", 100)
     assert learned["sac"] >= reactive - 0.1  # it learns to follow the ball (and more)

@@ -116,7 +116,7 @@ QUICK = Profile(
     # batch 128 halves the update cost; the Oracle still reaches ~0.9-1.0 in 10k steps here
     sac={"batch_size": 128},
     latent={
-        # the settings of BeTrans's learning test (tests/test_betrans.py), known to learn at
+        # the settings of BeTrans's learning check (betrans.testing), known to learn at
         # this scale: a small transformer fine-tuned every 100 env steps
         "betrans": {
             "n_layer": 1,
