@@ -77,9 +77,8 @@ def test_a_run_another_grid_trains_is_running_elsewhere_not_failed(tmp_path, cap
 
 
 def test_the_summary_keeps_the_word_of_the_grid_that_trains_a_run(tmp_path):
-    from tiny_runs import tiny
-
     from betrans.experiments.grid import _Tracker, as_specs
+    from betrans.testing import tiny
 
     specs = as_specs([(tiny(steps=200), tmp_path / "exp" / "v")])
     summary = tmp_path / "grid-summary.json"
@@ -100,9 +99,8 @@ def test_the_summary_keeps_the_word_of_the_grid_that_trains_a_run(tmp_path):
 
 
 def test_a_run_finished_elsewhere_by_the_grids_end_is_complete(tmp_path):
-    from tiny_runs import tiny
-
     from betrans.experiments.grid import _Tracker, as_specs
+    from betrans.testing import tiny
     from betrans.training import train
 
     cfg = tiny(steps=200)
@@ -116,9 +114,8 @@ def test_a_run_finished_elsewhere_by_the_grids_end_is_complete(tmp_path):
 
 
 def test_a_run_locked_alone_is_elsewhere(tmp_path, hold_lock):
-    from tiny_runs import tiny
-
     from betrans.experiments.grid import ERROR, run_one
+    from betrans.testing import tiny
 
     cfg = tiny(steps=200)
     other = hold_lock(tmp_path / cfg.run_name())
@@ -152,8 +149,7 @@ def test_evaluate_says_which_humans_it_played(capsys):
 def test_the_default_evaluation_is_trainings(tmp_path):
     """The run's own set of held-out humans is played as training plays it; a smaller count
     takes its first humans, a larger one adds sets of new humans."""
-    from tiny_runs import tiny
-
+    from betrans.testing import tiny
     from betrans.training import build_robot, evaluate, greedy, play_sessions
 
     cfg = tiny(eval_envs=3, eval_episodes=2)
@@ -170,9 +166,8 @@ def test_the_default_evaluation_is_trainings(tmp_path):
 
 
 def test_a_recording_of_some_held_out_humans_holds_them_alone(tmp_path):
-    from tiny_runs import tiny
-
     from betrans.datasets import Recorder
+    from betrans.testing import tiny
     from betrans.training import build_robot, evaluate
 
     cfg = tiny(eval_envs=3, eval_episodes=2)
@@ -240,7 +235,7 @@ class Stay(Partner):
 def own_partner_run(tmp_path, monkeypatch):
     """A tiny run trained against a module:Class partner (its module then forgotten) and a
     counter of that module's imports."""
-    from tiny_runs import ARGV
+    from betrans.testing import TINY_ARGV as ARGV
 
     (tmp_path / "cli_hardening_partner.py").write_text(PARTNER_MODULE)
     monkeypatch.syspath_prepend(str(tmp_path))
@@ -290,7 +285,7 @@ def test_probe_takes_trust_partner(own_partner_run, capsys):
 # ---------------------------------------------------------------------------- pre-training
 def test_pretraining_on_a_dataset_prints_its_progress(tmp_path, capsys, monkeypatch):
     pytest.importorskip("minari")
-    from tiny_runs import ARGV
+    from betrans.testing import TINY_ARGV as ARGV
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     game = ["--travel-steps", "2", "--n-targets", "9", "--env", "passes=3"]

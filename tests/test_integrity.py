@@ -7,12 +7,13 @@ import shutil
 
 import numpy as np
 import pytest
-from tiny_runs import ARGV, tiny
 
 from betrans import datasets
 from betrans.analysis import load_runs
 from betrans.cli import main
 from betrans.rundir import CONFIG, DIGEST, DONE, METRICS, RETURNS, SEALED
+from betrans.testing import TINY_ARGV as ARGV
+from betrans.testing import tiny
 from betrans.training import train
 
 

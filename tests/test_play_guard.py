@@ -11,13 +11,13 @@ import pytest
 from starlette.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 from test_play import WAIT, _play_game
-from tiny_runs import ARGV
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from betrans.cli import main
 from betrans.play.guard import check_allow_host, check_allow_origin, split_host
 from betrans.play.server import MAX_FRAME, MAX_MESSAGE, PlayServer, bind, make_uvicorn
+from betrans.testing import TINY_ARGV as ARGV
 
 EVIL = "http://evil.example"
 
