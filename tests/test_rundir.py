@@ -303,7 +303,7 @@ def test_grid_fails_locked_and_garbled_runs_with_the_reason(tmp_path, tiny):
     (bad_done / DONE).write_text("garbage")
     with locked(held):  # as if another `betrans train` were training it
         res = run_grid(runs, backend="local", workers=1, progress=False)
-    assert [r.status for r in res.runs] == ["failed"] * 3
+    assert [r.status for r in res.runs] == ["elsewhere", "failed", "failed"]
     assert f"pid {os.getpid()}" in res.runs[0].error
     assert str(bad_config / "config.json") in res.runs[1].error
     assert str(bad_done / DONE) in res.runs[2].error

@@ -1215,7 +1215,12 @@ def _add_main_job_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("--out", default="runs/main", help="output folder (default: runs/main)")
-    p.add_argument("--seeds", type=int, default=main_job.SEEDS, help="seeds of the live comparison")
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=main_job.SEEDS,
+        help=f"seeds of the live comparison (default: {main_job.SEEDS})",
+    )
     p.add_argument(
         "--quick-grid",
         action="store_true",
