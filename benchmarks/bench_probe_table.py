@@ -1,4 +1,4 @@
-"""The probe table of issue 11: every method after 50k env steps on the default co-pass.
+"""The probe table: every method after 50k env steps on the default co-pass.
 
 Trains Oracle, SAC, LILI, RNN-LILI and BeTrans (``n_embd=64 n_head=4``) for one seed with the
 full profile's run settings (``--preset``, default changing; 50k steps), two at a time, then

@@ -1,5 +1,5 @@
 """Learning against update cost: which SAC update budget reaches the same final hit rate
-for the least time (issue 10, item 2; prints a table, figures in docs/training.md).
+for the least time (prints a table; figures in docs/training.md).
 
     python benchmarks/bench_update_budget.py [--seeds 0 1 2] [--steps 50000] [--workers 2]
         [--methods oracle sac] [--presets fixed changing] [--settings default b64 ...]
