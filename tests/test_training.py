@@ -154,6 +154,22 @@ def test_evaluation_plays_whole_held_out_sessions(preset, tiny):
     assert evaluate(cfg, agent, source, episodes=3).shape == (cfg.eval_envs * 3,)
 
 
+def test_evaluation_plays_the_robot_it_is_given(tiny):
+    """``act`` replaces the agent's greedy policy, seeing the same [s, z] input: the greedy
+    policy given as ``act`` is the default evaluation, and an oracle that reads the target
+    from ``info`` (the Oracle's z is the target's one-hot) hits every pass."""
+    from betrans.robots import OracleRobot
+    from betrans.training import build_robot, evaluate, greedy
+
+    cfg = tiny(method="oracle")
+    source, agent = build_robot(cfg)
+    np.testing.assert_array_equal(
+        evaluate(cfg, agent, source, act=greedy(agent)), evaluate(cfg, agent, source)
+    )
+    oracle = OracleRobot(cfg.env_config(humans="eval"))
+    returns = evaluate(cfg, agent, source, act=lambda x, obs, info: oracle.act(obs, info))
+    assert returns.mean() == cfg.env_config().passes
+
 def test_update_budget_is_one_flag_away(tmp_path, tiny):
     """--update-every / --updates-per-round override the schedule's SAC update budget."""
     base = dict(steps=1200, learning_starts=200, eval_every=1200)

@@ -369,6 +369,7 @@ def evaluate(
     seed: int | None = None,
     on_step: Any = None,
     set_size: int | None = None,
+    act: Act | None = None,
 ) -> np.ndarray:
     """Greedy returns (envs * episodes,) on held-out humans, one session each: by default
     the run's partner from the evaluation stream, ``eval_envs`` humans, ``eval_episodes``
@@ -379,13 +380,14 @@ def evaluate(
     humans are the first ``envs`` of sets of ``set_size`` (``human_set_seeds``): the first
     set reset with ``seed``, so ``set_size=cfg.eval_envs`` makes held-out human i the same
     human, and its returns the same, whatever ``envs`` (the first ``eval_envs`` are
-    training's evaluation)."""
+    training's evaluation). ``act``: the robot instead of ``agent``'s greedy policy (e.g. with
+    its input changed, ``benchmarks/bench_latent_use.py``)."""
     env_cfg = env_cfg if env_cfg is not None else cfg.env_config(humans="eval")
     episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
     envs = envs or cfg.eval_envs
     seed = cfg.eval_seed if seed is None else seed
     size = set_size or envs
-    act, out = greedy(agent), []
+    act, out = act or greedy(agent), []
     for start, set_seed in zip(range(0, envs, size), human_set_seeds(seed), strict=False):
         k = min(size, envs - start)
         step = on_step
