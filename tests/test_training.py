@@ -170,6 +170,7 @@ def test_evaluation_plays_the_robot_it_is_given(tiny):
     returns = evaluate(cfg, agent, source, act=lambda x, obs, info: oracle.act(obs, info))
     assert returns.mean() == cfg.env_config().passes
 
+
 def test_update_budget_is_one_flag_away(tmp_path, tiny):
     """--update-every / --updates-per-round override the schedule's SAC update budget."""
     base = dict(steps=1200, learning_starts=200, eval_every=1200)
