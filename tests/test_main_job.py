@@ -266,7 +266,7 @@ def test_every_method_has_its_own_colour():
     assert len(set(colours)) == len(colours)
 
 
-@pytest.mark.slow
+@pytest.mark.learning  # trains nine tiny runs: with the learning checks (make test-learning)
 def test_the_main_job_end_to_end_at_a_tiny_scale(small_grid, tmp_path):
     """Both parts on tiny runs (1 seed of 400 env steps, small networks): the overview names
     what it trained and where its figures are; a second run trains nothing."""
