@@ -14,17 +14,10 @@ import numpy as np
 import pytest
 
 from betrans import partners
-from betrans.cli import main
+from betrans.testing import run_cli
 
 SWEEP = ["sweep", "--quick", "--seeds", "2", "--workers", "1", "--no-progress"]
 SWEEP += ["--steps", "40", "--method", "oracle"]
-
-
-def _main(argv):
-    try:  # argparse's own errors exit; the others return
-        return main(argv)
-    except SystemExit as stop:
-        return stop.code
 
 
 @pytest.fixture
@@ -57,11 +50,11 @@ def hold_lock():
 # ---------------------------------------------------------------------------- sweep
 def test_a_run_another_grid_trains_is_running_elsewhere_not_failed(tmp_path, capsys, hold_lock):
     out = tmp_path / "runs"
-    assert _main([*SWEEP, "--out", str(out), "--dry-run"]) == 0
+    assert run_cli([*SWEEP, "--out", str(out), "--dry-run"]) == 0
     mine, theirs = [line for line in capsys.readouterr().out.splitlines() if "/" in line]
     mine, theirs = Path(mine), Path(theirs)
     other = hold_lock(theirs)
-    rc = _main([*SWEEP, "--out", str(out)])
+    rc = run_cli([*SWEEP, "--out", str(out)])
     captured = capsys.readouterr()
     assert rc == 1, captured.err  # not every run is complete yet
     assert "grid: 1 done, 1 elsewhere" in captured.out, captured.out
@@ -127,7 +120,7 @@ def test_a_run_locked_alone_is_elsewhere(tmp_path, hold_lock):
 # ---------------------------------------------------------------------------- evaluate
 def _evaluate(capsys, *extra):
     argv = ["evaluate", "--robot", "pretrained:sac-changing", "--episodes", "2", "--json"]
-    assert _main([*argv, *extra]) == 0
+    assert run_cli([*argv, *extra]) == 0
     return json.loads(capsys.readouterr().out)
 
 
@@ -142,7 +135,7 @@ def test_held_out_human_i_is_the_same_whatever_envs(capsys):
 
 def test_evaluate_says_which_humans_it_played(capsys):
     argv = ["evaluate", "--robot", "pretrained:sac-changing", "--episodes", "1", "--envs", "4"]
-    assert _main(argv) == 0
+    assert run_cli(argv) == 0
     assert "over 4 humans x 1 episodes (held-out humans 0-3)" in capsys.readouterr().out
 
 
@@ -190,7 +183,7 @@ def test_play_names_a_bad_robot_before_a_busy_port(capsys):
         busy.bind(("127.0.0.1", 0))
         busy.listen(1)
         port = busy.getsockname()[1]
-        rc = _main(["play", "--robot", "pretrained:nope", "--port", str(port), "--no-browser"])
+        rc = run_cli(["play", "--robot", "pretrained:nope", "--port", str(port), "--no-browser"])
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1, err
     assert "--robot pretrained:nope: no pretrained robot 'nope'" in err and "--port" not in err
@@ -200,7 +193,7 @@ def test_a_missing_pretrain_dataset_names_what_train_takes(tmp_path, capsys, mon
     pytest.importorskip("minari")
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     out = tmp_path / "runs"
-    rc = _main(["train", "--method", "betrans", "--pretrain-data", "betrans/nosuch", "--out",
+    rc = run_cli(["train", "--method", "betrans", "--pretrain-data", "betrans/nosuch", "--out",
                 str(out), "--no-progress"])  # fmt: skip
     err = capsys.readouterr().err
     assert rc == 2 and err.count("\n") == 1, err
@@ -243,7 +236,7 @@ def own_partner_run(tmp_path, monkeypatch):
     monkeypatch.delenv("BETRANS_TRUST_PARTNER", raising=False)
     out = tmp_path / "runs"
     argv = [*ARGV, "--partner", "cli_hardening_partner:Stay", "--out", str(out)]
-    assert _main(argv) == 0
+    assert run_cli(argv) == 0
 
     def forget():
         sys.modules.pop("cli_hardening_partner", None)
@@ -262,23 +255,23 @@ def _imports():
 @pytest.mark.parametrize("trust", [[], ["--trust-partner"]])
 def test_evaluating_against_another_partner_imports_not_the_runs(own_partner_run, capsys, trust):
     argv = ["evaluate", "--robot", str(own_partner_run), "--partner", "biased", "--json", *trust]
-    assert _main(argv) == 0, capsys.readouterr().err
+    assert run_cli(argv) == 0, capsys.readouterr().err
     assert json.loads(capsys.readouterr().out)["partner"] == "biased"
     assert _imports() == 0 and "cli_hardening_partner" not in sys.modules
 
 
 def test_evaluating_against_the_runs_own_partner_still_asks_for_trust(own_partner_run, capsys):
-    assert _main(["evaluate", "--robot", str(own_partner_run)]) == 2
+    assert run_cli(["evaluate", "--robot", str(own_partner_run)]) == 2
     assert "--trust-partner" in capsys.readouterr().err and _imports() == 0
-    assert _main(["evaluate", "--robot", str(own_partner_run), "--trust-partner"]) == 0
+    assert run_cli(["evaluate", "--robot", str(own_partner_run), "--trust-partner"]) == 0
     assert _imports() == 1
 
 
 def test_probe_takes_trust_partner(own_partner_run, capsys):
     argv = ["probe", str(own_partner_run), "--humans", "4", "--episodes", "2"]
-    assert _main(argv) == 2
+    assert run_cli(argv) == 2
     assert "--trust-partner" in capsys.readouterr().err and _imports() == 0
-    assert _main([*argv, "--trust-partner"]) == 0, capsys.readouterr().err
+    assert run_cli([*argv, "--trust-partner"]) == 0, capsys.readouterr().err
     assert (own_partner_run / "probe.json").exists() and _imports() == 1
 
 
@@ -289,13 +282,13 @@ def test_pretraining_on_a_dataset_prints_its_progress(tmp_path, capsys, monkeypa
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
     game = ["--travel-steps", "2", "--n-targets", "9", "--env", "passes=3"]
-    assert _main(["record", "--episodes", "4", "--session", "2", "--name", "pre", *game]) == 0
+    assert run_cli(["record", "--episodes", "4", "--session", "2", "--name", "pre", *game]) == 0
     capsys.readouterr()
     latent = ["n_layer=1", "n_embd=16", "n_head=2", "pretrain_steps=200", "pretrain_updates=3"]
     bt = [x for kv in latent for x in ("--latent-opt", kv)]
     train = [a for a in ARGV if a != "--no-progress"] + ["--method", "betrans", *bt]
     train += ["--pretrain-data", "pre", "--steps", "200", "--out", str(tmp_path / "runs")]
-    assert _main(train) == 0
+    assert run_cli(train) == 0
     err = capsys.readouterr().err
     assert "betrans: pre-training the latent source on dataset pre\n" in err, err
     assert "betrans: pre-training data ready: " in err
@@ -303,5 +296,5 @@ def test_pretraining_on_a_dataset_prints_its_progress(tmp_path, capsys, monkeypa
     assert "betrans: pre-trained in " in err
     quiet = train[:]
     quiet[-1] = str(tmp_path / "quiet")
-    assert _main([*quiet, "--no-progress"]) == 0
+    assert run_cli([*quiet, "--no-progress"]) == 0
     assert "pre-train" not in capsys.readouterr().err

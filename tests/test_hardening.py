@@ -10,7 +10,7 @@ import pytest
 from betrans.cli import main
 from betrans.experiments.grid import ERROR, run_one
 from betrans.rundir import locked
-from betrans.testing import TINY_ARGV
+from betrans.testing import TINY_ARGV, run_cli
 from betrans.training import DONE
 
 # the tiny run's options (after `train`), cut to 40 env steps and one evaluation episode
@@ -18,23 +18,16 @@ TINY = [*TINY_ARGV[1:], "--steps", "40", "--learning-starts", "20", "--eval-ever
 TINY += ["--eval-envs", "1", "--eval-episodes", "1"]
 
 
-def _main(argv):
-    try:  # argparse's own errors exit; the others return
-        return main(argv)
-    except SystemExit as stop:
-        return stop.code
-
-
 def test_latent_source_range_error_writes_nothing_and_the_fix_trains(tmp_path, capsys):
     out = tmp_path / "runs"
     argv = ["train", *TINY, "--method", "lili", "--out", str(out)]
-    rc = _main([*argv, "--latent-opt", "reads=nothing"])
+    rc = run_cli([*argv, "--latent-opt", "reads=nothing"])
     err = capsys.readouterr().err
     assert rc == 2
     assert err.startswith("betrans: error:") and err.count("\n") == 1, err
     assert "reads" in err and "nothing" in err
     assert not (out / "fixed-lili-s0").exists()  # no folder that would refuse the fix
-    assert _main(argv) == 0, capsys.readouterr().err  # the corrected command trains
+    assert run_cli(argv) == 0, capsys.readouterr().err  # the corrected command trains
     assert (out / "fixed-lili-s0" / DONE).exists()
 
 
@@ -59,7 +52,7 @@ def test_unwritable_out_is_one_error_line(command, where, tmp_path, capsys):
         ],
         "report": ["report", str(tmp_path)],
     }[command]
-    rc = _main([*argv, "--out", str(out)])
+    rc = run_cli([*argv, "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 2, err
     last = err.splitlines()[-1]  # the grids print their size first
@@ -116,7 +109,7 @@ def test_inputs_that_once_slipped_through_are_one_line_errors(tmp_path, capsys):
         (["train", "--buffer-size", "10", *out], "buffer_size must be >= sac.batch_size = 256"),
         (["report", str(tmp_path), "--max-probes", "-1"], "--max-probes must be an integer >= 0"),
     ]:  # fmt: skip
-        assert _main(argv) == 2, argv
+        assert run_cli(argv) == 2, argv
         err = capsys.readouterr().err
         assert msg in err and err.startswith("betrans: error:") and err.count("\n") == 1, (
             argv,
@@ -127,17 +120,17 @@ def test_inputs_that_once_slipped_through_are_one_line_errors(tmp_path, capsys):
 
 def test_a_run_is_not_exported_onto_itself(tmp_path, capsys):
     out = tmp_path / "runs"
-    assert _main(["train", *TINY, "--out", str(out)]) == 0
+    assert run_cli(["train", *TINY, "--out", str(out)]) == 0
     run = out / "fixed-oracle-s0"
     before = (run / "checkpoint.pt").read_bytes()
-    assert _main(["export", str(run), "--out", str(run)]) == 2
+    assert run_cli(["export", str(run), "--out", str(run)]) == 2
     assert "--out must be another folder than the run" in capsys.readouterr().err
     assert (run / "checkpoint.pt").read_bytes() == before
 
 
 def test_steps_short_of_one_evaluation_are_warned(tmp_path, capsys):
     argv = ["train", *TINY, "--eval-every", "400", "--out", str(tmp_path)]
-    assert _main(argv) == 0
+    assert run_cli(argv) == 0
     assert "warning: --eval-every 400 > --steps 40" in capsys.readouterr().err
 
 

@@ -15,6 +15,7 @@ from betrans.cli import _train_config, build_parser, main
 from betrans.latents.base import LatentSource
 from betrans.methods import Method
 from betrans.options import option_table
+from betrans.testing import run_cli
 from betrans.training import DONE, TrainConfig, build_robot
 
 
@@ -160,10 +161,7 @@ def test_nested_and_legacy_sac_options_agree():
     ],
 )
 def test_bad_train_options_fail_before_writing(argv, name, tmp_path, capsys):
-    try:  # argparse's own errors (a typed option) exit; the others return
-        rc = main(["train", *argv, "--out", str(tmp_path / "runs"), "--no-progress"])
-    except SystemExit as stop:
-        rc = stop.code
+    rc = run_cli(["train", *argv, "--out", str(tmp_path / "runs"), "--no-progress"])
     assert rc == 2
     err = capsys.readouterr().err
     assert err.startswith("betrans: error:") and err.count("\n") == 1, err

@@ -43,6 +43,17 @@ def tiny_grid(root: Path) -> list[tuple[TrainConfig, Path]]:
     ]
 
 
+def run_cli(argv: list[str]) -> int:
+    """``betrans`` with ``argv``: its exit status, argparse's own exits (a bad typed option,
+    ``--help``) included."""
+    from betrans.cli import main
+
+    try:
+        return main(argv)
+    except SystemExit as stop:
+        return stop.code
+
+
 #: ``tiny()`` from the command line: ``betrans`` + TINY_ARGV + ``--out DIR``
 TINY_ARGV = (
     "train --method oracle --preset fixed --steps 400 --travel-steps 2 --n-targets 9 "
