@@ -80,6 +80,11 @@ def test_registered_and_options_validated():
     with pytest.raises(ValueError, match="unknown"):
         tiny(nope=1)
     assert tiny(horizon="1").cfg.horizon == 1  # CLI strings are converted
+    with pytest.raises(ValueError, match="tokens_per_step must be 5 or 1"):
+        tiny(tokens_per_step=2)
+    one = tiny(tokens_per_step=1)  # the window: 2C positions, not 10C
+    assert one.cfg.block_size == 2 * one.cfg.chunk
+    assert tiny(tokens_per_step=1, chunk=12, block_size=125).cfg.block_size == 125
 
 
 def test_dn_layouts_read_what_they_say():
@@ -120,9 +125,11 @@ def test_latent_starts_with_little_noise_and_pretraining_shapes_it():
     assert moved == {True: True, False: False}
 
 
-@pytest.mark.parametrize("kind", ["continuous", "discrete"])
-def test_fast_path_equals_full_window_forward(kind):
-    src = tiny(kind=kind)
+@pytest.mark.parametrize(
+    ("kind", "per_step"), [("continuous", 5), ("discrete", 5), ("continuous", 1), ("discrete", 1)]
+)
+def test_fast_path_equals_full_window_forward(kind, per_step):
+    src = tiny(kind=kind, tokens_per_step=per_step)
     pretrain(src, ENV)
     train_buf, seen, ro = play(src, 3, 70, seed=3)  # the training rollout: recorded
     check_act(src, train_buf, seen)
@@ -145,8 +152,9 @@ def test_fast_path_equals_full_window_forward(kind):
     check_sac(src, train_buf)
 
 
-def test_windows_never_cross_a_session_start():
-    src = tiny()
+@pytest.mark.parametrize("per_step", [5, 1])
+def test_windows_never_cross_a_session_start(per_step):
+    src = tiny(tokens_per_step=per_step)
     buf, seen, _ = play(src, 2, 60, seed=4)
     session = ENV.episode_steps * ENV.session_episodes
     g = np.array([session, session + 3])
@@ -336,10 +344,11 @@ def test_prediction_losses_masked_and_equal_to_plain_means_when_all_valid():
     torch.testing.assert_close(losses.prediction_losses(out, tok, mask)["total"], part["total"])
 
 
-def test_one_next_state_rule_in_act_refresh_and_store():
+@pytest.mark.parametrize("per_step", [5, 1])
+def test_one_next_state_rule_in_act_refresh_and_store(per_step):
     """z_next of g is z of g+1 exactly where g ends no episode (and hence no session);
     elsewhere it is read apart, with the final observation, in g's session."""
-    src = tiny()
+    src = tiny(tokens_per_step=per_step)
     buf, _, _ = play(src, 2, 90, seed=8)  # the training rollout: spans sessions
     g, e = all_steps(buf)
     rule = next_is_successor(buf, g, e)

@@ -251,3 +251,91 @@ def test_pretraining_learns():
 def test_bad_config_names_field(field: str, value):
     with pytest.raises(ValueError, match=field):
         small_config(**{field: value})
+
+
+# ---------------------------------------------------------------- one token per step
+def step_inputs(B: int, n: int, seed: int = 1) -> dict:
+    """Inputs of n one-token-per-step tokens: states and the transition into each."""
+    data = random_steps(B, n, seed=seed)
+    return {**data, "states": torch.rand(B, n, OBS, generator=torch.Generator().manual_seed(seed))}
+
+
+def test_one_token_per_step_is_the_state_plus_the_transition_into_it():
+    model = make_model(tokens_per_step=1)
+    emb = model.gpt.embed
+    data = step_inputs(2, 4)
+    with torch.no_grad():
+        x = emb(**data)
+        a = F.one_hot(data["actions"], N_ACT).float()
+        into = (
+            emb.action(a)
+            + emb.reward(data["rewards"][..., None])
+            + emb.next_state(data["next_states"])
+            + emb.done(data["dones"][..., None])
+        )
+        into[:, 0] = 0  # the window's first token has no transition into it
+        expect = emb.state(data["states"]) + into + emb.position(torch.arange(4))
+        torch.testing.assert_close(x, expect)
+        # at a later window position the first row's transition counts
+        x2 = emb(**{k: v[:, 1:] for k, v in data.items()}, start=1)
+        torch.testing.assert_close(x2, expect[:, 1:])
+
+
+@pytest.mark.parametrize("p", [0, 1, 3])
+def test_one_token_per_step_causality_and_outcome_heads(p: int):
+    """Token k sees s_0..s_k and the transitions into them; a_k (the transition into token
+    k+1) reaches the outcome heads at k through readouts' actions, not the trunk."""
+    model = make_model(tokens_per_step=1)
+    data = step_inputs(2, 5)
+    own = torch.randint(0, N_ACT, (2, 5), generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        h = model(**data)
+        out = model.readouts(h, actions=own)
+        pert = {k: v.clone() for k, v in data.items()}
+        pert["states"][:, p + 1 :] += 0.7
+        pert["actions"][:, p + 1 :] = (pert["actions"][:, p + 1 :] + 1) % N_ACT
+        h2 = model(**pert)
+        torch.testing.assert_close(h2[:, : p + 1], h[:, : p + 1], rtol=0, atol=1e-6)
+        assert not torch.allclose(h2[:, p + 1 :], h[:, p + 1 :], atol=1e-4)
+        other = own.clone()
+        other[:, p] = (other[:, p] + 1) % N_ACT
+        out2 = model.readouts(h, actions=other)
+    for key in ("reward", "next_state", "done_logit"):
+        assert not torch.allclose(out2[key][:, p], out[key][:, p], atol=1e-6)
+        keep = [i for i in range(5) if i != p]
+        torch.testing.assert_close(out2[key][:, keep], out[key][:, keep])
+    torch.testing.assert_close(out2["action_logits"], out["action_logits"])
+    with pytest.raises(ValueError, match="each token's action"):
+        model.readouts(h)
+
+
+@pytest.mark.parametrize("cuts", [[1, 2, 3, 4], [3], [2, 4]])
+def test_one_token_per_step_cache_equals_full_forward(cuts):
+    model = make_model(tokens_per_step=1)
+    data = step_inputs(3, 6)
+    with torch.no_grad():
+        full = model(**data)
+    cache = model.init_cache(3)
+    hidden = []
+    for a, b in zip([0, *cuts], [*cuts, 6], strict=True):
+        hidden.append(model.step(cache, **{k: v[:, a:b] for k, v in data.items()}))
+    assert cache.length == 6
+    torch.testing.assert_close(torch.cat(hidden, 1), full, rtol=0, atol=1e-5)
+
+
+def test_one_token_per_step_needs_states_and_whole_transitions():
+    model = make_model(tokens_per_step=1)
+    data = step_inputs(2, 3)
+    with pytest.raises(ValueError, match="needs states"):
+        model(actions=data["actions"])
+    with pytest.raises(ValueError, match="whole or not at all"):
+        model(states=data["states"], actions=data["actions"])
+    with pytest.raises(ValueError, match="one row per token"):
+        model(**{**data, "rewards": data["rewards"][:, :2]})
+    with pytest.raises(ValueError, match="needs the transition"):
+        model(states=data["states"][:, :1], start=1)
+    with pytest.raises(ValueError, match="needs the transition"):
+        model(states=data["states"])
+    model(states=data["states"][:, :1])  # a window's first token: no transition
+    with pytest.raises(ValueError, match="tokens_per_step"):
+        small_config(tokens_per_step=2)

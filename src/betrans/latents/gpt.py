@@ -32,6 +32,18 @@ Read-outs (``state_positions``, ``action_positions``): the hidden state at s_t's
 seen everything up to s_t (latent v_t, prediction of a_t); at a_t's token it has also seen
 a_t (predictions of r_{t+1}, s_{t+1}, d_{t+1}). The causal mask keeps it that way.
 
+One token per step (``GPTConfig.tokens_per_step = 1``, an option beside the paper's five):
+token k of a window is the arrival of step k's state, the sum of the type linears of s_k and
+of the transition into it, a_{k-1}, r_k, s'_{k-1} (the previous step's next state, the final
+observation at an episode end) and d_k, plus k's position; the window's first token has no
+transition. It sees exactly what the paper's s_k token sees, in a fifth of the positions
+(attention's cost falls 25-fold). A chunk then holds ``states`` (B, n, obs_dim), one per
+token, and either no transition or ``actions``, ``rewards``, ``next_states``, ``dones`` with n
+rows each, row i the transition into token i (ignored at window position 0). v_k and the
+prediction of a_k are read at token k, as at the paper's s_k token; the predictions of r_{k+1},
+s_{k+1}, d_{k+1} need a_k, which that token has not seen, so ``readouts`` adds the embedded
+a_k (``outcome_action``) to token k's hidden state before those heads read it.
+
 Inference (``GPT.init_cache`` / ``GPT.step``): the robot appends tokens as they arrive, for a
 batch of environments in lock-step, and reads the new hidden states only. Per env step one
 call with the 5 tokens a_{t-1}, r_t, s_t (as next_states), d_t, s_t (as states) does it: the
@@ -54,7 +66,9 @@ from betrans.checks import check_int
 from betrans.latents.gaussian import LOG_STD_MAX, LOG_STD_MIN
 
 TOKENS_PER_STEP = 5
-"""Tokens per timestep: s_t, a_t, r_{t+1}, s_{t+1}, d_{t+1}."""
+"""Tokens per timestep in the paper's layout: s_t, a_t, r_{t+1}, s_{t+1}, d_{t+1}."""
+LAYOUTS = (TOKENS_PER_STEP, 1)
+"""The layouts (tokens per step): the paper's five, or one token per step."""
 
 
 @dataclass
@@ -86,6 +100,9 @@ class GPTConfig:
     """Width of the latent v: Gaussian dimensions, or number of categories."""
     latent_kind: str = "continuous"
     """'continuous' (diagonal Gaussian: mean and log-std heads) or 'discrete' (logits)."""
+    tokens_per_step: int = TOKENS_PER_STEP
+    """Tokens a timestep takes: 5 (the paper's s, a, r, s', d) or 1 (one token per step, the
+    state and the transition into it summed; see the module's docstring)."""
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "n_actions", "n_embd", "n_head", "n_layer", "latent_dim"):
@@ -94,13 +111,14 @@ class GPTConfig:
             raise ValueError(
                 f"GPTConfig.n_embd ({self.n_embd}) must be divisible by n_head ({self.n_head})"
             )
-        if (
-            not isinstance(self.block_size, int)
-            or self.block_size < TOKENS_PER_STEP
-            or self.block_size % TOKENS_PER_STEP != 0
-        ):
+        if self.tokens_per_step not in LAYOUTS:
             raise ValueError(
-                f"GPTConfig.block_size must be a positive multiple of {TOKENS_PER_STEP} "
+                f"GPTConfig.tokens_per_step must be one of {LAYOUTS}, got {self.tokens_per_step!r}"
+            )
+        P = self.tokens_per_step
+        if not isinstance(self.block_size, int) or self.block_size < P or self.block_size % P:
+            raise ValueError(
+                f"GPTConfig.block_size must be a positive multiple of {P} "
                 f"(tokens per timestep), got {self.block_size!r}"
             )
         if not 0.0 <= self.dropout < 1.0:
@@ -116,21 +134,24 @@ class GPTConfig:
             )
 
 
-def _positions(kind: int, length: int, start: int) -> Tensor:
+def _positions(kind: int, length: int, start: int, per_step: int) -> Tensor:
     """Chunk indices of the tokens of type ``kind`` in a chunk at window position ``start``."""
-    first = (kind - start) % TOKENS_PER_STEP
-    return torch.arange(first, max(first, length), TOKENS_PER_STEP)
+    if per_step == 1:  # every token is a step's
+        return torch.arange(length)
+    first = (kind - start) % per_step
+    return torch.arange(first, max(first, length), per_step)
 
 
-def state_positions(length: int, start: int = 0) -> Tensor:
+def state_positions(length: int, start: int = 0, per_step: int = TOKENS_PER_STEP) -> Tensor:
     """Indices, within a chunk of ``length`` tokens at window position ``start``, of the s_t
     tokens: read the latent v_t and the prediction of a_t there."""
-    return _positions(0, length, start)
+    return _positions(0, length, start, per_step)
 
 
-def action_positions(length: int, start: int = 0) -> Tensor:
-    """Indices of the a_t tokens: read the predictions of r_{t+1}, s_{t+1}, d_{t+1} there."""
-    return _positions(1, length, start)
+def action_positions(length: int, start: int = 0, per_step: int = TOKENS_PER_STEP) -> Tensor:
+    """Indices of the a_t tokens: read the predictions of r_{t+1}, s_{t+1}, d_{t+1} there
+    (with one token per step: step t's token, to which ``readouts`` adds a_t)."""
+    return _positions(1, length, start, per_step)
 
 
 @dataclass
@@ -280,6 +301,8 @@ class TokenEmbedding(nn.Module):
             "next_states": _check(next_states, "next_states", cfg.obs_dim),
             "dones": _as_column(dones, "dones"),
         }
+        if cfg.tokens_per_step == 1:
+            return self._embed_steps(inputs, start)
         given = {name: t for name, t in inputs.items() if t is not None}
         if not given:
             raise ValueError("embed needs at least one of states, actions, rewards, ...")
@@ -296,11 +319,6 @@ class TokenEmbedding(nn.Module):
                     f"a chunk of {L} tokens at window position {start} holds {expected} "
                     f"{name} token(s), got {n}; see the layout in betrans.latents.gpt"
                 )
-        if start < 0 or start + L > cfg.block_size:
-            raise ValueError(
-                f"tokens at window positions {start}..{start + L - 1} exceed block_size="
-                f"{cfg.block_size}; start a new window"
-            )
         ref = next(iter(given.values()))
         x = torch.zeros(B, L, cfg.n_embd, device=ref.device, dtype=self.position.weight.dtype)
         linears = (self.state, self.action, self.reward, self.next_state, self.done)
@@ -308,8 +326,52 @@ class TokenEmbedding(nn.Module):
             if t is not None and t.shape[1] > 0:
                 first = (kind - start) % TOKENS_PER_STEP
                 x[:, first::TOKENS_PER_STEP] = linear(t)  # (B, n_kind, H)
+        return self._with_positions(x, start)
+
+    def _with_positions(self, x: Tensor, start: int) -> Tensor:
+        L = x.shape[1]
+        if start < 0 or start + L > self.config.block_size:
+            raise ValueError(
+                f"tokens at window positions {start}..{start + L - 1} exceed block_size="
+                f"{self.config.block_size}; start a new window"
+            )
         pos = torch.arange(start, start + L, device=x.device)
         return self.drop(x + self.position(pos))  # (B, L, H)
+
+    def _embed_steps(self, inputs: dict[str, Tensor | None], start: int) -> Tensor:
+        """One token per step: s_k's embedding plus those of the transition into it."""
+        states = inputs.pop("states")
+        if states is None:
+            raise ValueError("with one token per step a chunk needs states, one per token")
+        B, n = states.shape[:2]
+        given = [name for name, t in inputs.items() if t is not None]
+        if given and len(given) != len(inputs):
+            missing = sorted(set(inputs) - set(given))
+            raise ValueError(
+                f"with one token per step the transition into a token is given whole or not at "
+                f"all; got {given} without {missing}"
+            )
+        x = self.state(states)
+        if given:
+            for name, t in inputs.items():
+                if t.shape[:2] != (B, n):
+                    raise ValueError(
+                        f"{name} must hold one row per token, (B, n) = {(B, n)}, got "
+                        f"{tuple(t.shape[:2])}"
+                    )
+            linears = (self.action, self.reward, self.next_state, self.done)
+            into = sum(lin(t) for lin, t in zip(linears, inputs.values(), strict=True))
+            if start == 0:  # the window's first token has no transition into it
+                keep = torch.ones(n, 1, device=x.device, dtype=x.dtype)
+                keep[0] = 0
+                into = into * keep
+            x = x + into
+        elif start > 0 or n > 1:
+            raise ValueError(
+                "with one token per step a token after the window's first needs the "
+                "transition into it (actions, rewards, next_states, dones)"
+            )
+        return self._with_positions(x, start)
 
 
 def _check(x: Tensor | None, name: str, width: int) -> Tensor | None:
@@ -388,7 +450,10 @@ class GPT(nn.Module):
         """Append a chunk at window position ``cache.length``; hidden states (B, n, H) of the
         new tokens, equal to those of a full forward over the window. Inference only."""
         tokens = (states, actions, rewards, next_states, dones)
-        n = sum(t.shape[1] for t in tokens if t is not None)
+        if self.config.tokens_per_step == 1:
+            n = 0 if states is None else states.shape[1]
+        else:
+            n = sum(t.shape[1] for t in tokens if t is not None)
         if n > cache.free:
             raise ValueError(
                 f"the window holds {cache.length} of {cache.block_size} tokens; {n} more do "
@@ -434,6 +499,8 @@ class BehaviourTransformer(nn.Module):
         self.reward_head = nn.Linear(H, 1)
         self.next_state_head = nn.Linear(H, config.obs_dim)
         self.done_head = nn.Linear(H, 1)
+        if config.tokens_per_step == 1:  # a_t for the outcome heads at step t's token
+            self.outcome_action = nn.Linear(config.n_actions, H)
         for name, head in self.named_children():
             if name != "gpt":  # the trunk has its own (scaled) initialisation
                 head.apply(_init_weights)
@@ -468,10 +535,23 @@ class BehaviourTransformer(nn.Module):
             return {"mean": self.latent_mean(h), "log_std": log_std}
         return {"logits": self.latent_logits(h)}
 
-    def readouts(self, h: Tensor, start: int = 0) -> dict[str, Tensor]:
-        """Every head at its tokens of a chunk's hidden states h (B, L, H)."""
-        hs = h[:, state_positions(h.shape[1], start).to(h.device)]  # (B, n_s, H)
-        ha = h[:, action_positions(h.shape[1], start).to(h.device)]  # (B, n_a, H)
+    def readouts(
+        self, h: Tensor, start: int = 0, actions: Tensor | None = None
+    ) -> dict[str, Tensor]:
+        """Every head at its tokens of a chunk's hidden states h (B, L, H). With one token
+        per step, ``actions`` (B, L) or one-hot (B, L, n_actions) are each token's own a_t,
+        which the outcome heads need."""
+        P = self.config.tokens_per_step
+        hs = h[:, state_positions(h.shape[1], start, P).to(h.device)]  # (B, n_s, H)
+        ha = h[:, action_positions(h.shape[1], start, P).to(h.device)]  # (B, n_a, H)
+        if P == 1:
+            a = _as_one_hot(actions, self.config.n_actions)
+            if a is None or a.shape[:2] != h.shape[:2]:
+                raise ValueError(
+                    "with one token per step readouts needs each token's action a_t, "
+                    f"(B, L) = {tuple(h.shape[:2])}"
+                )
+            ha = ha + self.outcome_action(a)
         return {
             "action_logits": self.action_head(hs),  # (B, n_s, n_actions)
             "reward": self.reward_head(ha).squeeze(-1),  # (B, n_a)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from betrans.checks import check_int, is_real
-from betrans.latents.gpt import TOKENS_PER_STEP as P
+from betrans.latents.gpt import LAYOUTS, TOKENS_PER_STEP
 
 #: what the dynamics network reads besides s_t and v_t (``BeTransConfig.dn_inputs``)
 DN_INPUTS = ("clock", "first", "actions")
@@ -40,8 +40,15 @@ class BeTransConfig:
     n_head: int = 12
     """Attention heads (paper: 12)."""
     block_size: int | None = None
-    """Positions of the transformer. None: 5 * 2 * chunk, what the window scheme uses. The
-    paper's 125 tokens (25 timesteps) is ``block_size=125 chunk=12``, one flag away."""
+    """Positions of the transformer. None: tokens_per_step * 2 * chunk, what the window scheme
+    uses. The paper's 125 tokens (25 timesteps) is ``block_size=125 chunk=12``, one flag
+    away."""
+    tokens_per_step: int = TOKENS_PER_STEP
+    """Tokens a timestep takes in the transformer's window. 5: the paper's s, a, r, s', d, one
+    token each. 1: one token per step, its state's embedding plus those of the transition
+    into it (``betrans.latents.gpt``): the same information at each latent's read-out, in a
+    fifth of the positions, about 8x cheaper to train at the derived window
+    (docs/betrans.md, "One token per step")."""
     chunk: int | None = None
     """C: steps per cache block; latents see C..2C-1 steps of look-back. None: the history
     the simulated human's rule reads, ``lf_episodes * episode_steps`` (the previous episode in
@@ -116,13 +123,17 @@ class BeTransConfig:
         """Raise ValueError naming the first option outside its valid range; resolve the
         None defaults of ``horizon``, ``latent_dim``, ``chunk`` and ``block_size``
         (``chunk``'s from ``lookback(lf_episodes, episode_steps)``)."""
+
+        def bad(name: str, rng: str) -> None:
+            raise ValueError(f"BeTransConfig.{name} must be {rng}, got {getattr(self, name)!r}")
+
+        if self.tokens_per_step not in LAYOUTS or isinstance(self.tokens_per_step, bool):
+            bad("tokens_per_step", " or ".join(str(k) for k in LAYOUTS))
+        P = self.tokens_per_step
         if self.chunk is None:
             self.chunk = lookback(lf_episodes, episode_steps)
         if self.block_size is None and isinstance(self.chunk, int):
             self.block_size = 2 * P * self.chunk
-
-        def bad(name: str, rng: str) -> None:
-            raise ValueError(f"BeTransConfig.{name} must be {rng}, got {getattr(self, name)!r}")
 
         if self.kind not in ("continuous", "discrete"):
             bad("kind", "'continuous' or 'discrete'")
@@ -130,7 +141,7 @@ class BeTransConfig:
             "n_layer": 1,
             "n_embd": 1,
             "n_head": 1,
-            "chunk": 1,  # before block_size, which defaults to 10 * chunk
+            "chunk": 1,  # before block_size, which defaults to 2 * tokens_per_step * chunk
             "block_size": 2 * P,  # a window of one chunk at the least
             "pretrain_steps": 0,
             "pretrain_envs": 1,
@@ -149,7 +160,7 @@ class BeTransConfig:
         if 2 * self.chunk * P > self.block_size:
             bad(
                 "chunk",
-                f"<= block_size / 10 = {self.block_size // (2 * P)} (a window holds up to 2 "
+                f"<= block_size / {2 * P} = {self.block_size // (2 * P)} (a window holds up to 2 "
                 f"chunks of {P} tokens a step): raise block_size to {2 * P * self.chunk} or "
                 "lower chunk",
             )

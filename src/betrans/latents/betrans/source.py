@@ -36,14 +36,14 @@ from betrans.latents.betrans.windows import (
     TrainingWindows,
     block_start,
     sample_windows,
+    step_tokens,
     steps,
     tokens,
+    transition,
     window_start,
 )
-from betrans.latents.gpt import TOKENS_PER_STEP, BehaviourTransformer, GPTConfig, KVCache
+from betrans.latents.gpt import BehaviourTransformer, GPTConfig, KVCache
 from betrans.options import coerce_all, option_table
-
-P = TOKENS_PER_STEP
 
 
 @dataclass
@@ -103,7 +103,9 @@ class BeTransLatent(LatentSource):
             n_layer=c.n_layer,
             latent_dim=c.latent_dim,
             latent_kind=c.kind,
+            tokens_per_step=c.tokens_per_step,
         )
+        self.P = c.tokens_per_step
         self.model = BehaviourTransformer(self.gpt_config)
         if c.kind == "continuous" and c.log_std_init is not None:
             with torch.no_grad():  # v starts as its mean plus exp(log_std_init) noise
@@ -199,11 +201,14 @@ class BeTransLatent(LatentSource):
         rows = np.arange(len(g))
         if state is not None:
             states[rows, n_full] = state
-        tok = tokens(w, T, self.n_actions, self.device)
+        if self.P == 1:
+            tok = step_tokens(w, T + 1, self.n_actions, self.device)
+        else:
+            tok = tokens(w, T, self.n_actions, self.device)
         tok["states"] = to(states, self.device)
         self.reader.eval()
-        h = self.reader(**tok)  # (n, 5T+1, H)
-        at = (to(rows, self.device), to(n_full * P, self.device))
+        h = self.reader(**tok)  # (n, 5T+1, H); (n, T+1, H) with one token per step
+        at = (to(rows, self.device), to(n_full * self.P, self.device))
         return self._latent_value(h[at]).cpu()
 
     def next_latent(self, buffer: SequenceBuffer, g: np.ndarray, env: np.ndarray) -> Tensor:
@@ -268,29 +273,35 @@ class BeTransLatent(LatentSource):
             and ctx.version == self.version
             and G - 1 >= ws
         )
-        if incremental:
-            tok = tokens(steps(buffer, prevs, envs, 1, origin), 1, self.n_actions, self.device)
-            del tok["states"]
-            self.reader.step(ctx.cache, **tok)  # a, r, s', d of step G-1
-        else:
+        in_window = G - 1 >= ws  # step G-1 is in this window (same session)
+        into: dict[str, Tensor] = {}  # the transition of step G-1: a, r, s', d
+        if in_window:
+            w = steps(buffer, prevs, envs, 1, origin)
+            into = transition(tokens(w, 1, self.n_actions, self.device))
+        if not incremental:
             if ctx.cache is None or ctx.cache.batch_size != B:
                 ctx.cache = self.reader.init_cache(B)
             ctx.cache.reset()
             T = G - ws
-            if T > 0:
+            if T > 0:  # steps ws..G-1 (five tokens a step: G-1's transition included)
                 w = steps(buffer, np.full(B, ws), envs, T, origin)
-                self.reader.step(ctx.cache, **tokens(w, T, self.n_actions, self.device))
-        in_window = G - 1 >= ws  # step G-1 is in this window (same session)
+                self.reader.step(ctx.cache, **self._window_tokens(w, T))
+                if self.P > 1:
+                    into = {}
+        elif self.P > 1:
+            self.reader.step(ctx.cache, **into)
+            into = {}
+        # with one token per step, G-1's transition goes into s_G's token
         apart = np.zeros(B, dtype=bool)
         if in_window:
             apart = ~next_is_successor(buffer, prevs, envs)
         z_next = None
         if apart.any():  # z_next of G-1 reads the final observation at this position
             s_fin = to(buffer.next_obs[buffer.slot(prev), envs], self.device)
-            h = self.reader.step(ctx.cache, states=s_fin[:, None])
+            h = self.reader.step(ctx.cache, states=s_fin[:, None], **into)
             z_next = self._latent_value(h[:, 0])
             ctx.cache.length -= 1
-        h = self.reader.step(ctx.cache, states=obs_t[:, None])
+        h = self.reader.step(ctx.cache, states=obs_t[:, None], **into)
         z = self._latent_value(h[:, 0])
         ctx.window_start, ctx.last, ctx.version = ws, G, self.version
         z_np = z.cpu().numpy()
@@ -329,6 +340,12 @@ class BeTransLatent(LatentSource):
         """``n`` training windows of the cache's shape (``windows.sample_windows``)."""
         return sample_windows(buffer, rng, n, self.cfg.chunk, self.cfg.horizon)
 
+    def _window_tokens(self, w: Any, n: int) -> dict[str, Tensor]:
+        """The transformer's inputs for the first n full steps of windows ``w``."""
+        if self.P == 1:
+            return step_tokens(w, n, self.n_actions, self.device)
+        return tokens(w, n, self.n_actions, self.device)
+
     def pretrain_losses(self, tw: TrainingWindows) -> dict[str, Tensor]:
         """Masked prediction losses of (s, a, r, s', d) on the window's steps up to its
         block's end (``losses.prediction_losses``)."""
@@ -336,7 +353,12 @@ class BeTransLatent(LatentSource):
         in_block = np.arange(L)[None] < tw.span[:, None]
         mask = to(tw.w.mask[:, :L] & in_block, self.device)
         tok = tokens(tw.w, L, self.n_actions, self.device)
-        return losses.prediction_losses(self.model.readouts(self.model(**tok)), tok, mask)
+        if self.P == 1:
+            h = self.model(**step_tokens(tw.w, L, self.n_actions, self.device))
+            out = self.model.readouts(h, actions=tok["actions"])
+        else:
+            out = self.model.readouts(self.model(**tok))
+        return losses.prediction_losses(out, tok, mask)
 
     def dn_losses(self, tw: TrainingWindows, v_override: Tensor | None = None) -> dict[str, Tensor]:
         """J_DN on the block steps of windows ``tw`` (``losses.dn_losses``).
@@ -356,9 +378,9 @@ class BeTransLatent(LatentSource):
         if v_override is not None:
             v = v_override.to(self.device)
         else:
-            h = self.model(**tokens(tw.w, 2 * c.chunk, self.n_actions, self.device))  # (n, 5L, H)
+            h = self.model(**self._window_tokens(tw.w, 2 * c.chunk))  # (n, P * 2C, H)
             rows = torch.arange(len(tw.first), device=self.device)[:, None]
-            hs = h[rows, f.idx * P]  # (n, C, H) at s_t tokens
+            hs = h[rows, f.idx * self.P]  # (n, C, H) at s_t tokens
             params = self.model.latent_params(hs)
             if c.kind == "continuous":
                 v = gaussian_sample(params["mean"], params["log_std"], self.gen)
@@ -470,10 +492,10 @@ class BeTransLatent(LatentSource):
             bb, ee, oo = blocks[i : i + chunk_windows].T
             ws = window_start(bb, oo, C)
             w = steps(buffer, ws, ee, 2 * C, oo)
-            h = self.reader(**tokens(w, 2 * C, self.n_actions, self.device))
+            h = self.reader(**self._window_tokens(w, 2 * C))
             idx = (bb - ws)[:, None] + np.arange(C)[None]  # (n, C)
             rows = np.arange(len(bb))[:, None]
-            at = (to(rows, self.device), to(idx * P, self.device))
+            at = (to(rows, self.device), to(idx * self.P, self.device))
             z = self._latent_value(h[at]).cpu().numpy()  # (n, C, dim)
             g_blk = bb[:, None] + np.arange(C)[None]  # (n, C)
             valid = w.mask[rows, idx]

@@ -6,8 +6,9 @@ ws = max(o, b - C). The latent of step t in block b is read at the s_t token of 
 holding steps ws..t-1 in full and then s_t, i.e. C..2C-1 steps of look-back (fewer at a
 session start). One causal forward over the full steps ws..b+C-1 therefore yields the latents
 of all of b's steps; the robot's KV cache is rebuilt (re-prefilled with the C steps before b)
-at each block start and otherwise grows by 5 tokens per step. Pre-training, fine-tuning and
-refresh run on the same windows, so the transformer is trained where it is read.
+at each block start and otherwise grows by 5 tokens per step (1 with one token per step).
+Pre-training, fine-tuning and refresh run on the same windows, so the transformer is trained
+where it is read.
 """
 
 from __future__ import annotations
@@ -53,6 +54,23 @@ def tokens(
         "next_states": to(w.next_obs[:, :T], device),
         "dones": to(w.done[:, :T].astype(np.float32), device),
     }
+
+
+def transition(tok: dict[str, Tensor]) -> dict[str, Tensor]:
+    """The transition part (a, r, s', d) of token inputs."""
+    return {k: v for k, v in tok.items() if k != "states"}
+
+
+def step_tokens(
+    w: Window, n: int, n_actions: int, device: torch.device | str = "cpu"
+) -> dict[str, Tensor]:
+    """Inputs of one token per step for steps 0..n-1 of windows ``w``: each step's state and
+    the transition into it (step k-1's; zeros, and ignored, for the window's first)."""
+    tok = tokens(w, n, n_actions, device)
+    into = {
+        k: torch.cat([torch.zeros_like(v[:, :1]), v[:, :-1]], 1) for k, v in transition(tok).items()
+    }
+    return {"states": tok["states"], **into}
 
 
 @dataclass
