@@ -12,7 +12,7 @@ the other in this process, and prints
   (2048 x 2048), timed in the same run.
 
 Run: python benchmarks/bench_betrans_run.py [--steps 50000] [--preset changing]
-     [--tokens-per-step 5 1] [--threads 1] [--param latent.NAME=VALUE ...]
+     [--tokens-per-step 5 1] [--threads 1] [--param latent.NAME=VALUE ...] [--kernels]
 """
 
 from __future__ import annotations
@@ -86,9 +86,12 @@ def train(method: str, steps: int, preset: str, latent: dict[str, Any]) -> tuple
     return wall, dict(spent)
 
 
-def fine_tuning_step(steps: int, preset: str, latent: dict[str, Any]) -> tuple[float, float]:
-    """Seconds of one fine-tuning step (J_DN forward, backward, Adam on 32 windows) and its
-    transformer matmul FLOPs."""
+def fine_tuning_step(
+    steps: int, preset: str, latent: dict[str, Any], kernels: bool = False
+) -> tuple[float, float, dict[str, float]]:
+    """Seconds of one fine-tuning step (J_DN forward, backward, Adam on 32 windows), its
+    transformer matmul FLOPs and, with ``kernels``, the step's seconds with the trunk under
+    ``torch.compile`` (inductor) and under bf16 autocast (and the compile's seconds)."""
     tr = Trainer(config("betrans", steps, preset, latent), Path(tempfile.mkdtemp()))
     src, c = tr.source, tr.source.cfg
     buf = collect_random(tr.cfg.env_config(), 4000, c.pretrain_envs, seed=0)
@@ -105,12 +108,23 @@ def fine_tuning_step(steps: int, preset: str, latent: dict[str, Any]) -> tuple[f
         n[0] += 1
 
     t = timeit(step, 6)
+    other: dict[str, float] = {}
+    if kernels:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            other["bf16 autocast"] = timeit(step, 6)
+        eager = src.model.gpt
+        src.model.gpt = torch.compile(eager)
+        t0 = time.perf_counter()
+        step()
+        other["compile (once)"] = time.perf_counter() - t0
+        other["torch.compile"] = timeit(step, 6)
+        src.model.gpt = eager
     L, H = 2 * c.chunk * c.tokens_per_step, c.n_embd
     tokens = c.batch_size * L
     # per layer: qkv, projection and the 4H MLP (12 H^2 a token), and q k^T and att v
     # (causal: half of 2 * 2 * L^2 * H a window); backward twice the forward
     per_layer = 2 * tokens * 12 * H * H + 2 * c.batch_size * L * L * H
-    return t, 3 * c.n_layer * per_layer
+    return t, 3 * c.n_layer * per_layer, other
 
 
 def main() -> None:
@@ -120,6 +134,11 @@ def main() -> None:
     ap.add_argument("--tokens-per-step", type=int, nargs="+", default=[5, 1])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--param", action="append", default=[], help="latent.NAME=VALUE (JSON)")
+    ap.add_argument(
+        "--kernels",
+        action="store_true",
+        help="also time the fine-tuning step under torch.compile and bf16 autocast",
+    )
     ap.add_argument("--json", help="also write the figures to this file")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -139,7 +158,7 @@ def main() -> None:
     for per_step in args.tokens_per_step:
         latent = {**PAPER.latent["betrans"], "tokens_per_step": per_step, **extra}
         t_bt, parts = train("betrans", args.steps, args.preset, latent)
-        t_ft, flops = fine_tuning_step(args.steps, args.preset, latent)
+        t_ft, flops, other = fine_tuning_step(args.steps, args.preset, latent, args.kernels)
         rest = t_bt - sum(parts.get(k, 0.0) for k in PARTS)
         print(f"BeTrans, {per_step} token(s) a step: {t_bt:.1f} s = {t_bt / t_sac:.2f}x SAC")
         for k in PARTS:
@@ -150,12 +169,15 @@ def main() -> None:
             f"  fine-tuning step: {t_ft * 1e3:.1f} ms, {flops / t_ft / 1e9:.1f} GFLOP/s = "
             f"{flops / t_ft / peak:.0%} of fp32 mm"
         )
+        for k, v in other.items():
+            print(f"  fine-tuning step, {k}: {v * 1e3:.1f} ms")
         out[f"betrans_{per_step}"] = {
             "wall_s": t_bt,
             "ratio": t_bt / t_sac,
             "parts_s": {**parts, "rest": rest},
             "fine_tuning_step_s": t_ft,
             "flop_share": flops / t_ft / peak,
+            "fine_tuning_step_other_s": other,
         }
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))

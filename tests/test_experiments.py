@@ -105,8 +105,13 @@ def test_paper_profile_is_the_papers_game_at_a_budget_that_runs_here(tmp_path):
         # 50k, but noisy learns slower and gets 100k (measured, docs/results.md)
         assert s.config.steps == (100_000 if s.experiment == "noisy" else 50_000)
         assert PAPER.train["steps"] == 50_000
-        if s.config.method == "betrans":  # the one departure: a narrower BeTrans
-            assert s.config.latent == {"n_embd": 64, "n_head": 4, "pretrain_updates": 110}
+        if s.config.method == "betrans":  # the one departure: a narrower BeTrans, one token a step
+            assert s.config.latent == {
+                "n_embd": 64,
+                "n_head": 4,
+                "pretrain_updates": 110,
+                "tokens_per_step": 1,
+            }
         else:
             assert s.config.latent == f.latent
     travel = [s.config for s in paper if s.experiment == "sweep-travel-steps"]

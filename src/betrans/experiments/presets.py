@@ -162,7 +162,10 @@ PAPER = Profile(
     # sized for windows of
     # 24 steps (~38 passes over the 10k pre-training steps); the window derived from the
     # human's history is 2 x 51 steps on the default co-pass, and 110 updates keep ~36 passes
-    latent={"betrans": {"n_embd": 64, "n_head": 4, "pretrain_updates": 110}},
+    # and one token per step instead of the paper's five (``tokens_per_step=5``, the ``full``
+    # profile's): the same hit rate and probe gains over 3 seeds of `fixed` and `changing`,
+    # a member about 6x cheaper (docs/betrans.md, "One token per step")
+    latent={"betrans": {"n_embd": 64, "n_head": 4, "pretrain_updates": 110, "tokens_per_step": 1}},
     travel_steps=(5, 10),  # the claim's pair: "31% longer when N doubled from 5 to 10"
     travel_targets=25,  # K/N = 5 and 2.5
     n_targets=(5, 8, 15, 25),  # at N = 5: difficulty 1, 1.6, 3, 5
