@@ -1,8 +1,9 @@
 """One member of a BeTrans cell against plain SAC, at the `paper` profile, in one run.
 
 For the same env steps (the profile's 50k by default) this trains plain SAC and BeTrans in
-each layout asked for (``--tokens-per-step``: the paper's 5 tokens a step, or 1), one after
-the other in this process, and prints
+each layout asked for (``--tokens-per-step``: the paper's 5 tokens a step, or 1) in this
+process, in turns of ``--every`` env steps (``Trainer.run(until=...)``: the same numbers as
+one call), so that every run sees the same state of a shared machine, and prints
 
 * the wall time of each and BeTrans's ratio to SAC's,
 * where BeTrans's time goes: pre-training, fine-tuning (J_DN steps), refresh of the stored
@@ -13,6 +14,7 @@ the other in this process, and prints
 
 Run: python benchmarks/bench_betrans_run.py [--steps 50000] [--preset changing]
      [--tokens-per-step 5 1] [--threads 1] [--param latent.NAME=VALUE ...] [--kernels]
+     [--every 1000]
 """
 
 from __future__ import annotations
@@ -66,24 +68,42 @@ def config(method: str, steps: int, preset: str, latent: dict[str, Any]) -> Any:
     return make_config(PAPER, method, 0, over, preset)
 
 
-def train(method: str, steps: int, preset: str, latent: dict[str, Any]) -> tuple[float, dict]:
-    """Wall time of one run and its parts."""
+def instrumented(
+    method: str, steps: int, preset: str, latent: dict[str, Any], run_dir: Path
+) -> tuple[Trainer, dict[str, float]]:
+    """A run's trainer whose parts add their time to the returned dict."""
     spent: dict[str, float] = defaultdict(float)
     active: list[str] = []
+    tr = Trainer(config(method, steps, preset, latent), run_dir)
+    src = tr.source
+    if method == "betrans":
+        src.pretrain = timed(src.pretrain, spent, "pre-training", active)
+        src.refresh = timed(src.refresh, spent, "refresh", active)
+        src.update = timed(src.update, spent, "fine-tuning", active)
+        src.act = timed(src.act, spent, "acting", active)
+    tr.sac_update = timed(tr.sac_update, spent, "SAC updates", active)
+    tr.evaluate_now = timed(tr.evaluate_now, spent, "evaluation", active)
+    return tr, spent
+
+
+def train_interleaved(
+    runs: dict[str, tuple[str, dict[str, Any]]], steps: int, preset: str, every: int
+) -> dict[str, tuple[float, dict[str, float]]]:
+    """Wall time and parts of each run (name -> (method, latent options)), the runs trained
+    ``every`` env steps at a time in turn, so that they share the machine's state (a shared
+    host's speed drifts over minutes)."""
     with tempfile.TemporaryDirectory() as d:
-        tr = Trainer(config(method, steps, preset, latent), Path(d))
-        src = tr.source
-        if method == "betrans":
-            src.pretrain = timed(src.pretrain, spent, "pre-training", active)
-            src.refresh = timed(src.refresh, spent, "refresh", active)
-            src.update = timed(src.update, spent, "fine-tuning", active)
-            src.act = timed(src.act, spent, "acting", active)
-        tr.sac_update = timed(tr.sac_update, spent, "SAC updates", active)
-        tr.evaluate_now = timed(tr.evaluate_now, spent, "evaluation", active)
-        t0 = time.perf_counter()
-        tr.run(progress=False)
-        wall = time.perf_counter() - t0
-    return wall, dict(spent)
+        trainers = {
+            name: instrumented(method, steps, preset, latent, Path(d) / str(i))
+            for i, (name, (method, latent)) in enumerate(runs.items())
+        }
+        wall = dict.fromkeys(runs, 0.0)
+        for until in range(every, steps + every, every):
+            for name, (tr, _) in trainers.items():
+                t0 = time.perf_counter()
+                tr.run(progress=False, until=min(until, steps))
+                wall[name] += time.perf_counter() - t0
+        return {name: (wall[name], dict(spent)) for name, (_, spent) in trainers.items()}
 
 
 def fine_tuning_step(
@@ -133,6 +153,7 @@ def main() -> None:
     ap.add_argument("--preset", default="changing")
     ap.add_argument("--tokens-per-step", type=int, nargs="+", default=[5, 1])
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--every", type=int, default=1000, help="env steps each run trains in its turn")
     ap.add_argument("--param", action="append", default=[], help="latent.NAME=VALUE (JSON)")
     ap.add_argument(
         "--kernels",
@@ -152,15 +173,19 @@ def main() -> None:
         f"{args.threads} thread(s); fp32 mm 2048^2: {peak / 1e9:.0f} GFLOP/s; "
         f"{args.steps} env steps of `{args.preset}` at the paper profile"
     )
-    t_sac, parts_sac = train("sac", args.steps, args.preset, {})
-    print(f"SAC: {t_sac:.1f} s (SAC updates {parts_sac.get('SAC updates', 0):.1f} s)")
-    out: dict[str, Any] = {"steps": args.steps, "sac_s": t_sac, "peak_flops": peak}
+    runs = {"SAC": ("sac", {})}
     for per_step in args.tokens_per_step:
         latent = {**PAPER.latent["betrans"], "tokens_per_step": per_step, **extra}
-        t_bt, parts = train("betrans", args.steps, args.preset, latent)
+        runs[f"BeTrans, {per_step} token(s) a step"] = ("betrans", latent)
+    done = train_interleaved(runs, args.steps, args.preset, args.every)
+    t_sac, parts_sac = done.pop("SAC")
+    print(f"SAC: {t_sac:.1f} s (SAC updates {parts_sac.get('SAC updates', 0):.1f} s)")
+    out: dict[str, Any] = {"steps": args.steps, "sac_s": t_sac, "peak_flops": peak}
+    for name, (t_bt, parts) in done.items():
+        latent = runs[name][1]
         t_ft, flops, other = fine_tuning_step(args.steps, args.preset, latent, args.kernels)
         rest = t_bt - sum(parts.get(k, 0.0) for k in PARTS)
-        print(f"BeTrans, {per_step} token(s) a step: {t_bt:.1f} s = {t_bt / t_sac:.2f}x SAC")
+        print(f"{name}: {t_bt:.1f} s = {t_bt / t_sac:.2f}x SAC")
         for k in PARTS:
             v = parts.get(k, 0.0)
             print(f"  {k:13s} {v:7.1f} s  {v / t_bt:5.1%}")
@@ -171,7 +196,7 @@ def main() -> None:
         )
         for k, v in other.items():
             print(f"  fine-tuning step, {k}: {v * 1e3:.1f} ms")
-        out[f"betrans_{per_step}"] = {
+        out[name] = {
             "wall_s": t_bt,
             "ratio": t_bt / t_sac,
             "parts_s": {**parts, "rest": rest},
@@ -179,6 +204,7 @@ def main() -> None:
             "flop_share": flops / t_ft / peak,
             "fine_tuning_step_other_s": other,
         }
+    print(f"fp32 mm 2048^2 at the end: {matmul_peak_flops() / 1e9:.0f} GFLOP/s")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 

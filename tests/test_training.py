@@ -9,6 +9,7 @@ import torch
 
 from betrans.agents.sac import SACConfig
 from betrans.cli import main
+from betrans.testing import BETRANS_TINY
 from betrans.training import DONE, TrainConfig, Trainer, train
 
 torch.set_num_threads(1)
@@ -57,6 +58,20 @@ def test_resume_equals_uninterrupted(tmp_path, monkeypatch, tiny, crash_at_check
     monkeypatch.setattr(Trainer, "save_checkpoint", original)
     train(tiny(), tmp_path / "cut", progress=False)
     assert rows(run) == whole
+
+
+@pytest.mark.parametrize("method", ["oracle", "betrans"])
+def test_a_run_stopped_at_until_goes_on_to_the_same_numbers(tmp_path, tiny, method):
+    latent = {**BETRANS_TINY, "update_every": 60} if method == "betrans" else {}
+    whole = Trainer(tiny(method=method, latent=latent), tmp_path / "whole")
+    whole.run(progress=False)
+    parts = Trainer(tiny(method=method, latent=latent), tmp_path / "parts")
+    for until in (100, 200, 348):  # before, at and between evaluations
+        parts.run(progress=False, until=until)
+        assert parts.step == until
+    parts.run(progress=False)
+    clean = [{k: v for k, v in r.items() if k != "wall_s"} for r in whole.rows]
+    assert [{k: v for k, v in r.items() if k != "wall_s"} for r in parts.rows] == clean
 
 
 def test_finished_run_is_not_retrained(tmp_path, monkeypatch, tiny):

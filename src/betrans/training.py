@@ -649,11 +649,15 @@ class Trainer:
             rounds, self.source_credit = divmod(self.source_credit, self.source.update_every)
         return sac * per_round, rounds
 
-    def run(self, progress: bool = True) -> dict[str, Any]:
+    def run(self, progress: bool = True, until: int | None = None) -> dict[str, Any]:
+        """Train to ``cfg.steps``, or stop at ``until`` env steps and go on from there at the
+        next call (the same numbers as one call: benchmarks interleave runs this way);
+        returns the last evaluation's row."""
         from torch.utils.tensorboard import SummaryWriter
         from tqdm import tqdm
 
         cfg = self.cfg
+        stop = cfg.steps if until is None else min(until, cfg.steps)
         writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
         self.pretrain_once(writer, progress)
         bar = tqdm(
@@ -671,7 +675,7 @@ class Trainer:
                 row = self.evaluate_now(writer)
                 bar.set_postfix(ret=f"{row['eval_return']:.2f}", hit=f"{row['eval_hit_rate']:.2f}")
                 self.save_checkpoint()
-            if self.step >= cfg.steps:
+            if self.step >= stop:
                 break
             self.collect_step()
             sac, rounds = self.rounds_due()
@@ -679,6 +683,7 @@ class Trainer:
                 self.last_losses.update(self.sac_update())
             self.update_source(rounds)
             bar.update(cfg.num_envs)
+        self.wall = time.perf_counter() - t_start
         bar.close()
         writer.close()
         return self.rows[-1]
