@@ -164,7 +164,7 @@ PAPER = Profile(
     # human's history is 2 x 51 steps on the default co-pass, and 110 updates keep ~36 passes
     # and one token per step instead of the paper's five (``tokens_per_step=5``, the ``full``
     # profile's): the same hit rate and probe gains over 3 seeds of `fixed` and `changing`,
-    # a member about 6x cheaper (docs/betrans.md, "One token per step")
+    # a member 2.8x cheaper (docs/betrans.md, "One token per step")
     latent={"betrans": {"n_embd": 64, "n_head": 4, "pretrain_updates": 110, "tokens_per_step": 1}},
     travel_steps=(5, 10),  # the claim's pair: "31% longer when N doubled from 5 to 10"
     travel_targets=25,  # K/N = 5 and 2.5

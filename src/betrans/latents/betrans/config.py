@@ -47,7 +47,7 @@ class BeTransConfig:
     """Tokens a timestep takes in the transformer's window. 5: the paper's s, a, r, s', d, one
     token each. 1: one token per step, its state's embedding plus those of the transition
     into it (``betrans.latents.gpt``): the same information at each latent's read-out, in a
-    fifth of the positions, about 8x cheaper to train at the derived window
+    fifth of the positions, 6-8x cheaper to train at the derived window
     (docs/betrans.md, "One token per step")."""
     chunk: int | None = None
     """C: steps per cache block; latents see C..2C-1 steps of look-back. None: the history
