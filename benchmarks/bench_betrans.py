@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from timing import matmul_peak_flops, timeit
+from timing import fine_tuning_step, matmul_peak_flops, timeit, train_flops
 
 from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
@@ -48,14 +48,6 @@ def bench_act(src: BeTransLatent, env_cfg: CoPassConfig, n_envs: int, steps: int
         t_full += time.perf_counter() - t0
         ro.step(rng.integers(0, N_ACTIONS, size=n_envs))
     return t_act / steps, t_full / steps
-
-
-def train_flops(src: BeTransLatent, tokens: int, batch: int) -> float:
-    """Matmul FLOPs of one fine-tuning step (forward + backward = 3x forward)."""
-    c = src.cfg
-    H, n = c.n_embd, batch * tokens
-    per_layer = 2 * n * 12 * H * H + 2 * 2 * batch * tokens * tokens * H / 2  # causal half
-    return 3 * c.n_layer * per_layer
 
 
 def run_trainer(method: str, steps: int, latent: dict) -> float:
@@ -88,21 +80,12 @@ def bench_window(src: BeTransLatent, env_cfg: CoPassConfig, peak: float) -> None
     buf = collect_random(env_cfg, 4000, src.cfg.pretrain_envs, seed=0)
     rng = np.random.default_rng(0)
     windows = [src.sample_windows(buf, rng, src.cfg.batch_size) for _ in range(4)]
-    src.model.train()
-
-    counter = [0]
-
-    def step():
-        loss = src.dn_losses(windows[counter[0] % 4])["total"]
-        src.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        src.opt.step()
-        counter[0] += 1
-
+    step = fine_tuning_step(src, windows)
     t_step = timeit(step, 6)
-    flops = train_flops(src, 2 * src.cfg.chunk * 5, src.cfg.batch_size) / t_step
+    L = 2 * src.cfg.chunk * src.cfg.tokens_per_step
+    flops = train_flops(src, L, src.cfg.batch_size) / t_step
     print(
-        f"(b) fine-tuning step, batch {src.cfg.batch_size} x {2 * src.cfg.chunk * 5} tokens: "
+        f"(b) fine-tuning step, batch {src.cfg.batch_size} x {L} tokens: "
         f"{t_step * 1e3:.1f} ms, {flops / 1e9:.0f} GFLOP/s = {flops / peak:.0%} of fp32 mm "
         f"({peak / 1e9:.0f} GFLOP/s)"
     )

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from timing import matmul_peak_flops, timeit
+from timing import fine_tuning_step, matmul_peak_flops, timeit, train_flops
 
 from betrans.experiments.presets import PAPER, make_config
 from betrans.training import Trainer, collect_random
@@ -106,7 +106,7 @@ def train_interleaved(
         return {name: (wall[name], dict(spent)) for name, (_, spent) in trainers.items()}
 
 
-def fine_tuning_step(
+def time_fine_tuning(
     steps: int, preset: str, latent: dict[str, Any], kernels: bool = False
 ) -> tuple[float, float, dict[str, float]]:
     """Seconds of one fine-tuning step (J_DN forward, backward, Adam on 32 windows), its
@@ -117,16 +117,7 @@ def fine_tuning_step(
     buf = collect_random(tr.cfg.env_config(), 4000, c.pretrain_envs, seed=0)
     rng = np.random.default_rng(0)
     windows = [src.sample_windows(buf, rng, c.batch_size) for _ in range(4)]
-    src.model.train()
-    n = [0]
-
-    def step() -> None:
-        loss = src.dn_losses(windows[n[0] % 4])["total"]
-        src.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        src.opt.step()
-        n[0] += 1
-
+    step = fine_tuning_step(src, windows)
     t = timeit(step, 6)
     other: dict[str, float] = {}
     if kernels:
@@ -139,12 +130,7 @@ def fine_tuning_step(
         other["compile (once)"] = time.perf_counter() - t0
         other["torch.compile"] = timeit(step, 6)
         src.model.gpt = eager
-    L, H = 2 * c.chunk * c.tokens_per_step, c.n_embd
-    tokens = c.batch_size * L
-    # per layer: qkv, projection and the 4H MLP (12 H^2 a token), and q k^T and att v
-    # (causal: half of 2 * 2 * L^2 * H a window); backward twice the forward
-    per_layer = 2 * tokens * 12 * H * H + 2 * c.batch_size * L * L * H
-    return t, 3 * c.n_layer * per_layer, other
+    return t, train_flops(src, 2 * c.chunk * c.tokens_per_step, c.batch_size), other
 
 
 def main() -> None:
@@ -183,7 +169,7 @@ def main() -> None:
     out: dict[str, Any] = {"steps": args.steps, "sac_s": t_sac, "peak_flops": peak}
     for name, (t_bt, parts) in done.items():
         latent = runs[name][1]
-        t_ft, flops, other = fine_tuning_step(args.steps, args.preset, latent, args.kernels)
+        t_ft, flops, other = time_fine_tuning(args.steps, args.preset, latent, args.kernels)
         rest = t_bt - sum(parts.get(k, 0.0) for k in PARTS)
         print(f"{name}: {t_bt:.1f} s = {t_bt / t_sac:.2f}x SAC")
         for k in PARTS:
