@@ -34,6 +34,7 @@ from betrans.latents.betrans.dynamics import (
 from betrans.latents.betrans.store import LatentStore, next_is_successor
 from betrans.latents.betrans.windows import (
     TrainingWindows,
+    as_step_tokens,
     block_start,
     sample_windows,
     step_tokens,
@@ -353,9 +354,8 @@ class BeTransLatent(LatentSource):
         in_block = np.arange(L)[None] < tw.span[:, None]
         mask = to(tw.w.mask[:, :L] & in_block, self.device)
         tok = tokens(tw.w, L, self.n_actions, self.device)
-        if self.P == 1:
-            h = self.model(**step_tokens(tw.w, L, self.n_actions, self.device))
-            out = self.model.readouts(h, actions=tok["actions"])
+        if self.P == 1:  # the same steps, one token each; the targets stay ``tok``'s
+            out = self.model.readouts(self.model(**as_step_tokens(tok)), actions=tok["actions"])
         else:
             out = self.model.readouts(self.model(**tok))
         return losses.prediction_losses(out, tok, mask)

@@ -61,16 +61,20 @@ def transition(tok: dict[str, Tensor]) -> dict[str, Tensor]:
     return {k: v for k, v in tok.items() if k != "states"}
 
 
-def step_tokens(
-    w: Window, n: int, n_actions: int, device: torch.device | str = "cpu"
-) -> dict[str, Tensor]:
-    """Inputs of one token per step for steps 0..n-1 of windows ``w``: each step's state and
-    the transition into it (step k-1's; zeros, and ignored, for the window's first)."""
-    tok = tokens(w, n, n_actions, device)
+def as_step_tokens(tok: dict[str, Tensor]) -> dict[str, Tensor]:
+    """The one-token-per-step inputs of full steps' token inputs ``tok``: each step's state
+    and the transition into it (step k-1's; zeros, and ignored, for the window's first)."""
     into = {
         k: torch.cat([torch.zeros_like(v[:, :1]), v[:, :-1]], 1) for k, v in transition(tok).items()
     }
     return {"states": tok["states"], **into}
+
+
+def step_tokens(
+    w: Window, n: int, n_actions: int, device: torch.device | str = "cpu"
+) -> dict[str, Tensor]:
+    """Inputs of one token per step for steps 0..n-1 of windows ``w`` (``as_step_tokens``)."""
+    return as_step_tokens(tokens(w, n, n_actions, device))
 
 
 @dataclass
