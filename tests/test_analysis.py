@@ -148,6 +148,31 @@ def test_stratified_bootstrap_interval():
     np.testing.assert_array_equal(both[:, 0], first)
 
 
+def test_paired_cluster_interval_resamples_whole_clusters():
+    a = np.array([1, 1, 0, 0, 1, 0], dtype=float)
+    assert stats.paired_cluster_ci(a, a, np.arange(6)) == (0.0, 0.0, 0.0)
+    ones, zeros = np.ones(6), np.zeros(6)
+    assert stats.paired_cluster_ci(ones, zeros, [0, 0, 1, 1, 2, 2]) == (1.0, 1.0, 1.0)
+    # a probe right on every step of half the sessions and wrong on the rest: the difference
+    # of 0.5 is known only as well as 10 sessions tell it, not as well as 1,000 steps would
+    rng = np.random.default_rng(0)
+    session = np.repeat(np.arange(10), 100)
+    right = (session % 2 == 0).astype(float)
+    point, lo, hi = stats.paired_cluster_ci(right, np.zeros(1000), session)
+    assert point == 0.5 and lo <= 0.25 and hi >= 0.75
+    _, lo_i, hi_i = stats.paired_cluster_ci(right, np.zeros(1000), np.arange(1000))
+    assert hi_i - lo_i < 0.1  # the same steps taken as independent: a false precision
+    # the interval covers a true difference of independent noise, and the call is seeded
+    b = (rng.random(4000) < 0.3).astype(float)
+    c = (rng.random(4000) < 0.4).astype(float)
+    groups = np.repeat(np.arange(200), 20)
+    point, lo, hi = stats.paired_cluster_ci(c, b, groups)
+    assert lo < 0.1 < hi and lo < point < hi
+    assert stats.paired_cluster_ci(c, b, groups) == (point, lo, hi)
+    with pytest.raises(ValueError, match="one non-zero length"):
+        stats.paired_cluster_ci(c, b[:10], groups)
+
+
 def test_probability_of_improvement_by_hand():
     poi = stats.probability_of_improvement
     assert poi([np.array([2.0, 3.0])], [np.array([0.0, 1.0])]) == 1.0

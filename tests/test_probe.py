@@ -192,6 +192,31 @@ def test_an_oracle_latent_gives_the_maximal_gain_where_the_state_shows_nothing()
     assert abs(s["previous_gain"]) < 0.1 and s["previous"] < s["chance"] + 0.1
 
 
+def test_each_gain_has_its_interval_and_training_gain_is_trained_over_untrained():
+    """An Oracle latent beside a random untrained one: the trained gain and the training
+    gain are both near the maximum, with intervals over the scored sessions that exclude 0;
+    a trained latent equal to its untrained twin has a training gain of exactly 0."""
+    rng = np.random.default_rng(1)
+    labels, clock, obs, sessions = _episodes(rng, episodes=160, steps=5, n_targets=9)
+    one_hot = np.eye(9, dtype=np.float32)[labels]
+    rand = rng.standard_normal((len(labels), 9)).astype(np.float32)
+    data = _data(labels, np.full(len(labels), -1), sessions, z=one_hot, obs=obs, zu=rand)
+    s = probe.score(data, n_classes=9)["start"]
+    for gain in ("trained_gain", "untrained_gain", "previous_gain", "training_gain"):
+        lo, hi = s[f"{gain}_ci"]
+        assert lo <= s[gain] <= hi, gain
+    assert s["training_gain"] == pytest.approx(s["state_trained"] - s["state_untrained"])
+    assert s["training_gain"] > 0.8 and s["training_gain_ci"][0] > 0.7
+    lo, hi = s["untrained_gain_ci"]
+    assert lo < 0.05 and hi - lo < 0.2  # a random latent: a gain near 0
+    same = probe.score(_data(labels, np.full(len(labels), -1), sessions, z=rand, obs=obs),
+                       n_classes=9)["start"]  # fmt: skip
+    assert same["training_gain"] == 0.0 and same["training_gain_ci"] == [0.0, 0.0]
+    few = probe.score(_data(np.arange(30) % 3, np.full(30, -1), np.repeat(np.arange(6), 5)),
+                      n_classes=3)["start"]  # fmt: skip
+    assert few["training_gain"] is None and few["training_gain_ci"] is None
+
+
 def test_probe_decodes_a_one_hot_latent():
     rng = np.random.default_rng(2)
     labels = rng.integers(0, 6, size=400)
@@ -236,6 +261,9 @@ def test_tables_and_figure_tolerate_a_probe_json_without_the_gains(tmp_path):
     ]
     text = probe.format_table({"old": results[tmp_path / "old"]})
     assert "| old | lili | start | 10 | - |" in text and "| old | lili | - | - |" in text
+    rows = {**rows, "trained_gain_ci": [0.25, 0.35], "training_gain": 0.2}
+    text = probe.format_table({"new": {"method": "betrans", "scores": {"start": rows}}})
+    assert "| +0.300 [+0.250, +0.350] | +0.100 | +0.200 | +0.200 |" in text
 
 
 @pytest.fixture(scope="module")

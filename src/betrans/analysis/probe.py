@@ -93,6 +93,7 @@ from typing import Any
 
 import numpy as np
 
+from betrans.analysis.stats import paired_cluster_ci
 from betrans.rundir import (
     CHECKPOINT,
     CONFIG,
@@ -118,6 +119,13 @@ MIN_ROWS = 20  # a phase with fewer steps in either half is not probed (None)
 MAX_FIT = 2000  # each probe is fit on at most this many of its fit-half steps (a fixed draw)
 VERSION = 3  # bump when the definition changes: older probe.json files are recomputed
 PHASES = ("start", "return", "hit", "miss")  # the scored phases ("incoming" never is)
+GAIN_REPS = 2000  # bootstrap resamples of a gain's interval (over the scored sessions)
+# (gain, input, the input it is over): each gain is the MLP accuracy of the input minus that
+# of the base, on the same scored steps; ``training_gain`` is what training adds to v
+GAINS = (("trained_gain", "state_trained", "state"),
+         ("untrained_gain", "state_untrained", "state"),
+         ("previous_gain", "state_previous", "state"),
+         ("training_gain", "state_trained", "state_untrained"))  # fmt: skip
 _CODES = {"incoming": 0, "start": 1, "return": 2, "hit": 3, "miss": 4, "unset": 5}
 
 
@@ -419,11 +427,11 @@ def one_hot_previous(previous: np.ndarray, n_classes: int) -> np.ndarray:
     return np.eye(n_classes + 1, dtype=np.float32)[previous + 1][:, 1:]
 
 
-def _accuracy(fitter: Any, x: np.ndarray, y: np.ndarray, fit: np.ndarray, held: np.ndarray,
-              n_classes: int) -> float | None:  # fmt: skip
-    """Held-out accuracy of ``fitter(x[fit], y[fit], n_classes)`` on ``x[held]``, fit on at
-    most ``MAX_FIT`` of the fit rows (drawn with a fixed seed); None when either half has
-    fewer than ``MIN_ROWS`` steps."""
+def _correct(fitter: Any, x: np.ndarray, y: np.ndarray, fit: np.ndarray, held: np.ndarray,
+             n_classes: int) -> np.ndarray | None:  # fmt: skip
+    """Whether ``fitter(x[fit], y[fit], n_classes)`` predicts each ``held`` row right (a bool
+    per held row, in order), fit on at most ``MAX_FIT`` of the fit rows (drawn with a fixed
+    seed); None when either half has fewer than ``MIN_ROWS`` steps."""
     rows = np.flatnonzero(fit)
     if len(rows) < MIN_ROWS or held.sum() < MIN_ROWS:
         return None
@@ -431,7 +439,14 @@ def _accuracy(fitter: Any, x: np.ndarray, y: np.ndarray, fit: np.ndarray, held: 
         rows = np.sort(np.random.default_rng(0).choice(rows, MAX_FIT, replace=False))
     with torch_threads(1):
         predict = fitter(x[rows], y[rows], n_classes)
-        return float(np.mean(predict(x[held]) == y[held]))
+        return predict(x[held]) == y[held]
+
+
+def _accuracy(fitter: Any, x: np.ndarray, y: np.ndarray, fit: np.ndarray, held: np.ndarray,
+              n_classes: int) -> float | None:  # fmt: skip
+    """Held-out accuracy of ``_correct``'s probe (None where it is)."""
+    right = _correct(fitter, x, y, fit, held, n_classes)
+    return None if right is None else float(np.mean(right))
 
 
 @contextlib.contextmanager
@@ -483,15 +498,19 @@ def _phase_row(data: ProbeData, m: np.ndarray, fit: np.ndarray, n_classes: int) 
         row[name] = _accuracy(fit_probe, z, y, f, h, n_classes)
         row[f"{name}_knn"] = _accuracy(fit_knn, z, y, f, h, n_classes)
     previous = one_hot_previous(data.previous, n_classes)
+    right = {}
     for name, x in (("state", s), ("state_trained", np.concatenate([s, zt], axis=1)),
                     ("state_untrained", np.concatenate([s, zu], axis=1)),
                     ("state_previous", np.concatenate([s, previous], axis=1)),
                     ("trained_mlp", zt)):  # fmt: skip
-        row[name] = _accuracy(fit_mlp, x, y, f, h, n_classes)
-    for gain, name in (("trained_gain", "state_trained"),
-                       ("untrained_gain", "state_untrained"),
-                       ("previous_gain", "state_previous")):  # fmt: skip
-        row[gain] = None if row["state"] is None else row[name] - row["state"]
+        right[name] = _correct(fit_mlp, x, y, f, h, n_classes)
+        row[name] = None if right[name] is None else float(np.mean(right[name]))
+    for gain, name, base in GAINS:
+        row[gain] = row[f"{gain}_ci"] = None
+        if right[base] is not None:
+            _, lo, hi = paired_cluster_ci(right[name], right[base], data.session[h],
+                                          reps=GAIN_REPS)  # fmt: skip
+            row[gain], row[f"{gain}_ci"] = row[name] - row[base], [lo, hi]
     return row
 
 
@@ -646,6 +665,16 @@ def _f(v: Any, sign: bool = False) -> str:
     return f"{v:+.3f}" if sign else f"{v:.3f}"
 
 
+def _cell(row: dict[str, Any], key: str, signed: bool) -> str:
+    """``row[key]`` as a table cell, with its interval ``row[key + "_ci"]`` where the row
+    has one (a gain: ``+0.078 [+0.012, +0.141]``)."""
+    ci = row.get(f"{key}_ci")
+    text = _f(row.get(key), signed)
+    if isinstance(ci, list) and len(ci) == 2 and text != "-":
+        text += f" [{_f(ci[0], signed)}, {_f(ci[1], signed)}]"
+    return text
+
+
 # (key in a phase's scores, column heading, signed) of the ``betrans probe`` table
 COLUMNS = (
     ("state", "[s]", False),
@@ -655,6 +684,7 @@ COLUMNS = (
     ("trained_gain", "trained gain", True),
     ("untrained_gain", "untrained gain", True),
     ("previous_gain", "previous gain", True),
+    ("training_gain", "training gain", True),
     ("trained_mlp", "v (MLP)", False),
     ("trained", "v (linear)", False),
     ("trained_knn", "v (kNN)", False),
@@ -681,7 +711,7 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
     for name, r in results.items():
         for phase in PHASES:
             s = r["scores"].get(phase, {})
-            cells = " | ".join(_f(s.get(c), signed) for c, _, signed in COLUMNS)
+            cells = " | ".join(_cell(s, c, signed) for c, _, signed in COLUMNS)
             lines.append(f"| {name} | {r['method']} | {phase} | {s.get('n', '-')} | {cells} |")
     lines += [
         "",
@@ -768,6 +798,8 @@ TABLE = (
     ("miss:trained_gain", "miss: trained gain", True),
     ("miss:untrained_gain", "miss: untrained gain", True),
     ("miss:previous_gain", "miss: previous gain", True),
+    ("start:training_gain", "start: training gain", True),
+    ("miss:training_gain", "miss: training gain", True),
     ("return:trained_gain", "return: trained gain", True),
     ("hit:trained_gain", "hit: trained gain", True),
     ("clock:trained", "clock: trained", False),

@@ -100,6 +100,32 @@ def bootstrap_ci(
     return point, lo, hi
 
 
+def paired_cluster_ci(
+    a: np.ndarray,
+    b: np.ndarray,
+    cluster: np.ndarray,
+    reps: int = REPS,
+    confidence: float = CONFIDENCE,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """``mean(a) - mean(b)`` of two paired per-item scores (e.g. 0/1 correctness of two
+    probes on the same held-out steps) with its percentile-bootstrap interval over
+    ``cluster`` (the items of a cluster are resampled together: steps of one session are not
+    independent): ``(point, lo, hi)``. ``reps`` resamples of the clusters with replacement;
+    each resample's difference is of the items it holds, so clusters weigh by their size."""
+    a, b = np.asarray(a, dtype=float).ravel(), np.asarray(b, dtype=float).ravel()
+    if a.shape != b.shape or a.shape != np.shape(np.ravel(cluster)) or not len(a):
+        raise ValueError("paired_cluster_ci needs a, b and cluster of one non-zero length")
+    ids, inv = np.unique(np.ravel(cluster), return_inverse=True)
+    diff = np.bincount(inv, weights=a - b, minlength=len(ids))
+    size = np.bincount(inv, minlength=len(ids)).astype(float)
+    rng = np.random.default_rng(seed)
+    draw = rng.integers(0, len(ids), size=(reps, len(ids)))
+    dist = diff[draw].sum(axis=1) / size[draw].sum(axis=1)
+    lo, hi = percentile_interval(dist, confidence)
+    return float(diff.sum() / size.sum()), lo, hi
+
+
 def iqm_ci(
     tasks: Tasks, reps: int = REPS, confidence: float = CONFIDENCE, seed: int = 0
 ) -> tuple[float, float, float]:
