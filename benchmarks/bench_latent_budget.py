@@ -12,9 +12,12 @@ initialised (the untrained-encoder control), beside the gain of [s, previous tar
 trivial rule's information) and the episode clock decoded from v.
 
 Both windows: the one derived from the human's history (``chunk`` = lf_episodes x episode
-steps, 51 steps at the default co-pass) and the paper's 125-token block (``chunk=12
-block_size=125``). ``--variant KEY=VALUE`` adds a row set with that BeTrans option changed
-(e.g. ``pretrain_dn=false``, ``log_std_init=None``, ``dn_inputs=actions``).
+steps, 51 steps at the default co-pass) and the paper's 125-token block (``chunk=12``, 25
+steps: ``block_size=125`` in the paper's five-token layout, 25 with one token per step, the
+`paper` profile's). The training gain ([s, v] over [s, v untrained], with its 95% interval
+over the scored sessions) is what fine-tuning added to the latent. ``--variant KEY=VALUE``
+adds a row set with that BeTrans option changed (e.g. ``pretrain_dn=false``,
+``log_std_init=None``, ``dn_inputs=actions``).
 
 Run: python benchmarks/bench_latent_budget.py [--presets fixed changing]
      [--budgets 0 125 250 500 1000] [--windows derived paper] [--variant KEY=VALUE ...]
@@ -35,6 +38,18 @@ from betrans.robots import StayRobot
 from betrans.training import collect_robot, pretrain
 
 WINDOWS = {"derived": {}, "paper": {"chunk": 12, "block_size": 125}}
+TOKENS = 5  # tokens a step of the paper's layout: its 125-token block is 25 steps
+
+
+def window_options(name: str, opts: dict) -> dict:
+    """The options of a window: the paper's is 25 steps (125 tokens in its layout, 25 with
+    one token per step), the derived one the source's default."""
+    out = dict(WINDOWS[name])
+    if "block_size" in out:
+        out["block_size"] = out["block_size"] * opts.get("tokens_per_step", TOKENS) // TOKENS
+    return out
+
+
 PHASES = ("start", "miss", "return", "hit")
 
 
@@ -66,6 +81,12 @@ def cell(v) -> str:
     return "-" if v is None else f"{v:+.2f}"
 
 
+def ci_cell(row: dict, key: str) -> str:
+    """A gain with its interval over the scored sessions: ``+0.05 [-0.02, +0.11]``."""
+    ci = row.get(f"{key}_ci")
+    return cell(row.get(key)) + ("" if ci is None else f" [{cell(ci[0])}, {cell(ci[1])}]")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--presets", nargs="+", default=["fixed", "changing"])
@@ -87,16 +108,17 @@ def main() -> None:
         f"seed {args.seed}"
     )
     head = " | ".join(f"{p} gain (untrained)" for p in PHASES)
-    print(f"| preset | window | variant | updates | J_sr | {head} | [s, previous] start / "
-          "miss | clock from v | fine-tune s |")  # fmt: skip
-    print("|" + "---|" * (8 + len(PHASES)))
+    print(f"| preset | window | variant | updates | J_sr | {head} | training gain start / miss "
+          "| [s, previous] start / miss | clock from v | fine-tune s |")  # fmt: skip
+    print("|" + "---|" * (9 + len(PHASES)))
     for preset in args.presets:
         cfg = CoPassConfig(preset=preset)
         train = collect_robot(cfg, StayRobot(cfg, args.seed), args.steps, 16, args.seed, args.eps)
         held_cfg = cfg.replace(humans="eval")
         for window in args.windows:
             for name, extra in variants:
-                opts = {**base, **WINDOWS[window], **extra}
+                opts = {**base, **extra}
+                opts.update(window_options(window, opts))
                 src = BeTransLatent(OBS_DIM, N_ACTIONS, cfg, seed=args.seed, **opts)
                 untrained = BeTransLatent(OBS_DIM, N_ACTIONS, cfg, seed=args.seed, **opts)
                 pretrain(src, cfg)
@@ -117,10 +139,12 @@ def main() -> None:
                         for p in PHASES
                     )
                     prev = " / ".join(cell(sc[p]["previous_gain"]) for p in ("start", "miss"))
+                    credit = " / ".join(ci_cell(sc[p], "training_gain") for p in ("start", "miss"))
                     clock = probe.score_clock(data)
                     print(
                         f"| {preset} | {window} | {name} | {budget} | {j_sr:.4f} | {gains} | "
-                        f"{prev} | {clock['trained']:.2f} (untrained {clock['untrained']:.2f}) | "
+                        f"{credit} | {prev} | {clock['trained']:.2f} "
+                        f"(untrained {clock['untrained']:.2f}) | "
                         f"{spent:.0f} |",
                         flush=True,
                     )
