@@ -11,7 +11,7 @@ import textwrap
 from typing import Any, NoReturn
 
 from betrans.envs.config import PRESETS
-from betrans.options import Option, coerce, option_table
+from betrans.options import Option, coerce, option_table, parse_value
 
 
 class _Parser(argparse.ArgumentParser):
@@ -26,10 +26,7 @@ def _kv(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
     key, value = text.split("=", 1)
-    try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
+    return key, parse_value(value)
 
 
 # ---------------------------------------------------------------------------- train
@@ -1271,6 +1268,89 @@ def _add_probe_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_probe)
 
 
+def _add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
+    from betrans.analysis.transfer import PARTNERS, TABLE_JSON, TABLE_MD
+
+    p = sub.add_parser(
+        "benchmark",
+        help="score trained robots, without further training, on partners they were not "
+        "trained with: the transfer table",
+        description=(
+            "Play each robot's greedy policy on held-out humans of each partner, as `betrans "
+            "evaluate --partner` does, and tabulate per group of seeds (experiment, method) "
+            "and partner the IQM of the seeds' hit rates with its 95%% bootstrap interval. "
+            f"Writes OUT/{TABLE_JSON} (every score; an interrupted benchmark resumes, scores of "
+            f"an unchanged robot are reused) and OUT/{TABLE_MD}, and prints the table."
+        ),
+    )
+    p.add_argument(
+        "robots", nargs="+", metavar="ROBOT",
+        help="a run folder, pretrained:NAME, or a folder below which every finished run with "
+        "a checkpoint is a robot",
+    )  # fmt: skip
+    p.add_argument(
+        "--partner", dest="partner_specs", action="append", default=None, metavar="'NAME K=V'",
+        help="a partner to play against, its name and options (values JSON where they parse), "
+        "e.g. 'alternator per=pass'; 'own': the one the robot was trained with; repeatable "
+        f"(default: {'; '.join(PARTNERS)})",
+    )  # fmt: skip
+    p.add_argument(
+        "--humans", type=int, default=None,
+        help="held-out humans per robot and partner, one session each (default: the run's "
+        "eval_envs)",
+    )  # fmt: skip
+    p.add_argument(
+        "--episodes", type=int, default=None,
+        help="episodes per human (default: the run's eval_episodes, else a session)",
+    )  # fmt: skip
+    p.add_argument(
+        "--seed", type=int, default=None,
+        help="seed of the held-out humans (default: the run's eval_seed)",
+    )  # fmt: skip
+    p.add_argument("--out", default="benchmark", help="folder of the table (default: benchmark)")
+    p.add_argument(
+        "--workers", type=int, default=1,
+        help="robots scored at the same time, one process and one thread each (default: 1)",
+    )  # fmt: skip
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_trust_option(p)
+    p.set_defaults(func=_benchmark)
+
+
+def _benchmark(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from betrans import partners as registry
+    from betrans.analysis.transfer import (
+        PARTNERS,
+        benchmark,
+        find_robots,
+        format_table,
+        parse_partner,
+    )
+    from betrans.training import MAX_SEED
+
+    for flag in ("humans", "episodes", "workers"):
+        _positive(f"--{flag}", getattr(args, flag))
+    if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
+        raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
+    specs = [parse_partner(t) for t in (args.partner_specs or PARTNERS)]
+    robots = find_robots(args.robots)
+    named = tuple(s.name for s in specs if s.name and registry.imports_code(s.name))
+    trusted = named + (("*",) if args.trust_partner else ())
+    bar = tqdm(total=len(robots), desc="benchmark", unit="robot", disable=args.no_progress)
+    with registry.trusting(*named, every=args.trust_partner):
+        doc = benchmark(
+            robots, specs, args.out, args.humans, args.episodes, args.seed, args.workers,
+            trusted, on_robot=lambda run_dir, n: bar.update(1),
+        )  # fmt: skip
+    bar.close()
+    print(format_table(doc))
+    n = sum(len(r["keys"]) for r in doc["robots"].values())
+    print(f"{len(robots)} robots x {len(specs)} partners ({n} scores) in {args.out}")
+    return 0
+
+
 def _add_export_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "export",
@@ -1533,6 +1613,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_report_parser(sub)
     _add_main_job_parser(sub)
     _add_probe_parser(sub)
+    _add_benchmark_parser(sub)
     _add_export_parser(sub)
     _add_export_results_parser(sub)
     _add_seal_parser(sub)

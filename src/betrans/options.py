@@ -179,13 +179,19 @@ def _bool(text: str) -> bool:
     raise ValueError("expected true or false")
 
 
+def parse_value(text: str) -> Any:
+    """The value of command-line text: JSON where it parses (numbers, true/false, lists,
+    objects), else the text itself. The one grammar of every ``KEY=VALUE`` option."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
 def _from_text(tp: Any, text: str) -> Any:
     """Convert CLI text to type ``tp`` (raises ValueError/TypeError when it does not fit)."""
     if tp is Any:
-        try:
-            return json.loads(text)
-        except json.JSONDecodeError:
-            return text
+        return parse_value(text)
     if _is_union(tp):
         members = _args(tp)
         if type(None) in members and text.strip().lower() in ("none", "null"):

@@ -1,0 +1,326 @@
+"""Zero-shot transfer: trained robots scored, without further training, on partners they were
+not trained with (``betrans benchmark``).
+
+Each robot (a run folder with its checkpoint, or a shipped ``pretrained:NAME``) plays the
+greedy policy it was trained to, on held-out humans of each partner, exactly as ``betrans
+evaluate --partner`` does (``training.evaluate``: the run's ``eval_seed`` and human sets, so
+held-out human i is the same human whatever ``humans``). A partner is given as text, the
+partner's name and its options: ``"alternator per=pass"``, ``"biased drift=false"``, or
+``own`` for the partner the robot was trained with; values are JSON where they parse.
+
+The table has one row per group of seeds (experiment, game settings, method and its
+variant label, as ``analysis.runs`` groups them) and one column per partner; a cell is the
+IQM of the seeds' hit rates with its 95% percentile-bootstrap interval over seeds
+(``stats.iqm_ci``). Every robot x partner score is kept in ``OUT/transfer.json``, written
+atomically after each robot, so an interrupted benchmark goes on where it stopped, and a
+score is reused while its robot's checkpoint and the evaluation settings are unchanged.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from betrans.analysis import stats
+from betrans.analysis.runs import Group, load_run
+from betrans.options import parse_value
+from betrans.rundir import CHECKPOINT, CONFIG, DONE, atomic_write_text, read_json
+
+#: the partners of the default table: the robot's own, the paper's human with each of its
+#: settings changed, and the scripted partners whose next target depends on the history in
+#: other ways (``betrans partners`` describes each)
+PARTNERS = (
+    "own",
+    "biased drift=false",
+    "biased stochastic=true",
+    "biased lf_episodes=10",
+    'biased population={"weights":[1,0,0]}',
+    'biased population={"weights":[0,0,1]}',
+    "lagged-follower",
+    "alternator",
+    "alternator per=pass",
+    "miss-seeker",
+)
+OWN = "own"
+TABLE_JSON = "transfer.json"
+TABLE_MD = "transfer.md"
+VERSION = 1  # of a score's key: a change of what a score means makes every score stale
+
+
+@dataclass(frozen=True)
+class PartnerSpec:
+    """One column: ``label`` as given, the partner's ``name`` (None: the robot's own) and
+    its options."""
+
+    label: str
+    name: str | None
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+def parse_partner(text: str) -> PartnerSpec:
+    """``"NAME KEY=VALUE ..."`` (``own``: the robot's own partner) as a ``PartnerSpec``,
+    its options checked against the partner's (``partners.check_options``). ``ValueError``
+    naming the partner spec for an unknown partner or a bad option."""
+    from betrans import partners
+
+    words = str(text).split()
+    if not words:
+        raise ValueError("--partner: an empty partner spec (give NAME [KEY=VALUE ...])")
+    name, options = words[0], {}
+    for word in words[1:]:
+        key, eq, value = word.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--partner {text!r}: expected KEY=VALUE after the name, got {word!r}")
+        options[key] = parse_value(value)
+    if name == OWN:
+        if options:
+            raise ValueError(f"--partner {text!r}: '{OWN}' (the robot's own partner) takes no options")
+        return PartnerSpec(" ".join(words), None, {})
+    try:
+        partners.check_options(name, options, convert=False)
+    except ValueError as err:
+        raise ValueError(f"--partner {text!r}: {err}") from None
+    return PartnerSpec(" ".join(words), name, options)
+
+
+def find_robots(specs: Iterable[str]) -> list[Path]:
+    """The robots' run folders: each spec is a run folder, ``pretrained:NAME``, or a folder
+    below which every finished run folder with a checkpoint counts (sorted). ``ValueError``
+    naming the spec that holds none."""
+    from betrans.play.robot import PREFIX, resolve_robot
+
+    out: list[Path] = []
+    for spec in specs:
+        path = Path(spec)
+        if spec.startswith(PREFIX) or (path / CONFIG).is_file():
+            out.append(resolve_robot(spec, own_partner=False))
+            continue
+        if not path.is_dir():
+            raise ValueError(f"robot {spec}: no such folder (nor pretrained:NAME)")
+        found = []
+        for c in sorted(path.rglob(CONFIG)):
+            if (c.parent / CHECKPOINT).is_file() and (c.parent / DONE).is_file():
+                try:
+                    _describe(c.parent)
+                except ValueError as err:  # one odd folder does not stop the benchmark
+                    warnings.warn(f"{err}: skipped", stacklevel=2)
+                    continue
+                found.append(c.parent)
+        if not found:
+            raise ValueError(
+                f"robot {spec}: no finished run folder with a {CHECKPOINT} below it (results "
+                "exported without checkpoints hold no robot)"
+            )
+        out.extend(found)
+    return list(dict.fromkeys(p.resolve() for p in out))
+
+
+def _stamp(run_dir: Path) -> list[int]:
+    st = (run_dir / CHECKPOINT).stat()
+    return [st.st_size, st.st_mtime_ns]
+
+
+def score_key(run_dir: Path, partner: PartnerSpec, humans: int | None, episodes: int | None,
+              seed: int | None) -> str:  # fmt: skip
+    """What a score was computed from: the robot (its folder and checkpoint), the partner
+    and the evaluation settings."""
+    text = json.dumps(
+        {
+            "robot": str(Path(run_dir).resolve()),
+            "checkpoint": _stamp(Path(run_dir)),
+            "partner": partner.name,
+            "options": partner.options,
+            "humans": humans,
+            "episodes": episodes,
+            "seed": seed,
+            "v": VERSION,
+        },
+        sort_keys=True,
+        default=str,
+    )
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def score(run_dir: Path | str, partner: PartnerSpec, humans: int | None = None,
+          episodes: int | None = None, seed: int | None = None) -> dict[str, Any]:  # fmt: skip
+    """The robot of ``run_dir`` against held-out humans of ``partner``: its hit rate and
+    mean return, as ``betrans evaluate --partner`` gives them (defaults: the run's
+    ``eval_envs`` humans, its evaluation episodes, its ``eval_seed``)."""
+    from betrans.training import RunPolicy, evaluate
+
+    t0 = time.perf_counter()
+    try:  # a partner's own checks run when it is built: name the partner and the robot
+        policy = RunPolicy(run_dir, partner=partner.name, partner_options=partner.options)
+        cfg = policy.cfg
+        env_cfg = cfg.env_config(humans="eval")
+        humans = humans or cfg.eval_envs
+        episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
+        returns = evaluate(
+            cfg, policy.agent, policy.source, episodes, env_cfg=env_cfg, envs=humans,
+            seed=cfg.eval_seed if seed is None else seed, set_size=cfg.eval_envs,
+        )  # fmt: skip
+    except ValueError as err:
+        raise ValueError(f"--partner {partner.label!r} with robot {run_dir}: {err}") from None
+    return {
+        "hit_rate": float(returns.mean() / env_cfg.passes),
+        "return": float(returns.mean()),
+        "humans": int(humans),
+        "episodes": int(episodes),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+
+
+def _score_robot(run_dir: str, partners: list[PartnerSpec], todo: list[int], humans: Any,
+                 episodes: Any, seed: Any, trusted: tuple[str, ...]) -> list[dict[str, Any]]:  # fmt: skip
+    """One robot's scores on the partners of index ``todo`` (a worker's task)."""
+    import torch
+
+    from betrans import partners as registry
+
+    torch.set_num_threads(1)
+    registry.trust(*(t for t in trusted if t != "*"), every="*" in trusted)
+    return [score(run_dir, partners[i], humans, episodes, seed) for i in todo]
+
+
+def _describe(run_dir: Path) -> dict[str, Any]:
+    try:
+        run = load_run(run_dir)
+    except (OSError, KeyError, TypeError, ValueError) as err:
+        raise ValueError(f"robot {run_dir}: not a readable finished run ({err})") from None
+    group = Group(run.experiment, run.variant, run.method, run.variant_label)
+    return {
+        "experiment": run.experiment,
+        "preset": dict(run.variant).get("preset"),
+        "variant": [list(kv) for kv in run.variant],
+        "method": run.method,
+        "name": group.name,
+        "seed": run.seed,
+    }
+
+
+def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path | str,
+              humans: int | None = None, episodes: int | None = None, seed: int | None = None,
+              workers: int = 1, trusted: tuple[str, ...] = (),
+              on_robot: Callable[[Path, int], None] | None = None) -> dict[str, Any]:  # fmt: skip
+    """Score every robot on every partner; write and return ``OUT/transfer.json``: the
+    scores (per robot: its group and, per partner label, the score) and the table. Scores
+    already in the file for the same robot checkpoint and settings are reused. ``workers``
+    processes score robots at the same time; ``on_robot(run_dir, scored)`` after each."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        kept = read_json(out / TABLE_JSON).get("scores", {})
+    except (OSError, ValueError):
+        kept = {}
+    kept = kept if isinstance(kept, dict) else {}
+    partners = list(partners)
+    doc: dict[str, Any] = {
+        "partners": [p.label for p in partners],
+        "settings": {"humans": humans, "episodes": episodes, "seed": seed},
+        "robots": {},
+        "scores": kept,
+    }
+    tasks = []
+    for run_dir in robots:
+        keys = [score_key(run_dir, p, humans, episodes, seed) for p in partners]
+        doc["robots"][str(run_dir)] = {**_describe(run_dir), "keys": keys}
+        todo = [i for i, k in enumerate(keys) if k not in kept]
+        if todo:
+            tasks.append((run_dir, keys, todo))
+        elif on_robot is not None:
+            on_robot(run_dir, 0)
+
+    def done(run_dir: Path, keys: list[str], todo: list[int], results: list[dict]) -> None:
+        for i, result in zip(todo, results, strict=True):
+            kept[keys[i]] = {"partner": partners[i].label, **result}
+        _write(out, doc, partners)
+        if on_robot is not None:
+            on_robot(run_dir, len(todo))
+
+    args = (humans, episodes, seed, tuple(trusted))
+    if workers <= 1 or len(tasks) <= 1:
+        for run_dir, keys, todo in tasks:
+            done(run_dir, keys, todo, _score_robot(str(run_dir), partners, todo, *args))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        ctx = mp.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as pool:
+            futures = {
+                pool.submit(_score_robot, str(r), partners, todo, *args): (r, keys, todo)
+                for r, keys, todo in tasks
+            }
+            for fut in as_completed(futures):
+                done(*futures[fut], fut.result())
+    return _write(out, doc, partners)
+
+
+def table(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """The rows of the transfer table: per group of seeds, its description and per partner
+    ``(iqm, lo, hi, n)`` of the seeds' hit rates (None where no seed was scored)."""
+    groups: dict[tuple, dict[str, Any]] = {}
+    for info in doc["robots"].values():
+        key = (info["experiment"], json.dumps(info["variant"]), info["name"])
+        row = groups.setdefault(
+            key,
+            {k: info[k] for k in ("experiment", "preset", "method", "name")} | {"seeds": []},
+        )
+        row["seeds"].append(info["seed"])
+        row.setdefault("hits", [[] for _ in doc["partners"]])
+        for i, k in enumerate(info["keys"]):
+            if k in doc["scores"]:
+                row["hits"][i].append(doc["scores"][k]["hit_rate"])
+    rows = []
+    for key in sorted(groups):
+        row = groups[key]
+        cells = []
+        for hits in row.pop("hits"):
+            if not hits:
+                cells.append(None)
+                continue
+            point, lo, hi = stats.iqm_ci([np.asarray(hits)])
+            cells.append([point, lo, hi, len(hits)])
+        row["seeds"] = sorted(row["seeds"])
+        rows.append({**row, "cells": cells})
+    return rows
+
+
+def _write(out: Path, doc: dict[str, Any], partners: Sequence[PartnerSpec]) -> dict[str, Any]:
+    doc["table"] = table(doc)
+    atomic_write_text(out / TABLE_JSON, json.dumps(doc, indent=2))
+    atomic_write_text(out / TABLE_MD, format_table(doc) + "\n")
+    return doc
+
+
+def _cell(cell: Any) -> str:
+    if cell is None:
+        return "-"
+    point, lo, hi, n = cell
+    return f"{point:.3f}" if n < 2 else f"{point:.3f} [{lo:.3f}, {hi:.3f}]"
+
+
+def format_table(doc: dict[str, Any]) -> str:
+    """The table as markdown: a row per group of seeds, a column per partner, cells the
+    IQM [95% CI] of the seeds' held-out hit rates."""
+    head = ["experiment", "robot", "seeds", *doc["partners"]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in doc.get("table", []):
+        seeds = row["seeds"]
+        lines.append(
+            "| "
+            + " | ".join(
+                [row["experiment"] or "-", row["name"], str(len(seeds))]
+                + [_cell(c) for c in row["cells"]]
+            )
+            + " |"
+        )
+    return "\n".join(lines)
