@@ -11,6 +11,7 @@ from betrans.analysis import stats, transfer
 from betrans.analysis.transfer import PartnerSpec, benchmark, find_robots, parse_partner
 from betrans.cli import main
 from betrans.play.robot import pretrained_root
+from betrans.training import RunPolicy
 
 SAC, ORACLE = "pretrained:sac-changing", "pretrained:oracle-changing"
 
@@ -155,3 +156,13 @@ def test_robots_scored_in_worker_processes_score_the_same(tmp_path):
     two = benchmark(robots, partners, tmp_path / "two", humans=2, episodes=1, workers=2)
     hits = [{k: v["hit_rate"] for k, v in d["scores"].items()} for d in (one, two)]
     assert hits[0] == hits[1] and len(hits[0]) == 2
+
+
+def test_a_robot_meets_a_partner_with_a_longer_history_as_it_was_trained():
+    # the partner's lf_episodes sizes BeTrans's window: the robot keeps the one it learned
+    run = find_robots(["pretrained:betrans-fixed"])[0]
+    spec = parse_partner("biased lf_episodes=10")
+    policy = RunPolicy(run, partner=spec.name, partner_options=spec.options)
+    assert policy.cfg.env_config().lf_episodes == 10
+    assert policy.source.cfg.chunk == RunPolicy(run).source.cfg.chunk
+    assert 0 <= transfer.score(run, spec, humans=2, episodes=1)["hit_rate"] <= 1

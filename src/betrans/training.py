@@ -755,8 +755,9 @@ class RunPolicy:
     keeps the history its latent source reads.
 
     ``partner`` (with ``partner_options``) replaces the run's partner in ``cfg``, for a
-    robot that meets another: the run's own is then neither imported nor checked for trust
-    (the robot is built from the game's settings alone)."""
+    robot that meets another: the run's own is then neither imported nor checked for trust.
+    The robot is built as it was trained, from the game's settings and the history length
+    its run had (``lf_episodes``, which sizes the latent's window), whatever the partner."""
 
     def __init__(
         self,
@@ -767,15 +768,23 @@ class RunPolicy:
         partner_options: dict[str, Any] | None = None,
     ):
         train = read_config(Path(run_dir), values_only=partner is not None)["train"]
+        robot_cfg = None
         if partner is not None:
             from betrans.envs.config import HUMAN_KEYS  # the run's partner's, given in env
+            from betrans.partners import DEFAULT as DEFAULT_PARTNER
 
+            own = train
             env = {k: v for k, v in dict(train.get("env") or {}).items() if k not in HUMAN_KEYS}
             train = {**train, "env": env, "partner": partner}
             train["partner_options"] = dict(partner_options or {})
+            lf = dict(own.get("partner_options") or {}).get("lf_episodes")
+            lf = lf if lf is not None else dict(own.get("env") or {}).get("lf_episodes")
+            robot_cfg = TrainConfig.from_dict(
+                {**train, "partner": DEFAULT_PARTNER, "partner_options": {"lf_episodes": lf}}
+            )
         self.cfg = TrainConfig.from_dict(train)
         env_cfg = self.cfg.env_config()
-        self.source, self.agent = build_robot(self.cfg)  # as the run began
+        self.source, self.agent = build_robot(robot_cfg or self.cfg)  # as the run began
         if trained:
             path = Path(run_dir) / CHECKPOINT
             state = read_checkpoint(path)

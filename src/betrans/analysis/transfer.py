@@ -82,7 +82,9 @@ def parse_partner(text: str) -> PartnerSpec:
         options[key] = parse_value(value)
     if name == OWN:
         if options:
-            raise ValueError(f"--partner {text!r}: '{OWN}' (the robot's own partner) takes no options")
+            raise ValueError(
+                f"--partner {text!r}: '{OWN}' (the robot's own partner) takes no options"
+            )
         return PartnerSpec(" ".join(words), None, {})
     try:
         partners.check_options(name, options, convert=False)
@@ -179,7 +181,7 @@ def score(run_dir: Path | str, partner: PartnerSpec, humans: int | None = None,
 
 
 def _score_robot(run_dir: str, partners: list[PartnerSpec], todo: list[int], humans: Any,
-                 episodes: Any, seed: Any, trusted: tuple[str, ...]) -> list[dict[str, Any]]:  # fmt: skip
+                 episodes: Any, seed: Any, trusted: tuple[str, ...]) -> list[dict]:  # fmt: skip
     """One robot's scores on the partners of index ``todo`` (a worker's task)."""
     import torch
 
