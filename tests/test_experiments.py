@@ -214,7 +214,7 @@ def test_cli_sweep_runs(tmp_path, capsys):
     assert "2 done" in capsys.readouterr().out
 
 
-def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
+def test_the_estimate_counts_each_runs_work_from_its_unit_costs(monkeypatch):
     from betrans.experiments.estimate import estimate, run_seconds, unit_costs
 
     cfg = TrainConfig(
@@ -275,9 +275,13 @@ def test_the_estimate_counts_each_runs_work_from_its_unit_costs():
 
     assert Estimate(4, 1, 10.0, 0.0, [5.0, 3.0, 1.0, 1.0]).wall_seconds(2) == 5.0
     assert Estimate(3, 1, 9.0, 0.0, [3.0, 3.0, 3.0]).wall_seconds(2) == 6.0
-    # in a population of 2 a run's SAC update is its share of one stacked update
-    shared = unit_costs(cfg, members=2)
-    assert 0 < shared["sac_update"] < 2 * measured["sac_update"]
+    # in a population of 2 a run's SAC update is its share of one stacked update, plus the
+    # sampling of its own batch: with every timed call costing 1 s, 1 / 2 + 1
+    from betrans.experiments import estimate as estimate_module
+
+    monkeypatch.setattr(estimate_module, "median_time", lambda fn, reps, warmup=1: (fn(), 1.0)[1])
+    assert unit_costs(cfg, members=2)["sac_update"] == 1.5
+    assert unit_costs(cfg, members=4)["sac_update"] == 1.25
 
 
 def test_the_estimate_counts_lilis_encoding_late_in_a_run(monkeypatch, tmp_path):
