@@ -411,6 +411,12 @@ def config_key(train: dict[str, Any]) -> str:
     return json.dumps(train, sort_keys=True, default=str)
 
 
+def short_digest(doc: Any) -> str:
+    """16 hex digits of the sha256 of ``config_key(doc)``: what a cached result (a probe, a
+    transfer score) was computed from, to tell when it is stale."""
+    return hashlib.sha256(config_key(doc).encode()).hexdigest()[:16]
+
+
 def cell_key(train: dict[str, Any]) -> str:
     """``config_key`` of a config dict without its seed: the seeds of one cell share it."""
     return config_key({k: v for k, v in train.items() if k != "seed"})

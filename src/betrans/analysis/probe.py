@@ -84,7 +84,6 @@ and the state never shows it before the serve.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import time
 from dataclasses import dataclass
@@ -102,6 +101,7 @@ from betrans.rundir import (
     atomic_write_text,
     read_config,
     read_json,
+    short_digest,
 )
 
 SEED = 2_000_029  # held-out humans of the probe (not the eval seed 1_000_003)
@@ -566,7 +566,7 @@ def _key(train: dict[str, Any], humans: int, episodes: int, seed: int, ckpt: Any
     """What a probe.json was computed from: the config, the probe's settings and the very
     checkpoint probed (``ckpt``, its ``_checkpoint_stamp``: a later or restarted checkpoint
     is probed anew)."""
-    text = json.dumps(
+    return short_digest(
         {
             "train": train,
             "humans": humans,
@@ -574,11 +574,8 @@ def _key(train: dict[str, Any], humans: int, episodes: int, seed: int, ckpt: Any
             "seed": seed,
             "checkpoint": ckpt,
             "v": VERSION,
-        },
-        sort_keys=True,
-        default=str,
+        }
     )
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def latent_dim(run_dir: Path | str) -> int:

@@ -18,7 +18,6 @@ score is reused while its robot's checkpoint and the evaluation settings are unc
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 import warnings
@@ -32,7 +31,7 @@ import numpy as np
 from betrans.analysis import stats
 from betrans.analysis.runs import Group, load_run
 from betrans.options import parse_value
-from betrans.rundir import CHECKPOINT, CONFIG, DONE, atomic_write_text, read_json
+from betrans.rundir import CHECKPOINT, CONFIG, DONE, atomic_write_text, read_json, short_digest
 
 #: the partners of the default table: the robot's own, the paper's human with each of its
 #: settings changed, and the scripted partners whose next target depends on the history in
@@ -134,7 +133,7 @@ def score_key(run_dir: Path, partner: PartnerSpec, humans: int | None, episodes:
               seed: int | None) -> str:  # fmt: skip
     """What a score was computed from: the robot (its folder and checkpoint), the partner
     and the evaluation settings."""
-    text = json.dumps(
+    return short_digest(
         {
             "robot": str(Path(run_dir).resolve()),
             "checkpoint": _stamp(Path(run_dir)),
@@ -144,11 +143,8 @@ def score_key(run_dir: Path, partner: PartnerSpec, humans: int | None, episodes:
             "episodes": episodes,
             "seed": seed,
             "v": VERSION,
-        },
-        sort_keys=True,
-        default=str,
+        }
     )
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def score(run_dir: Path | str, partner: PartnerSpec, humans: int | None = None,
