@@ -148,6 +148,24 @@ def test_stratified_bootstrap_interval():
     np.testing.assert_array_equal(both[:, 0], first)
 
 
+def test_rank_correlation_is_spearmans_with_an_interval_over_the_pairs():
+    from scipy.stats import spearmanr
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=10)
+    y = x + rng.normal(scale=0.5, size=10)
+    y[3] = y[4]  # a tie
+    rho, lo, hi = stats.rank_correlation_ci(x, y, reps=500)
+    assert rho == pytest.approx(spearmanr(x, y).statistic)
+    assert lo < rho < hi and lo > 0  # strongly related: the interval is above 0
+    assert stats.rank_correlation_ci(x, x[::-1] * 0 - x)[:1] == (-1.0,)
+    zigzag = stats.rank_correlation_ci(np.arange(10), [4, 9, 1, 8, 2, 7, 3, 6, 0, 5], reps=500)
+    assert zigzag[1] < 0 < zigzag[2]  # no clear order: the interval holds 0
+    assert np.isnan(stats.rank_correlation(x, np.ones(10)))  # a constant side
+    with pytest.raises(ValueError, match=">= 3 pairs"):
+        stats.rank_correlation_ci([1, 2], [1, 2])
+
+
 def test_paired_cluster_interval_resamples_whole_clusters():
     a = np.array([1, 1, 0, 0, 1, 0], dtype=float)
     assert stats.paired_cluster_ci(a, a, np.arange(6)) == (0.0, 0.0, 0.0)

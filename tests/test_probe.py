@@ -399,3 +399,31 @@ def test_cli_prints_the_table_and_refuses_a_run_without_latent(oracle_run, tmp_p
     sac = train(cfg, tmp_path, progress=False)
     assert main(["probe", str(sac)]) == 2
     assert "has no latent to probe" in capsys.readouterr().err
+
+
+def test_the_lead_table_ranks_the_seeds_hit_rates_against_their_gains():
+    from types import SimpleNamespace as NS
+
+    def group(method, finals):
+        runs = [NS(path=f"{method}{i}", final=f) for i, f in enumerate(finals)]
+        variant = (("n_targets", 15), ("preset", "changing"), ("travel_steps", 5))
+        return NS(experiment="changing", variant=variant, method=method,
+                  label=method, runs=runs)  # fmt: skip
+
+    bt, sac = group("betrans", [0.9, 0.8, 0.95, 0.7, 0.85, 0.6]), group("sac", [0.5, 0.7])
+    short = group("lili", [0.9, 0.8, 0.7])  # too few seeds for a rank correlation
+
+    def gains(start, miss):
+        return {"scores": {"start": {"trained_gain": start}, "miss": {"trained_gain": miss}}}
+
+    results = {r.path: gains(r.final - 0.5, 1 - r.final) for r in bt.runs}
+    results |= {r.path: gains(0.1, 0.1) for r in short.runs}
+    runs = NS(groups=[bt, sac, short], group=lambda e, m, v: sac if m == "sac" else None)
+    head, _, row = probe.lead_table(runs, results)
+    assert "rank corr. of hit rate and start gain" in head
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[2:5] == ["betrans", "6", "+0.200"]  # 0.8 mean against SAC's 0.6
+    assert cells[5].startswith("+1.000 [+1.000") and cells[6].startswith("-1.000")
+    results[bt.runs[0].path]["scores"]["miss"]["trained_gain"] = None  # a phase not scored
+    assert probe.lead_table(runs, results)[2].split("|")[-2].strip().startswith("-1.000")
+    assert probe.lead_table(NS(groups=[short], group=runs.group), results) == []

@@ -828,6 +828,53 @@ def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     return lines
 
 
+#: phases whose trained gain the seeds' hit rates are ranked against (``lead_table``)
+LEAD_PHASES = ("start", "miss")
+MIN_SEEDS = 5  # seeds a rank correlation is shown for (its bootstrap is degenerate below)
+
+
+def lead_table(runs: Any, results: dict[Path, dict]) -> list[str]:
+    """Markdown lines: does a seed's hit rate go with what its latent knows? Per group of at
+    least ``MIN_SEEDS`` probed seeds: the mean lead of the final held-out hit rate over SAC's
+    (the mean of SAC's seeds of the same experiment and game; '-' without them) and, per
+    phase of ``LEAD_PHASES``, Spearman's rank correlation over the seeds of the final hit
+    rate with the trained gain, with its 95% bootstrap interval (the seeds' pairs
+    resampled; ``stats.rank_correlation_ci``). A lead is a hit rate less a constant, so the
+    correlation is the lead's too. [] when no group has enough probed seeds."""
+    from betrans.analysis.measures import describe_variant
+    from betrans.analysis.stats import rank_correlation_ci
+
+    lines = []
+    for g in runs.groups:
+        probed = [(r, results[r.path]) for r in g.runs if r.path in results]
+        if len(probed) < MIN_SEEDS:
+            continue
+        final = np.array([r.final for r, _ in probed])
+        sac = runs.group(g.experiment, "sac", g.variant)
+        lead = _f(float(final.mean() - np.mean([r.final for r in sac.runs])), True) if sac else "-"
+        cells = []
+        for phase in LEAD_PHASES:
+            gains = [p.get("scores", {}).get(phase, {}).get("trained_gain") for _, p in probed]
+            keep = [i for i, v in enumerate(gains) if isinstance(v, (int, float))]
+            if len(keep) < MIN_SEEDS:
+                cells.append("-")
+                continue
+            rho, lo, hi = rank_correlation_ci(final[keep], np.array([gains[i] for i in keep]))
+            cells.append(f"{_f(rho, True)} [{_f(lo, True)}, {_f(hi, True)}]")
+        lines.append(
+            f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} | {len(probed)} | "
+            f"{lead} | " + " | ".join(cells) + " |"
+        )
+    if not lines:
+        return []
+    head = " | ".join(f"rank corr. of hit rate and {p} gain [95% CI]" for p in LEAD_PHASES)
+    return [
+        f"| experiment | variant | method | seeds | lead over SAC | {head} |",
+        "|---" * (5 + len(LEAD_PHASES)) + "|",
+        *lines,
+    ]
+
+
 # (gain key, legend) of the probe figure's bars
 PROBE_BARS = (("trained_gain", "[s, v] over [s]: trained latent"),
               ("untrained_gain", "[s, v] over [s]: untrained latent"),

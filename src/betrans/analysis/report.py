@@ -214,10 +214,20 @@ def _probe_section(runs: RunSet, out_dir: Path, max_probes: int | None) -> tuple
     """The probe table's lines (with how to read it) and the probe figure's paths."""
     results, notes = probe.probe_runs(runs, max_new=max_probes)
     lines = [PROBE_TEXT, ""] + probe.probe_table(runs, results)
+    lead = probe.lead_table(runs, results)
+    if lead:
+        lines += ["", LEAD_TEXT, "", *lead]
     if notes:
         lines += ["", "Runs not probed:", ""] + [f"- {n}" for n in notes]
     return lines, probe.probe_figure(runs, results, out_dir)
 
+
+LEAD_TEXT = """\
+Does a seed's hit rate go with what its latent knows? Per method with at least five probed
+seeds: its mean final hit rate less SAC's (same experiment and game), and over its seeds
+Spearman's rank correlation of the final hit rate with the trained gain in `start` and in
+`miss`, with a 95% bootstrap interval (the seeds' pairs resampled). An interval above 0: the
+seeds whose latent knows more of the human hit more."""
 
 PROBE_TEXT = f"""\
 Does the latent add knowledge of the human's next target (the target of the next arrival
