@@ -57,7 +57,7 @@ def test_each_score_is_the_evaluation_of_betrans_evaluate(tmp_path, capsys):
     on_disk = json.loads((tmp_path / transfer.TABLE_JSON).read_text())
     assert on_disk["table"] == json.loads(json.dumps(doc["table"]))
     md = (tmp_path / transfer.TABLE_MD).read_text()
-    assert "| changing | SAC | 1 |" in md and "alternator per=pass" in md
+    assert "| changing | changing | SAC | 1 |" in md and "alternator per=pass" in md
 
 
 def test_an_interrupted_benchmark_goes_on_where_it_stopped(tmp_path, monkeypatch):
@@ -113,7 +113,7 @@ def test_a_cell_is_the_iqm_of_the_seeds_with_its_interval():
     assert row["cells"][1][3] == 1  # one seed scored on that partner
     doc["table"] = [row]
     line = transfer.format_table(doc).splitlines()[2]
-    assert line.startswith("| fixed | SAC | 5 | 0.550 [") and line.endswith("| 0.100 |")
+    assert line.startswith("| fixed | fixed | SAC | 5 | 0.550 [") and line.endswith("| 0.100 |")
 
 
 def test_robots_are_found_below_a_folder_and_a_folder_without_one_is_named(tmp_path):
@@ -138,7 +138,7 @@ def test_the_command_prints_the_table_and_names_a_bad_flag(tmp_path, capsys):
     argv = ["benchmark", SAC, "--partner", "own", "--partner", "miss-seeker", "--humans", "2"]
     assert main([*argv, "--episodes", "1", "--out", str(out), "--no-progress"]) == 0
     printed = capsys.readouterr().out
-    assert "| experiment | robot | seeds | own | miss-seeker |" in printed
+    assert "| experiment | preset | robot | seeds | own | miss-seeker |" in printed
     assert "1 robots x 2 partners (2 scores)" in printed
     for bad, needle in [
         (["--partner", "nobody"], "--partner 'nobody'"),

@@ -309,14 +309,14 @@ def _cell(cell: Any) -> str:
 def format_table(doc: dict[str, Any]) -> str:
     """The table as markdown: a row per group of seeds, a column per partner, cells the
     IQM [95% CI] of the seeds' held-out hit rates."""
-    head = ["experiment", "robot", "seeds", *doc["partners"]]
+    head = ["experiment", "preset", "robot", "seeds", *doc["partners"]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for row in doc.get("table", []):
         seeds = row["seeds"]
         lines.append(
             "| "
             + " | ".join(
-                [row["experiment"] or "-", row["name"], str(len(seeds))]
+                [row["experiment"] or "-", row["preset"] or "-", row["name"], str(len(seeds))]
                 + [_cell(c) for c in row["cells"]]
             )
             + " |"
