@@ -28,6 +28,7 @@ def test_a_partner_spec_is_its_name_and_typed_options():
         ("biased drift", "KEY=VALUE"),
         ("biased colour=red", "colour"),
         ("own lag=2", "takes no options"),
+        ("alternator per=pass per=episode", "given twice"),
         ("", "empty"),
     ]:
         with pytest.raises(ValueError, match=needle):
@@ -77,7 +78,6 @@ def test_an_interrupted_benchmark_goes_on_where_it_stopped(tmp_path, monkeypatch
     kept = json.loads((tmp_path / transfer.TABLE_JSON).read_text())["scores"]
     assert len(kept) == 2  # the first robot's scores were written before the second began
     calls.clear()
-    monkeypatch.setattr(transfer, "score", real)
     monkeypatch.setattr(transfer, "score", lambda *a: calls.append(a) or real(*a))
     doc = benchmark(robots, partners, tmp_path, humans=2, episodes=1)
     assert [str(c[0]) for c in calls] == [str(robots[1])] * 2  # only what was missing
@@ -124,6 +124,9 @@ def test_robots_are_found_below_a_folder_and_a_folder_without_one_is_named(tmp_p
     found = find_robots([str(tmp_path / "runs")])
     assert [p.name for p in found] == ["oracle-fixed", "sac-changing"]
     assert find_robots([str(tmp_path / "runs"), str(found[0])]) == found  # each robot once
+    shutil.copytree(pretrained_root() / "sac-changing", tmp_path / "copy")
+    with pytest.warns(UserWarning, match="the same run as"):  # a copy is not another seed
+        assert find_robots([str(tmp_path / "runs"), str(tmp_path / "copy")]) == found
     with pytest.raises(ValueError, match="no checkpoint.pt"):  # a run folder without it
         find_robots([str(tmp_path / "runs" / "results-only")])
     (tmp_path / "runs" / "results-only" / "config.json").rename(tmp_path / "runs" / "x.json")
@@ -166,3 +169,37 @@ def test_a_robot_meets_a_partner_with_a_longer_history_as_it_was_trained():
     assert policy.cfg.env_config().lf_episodes == 10
     assert policy.source.cfg.chunk == RunPolicy(run).source.cfg.chunk
     assert 0 <= transfer.score(run, spec, humans=2, episodes=1)["hit_rate"] <= 1
+
+
+def test_a_copied_robot_reuses_its_scores_and_a_changed_config_does_not(tmp_path, monkeypatch):
+    shutil.copytree(pretrained_root() / "sac-changing", tmp_path / "a")
+    partners = [parse_partner("miss-seeker")]
+    benchmark(find_robots([str(tmp_path / "a")]), partners, tmp_path / "out", humans=2, episodes=1)
+    (tmp_path / "a").rename(tmp_path / "b")  # moved: the same robot
+    calls = []
+    real = transfer.score
+    monkeypatch.setattr(transfer, "score", lambda *a: calls.append(a) or real(*a))
+    benchmark(find_robots([str(tmp_path / "b")]), partners, tmp_path / "out", humans=2, episodes=1)
+    assert calls == []
+    cfg = json.loads((tmp_path / "b" / "config.json").read_text())
+    cfg["train"]["eval_seed"] += 1  # another evaluation: scored anew
+    (tmp_path / "b" / "config.json").write_text(json.dumps(cfg))
+    benchmark(find_robots([str(tmp_path / "b")]), partners, tmp_path / "out", humans=2, episodes=1)
+    assert len(calls) == 1
+
+
+@pytest.mark.parametrize(
+    ("own", "other"),
+    [({"partner_options": {"lf_episodes": 2}}, ("alternator", {})),
+     ({"partner": "alternator"}, ("biased", {"lf_episodes": 3}))],
+)  # fmt: skip
+def test_a_robot_keeps_its_own_window_whatever_the_partner(own, other, tmp_path, tiny):
+    from betrans.training import train
+
+    latent = {"n_layer": 1, "n_embd": 16, "n_head": 2, "pretrain_steps": 200,
+              "pretrain_updates": 1, "update_every": 100}  # fmt: skip
+    run = train(tiny(method="betrans", latent=latent, **own), tmp_path, progress=False)
+    mine = RunPolicy(run).source.cfg.chunk
+    meets = RunPolicy(run, partner=other[0], partner_options=other[1])
+    assert meets.source.cfg.chunk == mine
+    assert meets.cfg.partner == other[0]

@@ -346,14 +346,15 @@ def read_done(run_dir: Path) -> dict[str, Any]:
     return read_json(run_dir / DONE)
 
 
-def _sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """The sha256 of a file's bytes, in hex."""
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def digest_of(run_dir: Path) -> dict[str, str]:
     """The sha256 of each ``SEALED`` file of ``run_dir`` (an ``OSError`` naming a missing
     one)."""
-    return {name: _sha256(run_dir / name) for name in SEALED}
+    return {name: file_sha256(run_dir / name) for name in SEALED}
 
 
 def write_done(run_dir: Path, final: dict[str, Any]) -> None:
@@ -376,7 +377,7 @@ def check_digest(run_dir: Path, done: dict[str, Any]) -> bool:
         raise RunFolderError(f"{path}: its {DIGEST!r} does not name {', '.join(SEALED)}")
     for name in SEALED:
         try:
-            now = _sha256(run_dir / name)
+            now = file_sha256(run_dir / name)
         except OSError:
             now = None
         if now != recorded[name]:

@@ -855,7 +855,11 @@ def lead_table(runs: Any, results: dict[Path, dict]) -> list[str]:
         cells = []
         for phase in LEAD_PHASES:
             gains = [p.get("scores", {}).get(phase, {}).get("trained_gain") for _, p in probed]
-            keep = [i for i, v in enumerate(gains) if isinstance(v, (int, float))]
+            keep = [
+                i
+                for i, v in enumerate(gains)
+                if isinstance(v, int | float) and not isinstance(v, bool) and np.isfinite(v)
+            ]
             if len(keep) < MIN_SEEDS:
                 cells.append("-")
                 continue

@@ -28,10 +28,21 @@ from typing import Any
 
 import numpy as np
 
+from betrans import __version__
 from betrans.analysis import stats
 from betrans.analysis.runs import Group, load_run
 from betrans.options import parse_value
-from betrans.rundir import CHECKPOINT, CONFIG, DONE, atomic_write_text, read_json, short_digest
+from betrans.rundir import (
+    CHECKPOINT,
+    CONFIG,
+    DONE,
+    atomic_write_text,
+    config_key,
+    file_sha256,
+    read_config,
+    read_json,
+    short_digest,
+)
 
 #: the partners of the default table: the robot's own, the paper's human with each of its
 #: settings changed, and the scripted partners whose next target depends on the history in
@@ -51,7 +62,7 @@ PARTNERS = (
 OWN = "own"
 TABLE_JSON = "transfer.json"
 TABLE_MD = "transfer.md"
-VERSION = 1  # of a score's key: a change of what a score means makes every score stale
+VERSION = 2  # of a score's key: a change of what a score means makes every score stale
 
 
 @dataclass(frozen=True)
@@ -78,6 +89,8 @@ def parse_partner(text: str) -> PartnerSpec:
         key, eq, value = word.partition("=")
         if not eq or not key:
             raise ValueError(f"--partner {text!r}: expected KEY=VALUE after the name, got {word!r}")
+        if key in options:
+            raise ValueError(f"--partner {text!r}: option {key} is given twice")
         options[key] = parse_value(value)
     if name == OWN:
         if options:
@@ -121,28 +134,34 @@ def find_robots(specs: Iterable[str]) -> list[Path]:
                 "exported without checkpoints hold no robot)"
             )
         out.extend(found)
-    return list(dict.fromkeys(p.resolve() for p in out))
-
-
-def _stamp(run_dir: Path) -> list[int]:
-    st = (run_dir / CHECKPOINT).stat()
-    return [st.st_size, st.st_mtime_ns]
+    unique, seen = [], {}
+    for p in dict.fromkeys(p.resolve() for p in out):
+        key = config_key(read_config(p, values_only=True)["train"])
+        if key in seen:  # a copied folder: one run, one seed (as ``runs.load_runs``)
+            warnings.warn(f"robot {p}: the same run as {seen[key]}: skipped", stacklevel=2)
+            continue
+        seen[key] = p
+        unique.append(p)
+    return unique
 
 
 def score_key(run_dir: Path, partner: PartnerSpec, humans: int | None, episodes: int | None,
-              seed: int | None) -> str:  # fmt: skip
-    """What a score was computed from: the robot (its folder and checkpoint), the partner
-    and the evaluation settings."""
+              seed: int | None, checkpoint: str) -> str:  # fmt: skip
+    """What a score was computed from: the robot (its config and the sha256 ``checkpoint``
+    of its networks, wherever the folder lies), the partner, the evaluation settings (the
+    run's own where None) and the betrans that scored it."""
+    train = read_config(Path(run_dir), values_only=True)["train"]
     return short_digest(
         {
-            "robot": str(Path(run_dir).resolve()),
-            "checkpoint": _stamp(Path(run_dir)),
+            "train": train,
+            "checkpoint": checkpoint,
             "partner": partner.name,
             "options": partner.options,
-            "humans": humans,
+            "humans": humans or train.get("eval_envs"),
             "episodes": episodes,
             "seed": seed,
             "v": VERSION,
+            "betrans": __version__,
         }
     )
 
@@ -179,13 +198,14 @@ def score(run_dir: Path | str, partner: PartnerSpec, humans: int | None = None,
 def _score_robot(run_dir: str, partners: list[PartnerSpec], todo: list[int], humans: Any,
                  episodes: Any, seed: Any, trusted: tuple[str, ...]) -> list[dict]:  # fmt: skip
     """One robot's scores on the partners of index ``todo`` (a worker's task)."""
-    import torch
-
     from betrans import partners as registry
+    from betrans.analysis.probe import torch_threads
 
-    torch.set_num_threads(1)
-    registry.trust(*(t for t in trusted if t != "*"), every="*" in trusted)
-    return [score(run_dir, partners[i], humans, episodes, seed) for i in todo]
+    with (
+        torch_threads(1),
+        registry.trusting(*(t for t in trusted if t != "*"), every="*" in trusted),
+    ):
+        return [score(run_dir, partners[i], humans, episodes, seed) for i in todo]
 
 
 def _describe(run_dir: Path) -> dict[str, Any]:
@@ -228,7 +248,8 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
     }
     tasks = []
     for run_dir in robots:
-        keys = [score_key(run_dir, p, humans, episodes, seed) for p in partners]
+        digest = file_sha256(Path(run_dir) / CHECKPOINT)
+        keys = [score_key(run_dir, p, humans, episodes, seed, digest) for p in partners]
         doc["robots"][str(run_dir)] = {**_describe(run_dir), "keys": keys}
         todo = [i for i, k in enumerate(keys) if k not in kept]
         if todo:
@@ -257,8 +278,14 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
                 pool.submit(_score_robot, str(r), partners, todo, *args): (r, keys, todo)
                 for r, keys, todo in tasks
             }
+            failed = None  # the robots that finish are kept, whichever fails
             for fut in as_completed(futures):
-                done(*futures[fut], fut.result())
+                try:
+                    done(*futures[fut], fut.result())
+                except Exception as err:  # noqa: BLE001 -- re-raised once the rest are kept
+                    failed = failed or err
+            if failed is not None:
+                raise failed
     return _write(out, doc, partners)
 
 
