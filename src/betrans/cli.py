@@ -1278,7 +1278,7 @@ def _add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
         description=(
             "Play each robot's greedy policy on held-out humans of each partner, as `betrans "
             "evaluate --partner` does, and tabulate per group of seeds (experiment, method) "
-            "and partner the IQM of the seeds' hit rates with its 95%% bootstrap interval. "
+            "and partner the IQM of the seeds' hit rates with its 95% bootstrap interval. "
             f"Writes OUT/{TABLE_JSON} (every score; an interrupted benchmark resumes, scores of "
             f"an unchanged robot are reused) and OUT/{TABLE_MD}, and prints the table."
         ),
