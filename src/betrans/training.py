@@ -777,8 +777,8 @@ class RunPolicy:
             env = {k: v for k, v in dict(train.get("env") or {}).items() if k not in HUMAN_KEYS}
             train = {**train, "env": env, "partner": partner}
             train["partner_options"] = dict(partner_options or {})
+            # (``read_config`` moved a pre-0.3.0 run's lf_episodes from env to its options)
             lf = dict(own.get("partner_options") or {}).get("lf_episodes")
-            lf = lf if lf is not None else dict(own.get("env") or {}).get("lf_episodes")
             robot_cfg = TrainConfig.from_dict(
                 {**train, "partner": DEFAULT_PARTNER, "partner_options": {"lf_episodes": lf}}
             )

@@ -157,15 +157,22 @@ def probability_of_improvement_ci(
     )
 
 
+def _rank_pearson(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Spearman's correlation along the last axis of paired arrays: the Pearson
+    correlation of their ranks (ties at their mean rank); NaN where a side is constant."""
+    from scipy.stats import rankdata
+
+    rx, ry = rankdata(x, axis=-1), rankdata(y, axis=-1)
+    rx, ry = rx - rx.mean(-1, keepdims=True), ry - ry.mean(-1, keepdims=True)
+    den = np.sqrt((rx**2).sum(-1) * (ry**2).sum(-1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, (rx * ry).sum(-1) / den, np.nan)
+
+
 def rank_correlation(x: np.ndarray, y: np.ndarray) -> float:
     """Spearman's rank correlation of paired values (ties at their mean rank, as
     ``scipy.stats.spearmanr``); NaN when either side is constant."""
-    from scipy.stats import rankdata
-
-    rx, ry = rankdata(np.ravel(x)), rankdata(np.ravel(y))
-    rx, ry = rx - rx.mean(), ry - ry.mean()
-    den = np.sqrt((rx**2).sum() * (ry**2).sum())
-    return float((rx * ry).sum() / den) if den > 0 else float("nan")
+    return float(_rank_pearson(np.ravel(x), np.ravel(y)))
 
 
 def rank_correlation_ci(
@@ -176,19 +183,14 @@ def rank_correlation_ci(
     with replacement: ``(rho, lo, hi)``. Resamples with a constant side have no correlation
     and are left out of the interval. ``ValueError`` for fewer than 3 pairs or unequal
     lengths."""
-    from scipy.stats import rankdata
-
     x, y = np.asarray(x, dtype=float).ravel(), np.asarray(y, dtype=float).ravel()
     if len(x) != len(y) or len(x) < 3:
         raise ValueError(
             f"rank_correlation_ci needs >= 3 pairs of equal length, got {len(x)}, {len(y)}"
         )
     draw = np.random.default_rng(seed).integers(0, len(x), size=(reps, len(x)))
-    rx, ry = rankdata(x[draw], axis=1), rankdata(y[draw], axis=1)
-    rx, ry = rx - rx.mean(1, keepdims=True), ry - ry.mean(1, keepdims=True)
-    den = np.sqrt((rx**2).sum(1) * (ry**2).sum(1))
-    ok = den > 0
-    dist = (rx * ry).sum(1)[ok] / den[ok]
+    dist = _rank_pearson(x[draw], y[draw])
+    dist = dist[np.isfinite(dist)]
     if not len(dist):
         return rank_correlation(x, y), float("nan"), float("nan")
     lo, hi = percentile_interval(dist, confidence)

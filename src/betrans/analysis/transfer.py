@@ -145,12 +145,11 @@ def find_robots(specs: Iterable[str]) -> list[Path]:
     return unique
 
 
-def score_key(run_dir: Path, partner: PartnerSpec, humans: int | None, episodes: int | None,
-              seed: int | None, checkpoint: str) -> str:  # fmt: skip
-    """What a score was computed from: the robot (its config and the sha256 ``checkpoint``
-    of its networks, wherever the folder lies), the partner, the evaluation settings (the
-    run's own where None) and the betrans that scored it."""
-    train = read_config(Path(run_dir), values_only=True)["train"]
+def score_key(train: dict[str, Any], checkpoint: str, partner: PartnerSpec,
+              humans: int | None, episodes: int | None, seed: int | None) -> str:  # fmt: skip
+    """What a score was computed from: the robot (its config ``train`` and the sha256
+    ``checkpoint`` of its networks, wherever the folder lies), the partner, the evaluation
+    settings (the run's own where None) and the betrans that scored it."""
     return short_digest(
         {
             "train": train,
@@ -248,8 +247,9 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
     }
     tasks = []
     for run_dir in robots:
+        train = read_config(Path(run_dir), values_only=True)["train"]
         digest = file_sha256(Path(run_dir) / CHECKPOINT)
-        keys = [score_key(run_dir, p, humans, episodes, seed, digest) for p in partners]
+        keys = [score_key(train, digest, p, humans, episodes, seed) for p in partners]
         doc["robots"][str(run_dir)] = {**_describe(run_dir), "keys": keys}
         todo = [i for i, k in enumerate(keys) if k not in kept]
         if todo:
@@ -260,7 +260,7 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
     def done(run_dir: Path, keys: list[str], todo: list[int], results: list[dict]) -> None:
         for i, result in zip(todo, results, strict=True):
             kept[keys[i]] = {"partner": partners[i].label, **result}
-        _write(out, doc, partners)
+        _write(out, doc)
         if on_robot is not None:
             on_robot(run_dir, len(todo))
 
@@ -286,7 +286,7 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
                     failed = failed or err
             if failed is not None:
                 raise failed
-    return _write(out, doc, partners)
+    return _write(out, doc)
 
 
 def table(doc: dict[str, Any]) -> list[dict[str, Any]]:
@@ -297,10 +297,10 @@ def table(doc: dict[str, Any]) -> list[dict[str, Any]]:
         key = (info["experiment"], json.dumps(info["variant"]), info["name"])
         row = groups.setdefault(
             key,
-            {k: info[k] for k in ("experiment", "preset", "method", "name")} | {"seeds": []},
+            {k: info[k] for k in ("experiment", "preset", "method", "name")}
+            | {"seeds": [], "hits": [[] for _ in doc["partners"]]},
         )
         row["seeds"].append(info["seed"])
-        row.setdefault("hits", [[] for _ in doc["partners"]])
         for i, k in enumerate(info["keys"]):
             if k in doc["scores"]:
                 row["hits"][i].append(doc["scores"][k]["hit_rate"])
@@ -319,7 +319,7 @@ def table(doc: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
-def _write(out: Path, doc: dict[str, Any], partners: Sequence[PartnerSpec]) -> dict[str, Any]:
+def _write(out: Path, doc: dict[str, Any]) -> dict[str, Any]:
     doc["table"] = table(doc)
     atomic_write_text(out / TABLE_JSON, json.dumps(doc, indent=2))
     atomic_write_text(out / TABLE_MD, format_table(doc) + "\n")
