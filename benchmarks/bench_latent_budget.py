@@ -15,9 +15,9 @@ Both windows: the one derived from the human's history (``chunk`` = lf_episodes 
 steps, 51 steps at the default co-pass) and the paper's 125-token block (``chunk=12``, 25
 steps: ``block_size=125`` in the paper's five-token layout, 25 with one token per step, the
 `paper` profile's). The training gain ([s, v] over [s, v untrained], with its 95% interval
-over the scored sessions) is what fine-tuning added to the latent. ``--variant KEY=VALUE``
-adds a row set with that BeTrans option changed (e.g. ``pretrain_dn=false``,
-``log_std_init=None``, ``dn_inputs=actions``).
+over the scored sessions) is what fine-tuning added to the latent. ``--variant "KEY=VALUE ..."``
+adds a row set with those BeTrans options changed (e.g. ``pretrain_dn=false``,
+``log_std_init=null``, ``"kind=discrete gumbel_tau=0.5"``).
 
 Run: python benchmarks/bench_latent_budget.py [--presets fixed changing]
      [--budgets 0 125 250 500 1000] [--windows derived paper] [--variant KEY=VALUE ...]
@@ -34,6 +34,7 @@ from betrans.envs.config import CoPassConfig
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.experiments.presets import PAPER
 from betrans.latents.betrans import BeTransLatent
+from betrans.options import parse_value
 from betrans.robots import StayRobot
 from betrans.training import collect_robot, pretrain
 
@@ -67,6 +68,14 @@ def fine_tune(src: BeTransLatent, buffer, rng: np.random.Generator, updates: int
     return float(j["sr"].item())
 
 
+def variant_options(text: str) -> dict:
+    """A row set's BeTrans options from ``"KEY=VALUE [KEY=VALUE ...]"`` (values as JSON)."""
+    pairs = [kv.split("=", 1) for kv in text.split()]
+    if not pairs or any(len(kv) != 2 for kv in pairs):
+        raise SystemExit(f"--variant: expected KEY=VALUE [KEY=VALUE ...], got {text!r}")
+    return {k: parse_value(v) for k, v in pairs}
+
+
 def stay_act(cfg: CoPassConfig, eps: float, seed: int):
     robot, rng = StayRobot(cfg, seed), np.random.default_rng(seed)
 
@@ -92,7 +101,7 @@ def main() -> None:
     ap.add_argument("--presets", nargs="+", default=["fixed", "changing"])
     ap.add_argument("--budgets", nargs="+", type=int, default=[0, 125, 250, 500, 1000])
     ap.add_argument("--windows", nargs="+", default=list(WINDOWS), choices=list(WINDOWS))
-    ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--variant", action="append", default=[], metavar="'KEY=VALUE ...'")
     ap.add_argument("--steps", type=int, default=20_000, help="behaviour steps to fine-tune on")
     ap.add_argument("--eps", type=float, default=0.3)
     ap.add_argument("--humans", type=int, default=probe.HUMANS)
@@ -100,7 +109,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    variants = [("default", {})] + [(v, dict([v.split("=", 1)])) for v in args.variant]
+    variants = [("default", {})] + [(v, variant_options(v)) for v in args.variant]
     base = dict(PAPER.latent["betrans"])
     print(
         f"latent budget: MLP probe gain of [s, v] over [s] (next target), {args.humans} held-out "

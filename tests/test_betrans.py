@@ -112,6 +112,12 @@ def test_latent_starts_with_little_noise_and_pretraining_shapes_it():
     h = torch.randn(3, src.cfg.n_embd)
     np.testing.assert_allclose(src.model.latent_params(h)["log_std"].detach(), -2.0)
     assert tiny(log_std_init=None).model.latent_params(h)["log_std"].abs().max() < 1.5
+    h = F.layer_norm(torch.randn(256, src.cfg.n_embd), (src.cfg.n_embd,))
+    for init, lo, hi in ((None, 0.0, 0.5), (3.0, 2.4, 3.6)):
+        logits = tiny(kind="discrete", logit_init_std=init).model.latent_params(h)["logits"]
+        assert lo < logits.detach().std(-1).mean() < hi  # their spread over the categories
+    with pytest.raises(ValueError, match="logit_init_std"):
+        tiny(kind="discrete", logit_init_std=0)
     moved = {}
     for shaped in (True, False):
         s = tiny(pretrain_dn=shaped)

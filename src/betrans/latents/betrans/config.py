@@ -98,6 +98,12 @@ class BeTransConfig:
     kl_weight: float = 1e-3
     """Weight of KL(q(v|h) || N(0, I)) in J_DN, continuous only (paper: KL used, weight not
     given; 1e-3 as in the calibration prototype's probe (docs/calibration.md))."""
+    logit_init_std: float | None = None
+    """Initial spread of the discrete latent's logits: their head's weights start as
+    N(0, (logit_init_std / sqrt(n_embd))^2), so that the logits of a (layer-normed) hidden
+    state spread about this much over the categories. None: the GPT heads' init (weights
+    std 0.02, logits ~0.02 sqrt(n_embd), 0.16 at n_embd 64), beside which the Gumbel noise
+    (std 1.28) decides the sample, so the DN first sees v as noise."""
     gumbel_tau: float = 1.0
     """Gumbel-softmax temperature of the discrete latent (straight-through; paper: Gumbel-
     softmax, temperature not given; 1.0 is Jang et al.'s starting value)."""
@@ -176,6 +182,10 @@ class BeTransConfig:
             is_real(self.log_std_init) and -10 <= self.log_std_init <= 2
         ):
             bad("log_std_init", "a number in [-10, 2] or None")
+        if self.logit_init_std is not None and not (
+            is_real(self.logit_init_std) and 0 < self.logit_init_std <= 100
+        ):
+            bad("logit_init_std", "a number in (0, 100] or None")
         if not is_real(self.kl_weight) or not self.kl_weight >= 0:
             bad("kl_weight", "a finite number >= 0")
         if not isinstance(self.refresh_fraction, int | float) or not (

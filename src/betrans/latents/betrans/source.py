@@ -9,6 +9,7 @@ store refresh). ``encode`` is the plain full-window forward every fast path must
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -112,6 +113,11 @@ class BeTransLatent(LatentSource):
             with torch.no_grad():  # v starts as its mean plus exp(log_std_init) noise
                 self.model.latent_log_std.weight.zero_()
                 self.model.latent_log_std.bias.fill_(c.log_std_init)
+        if c.kind == "discrete" and c.logit_init_std is not None:
+            with torch.no_grad():  # logits spread ~logit_init_std over the categories
+                std = c.logit_init_std / math.sqrt(c.n_embd)
+                self.model.latent_logits.weight.normal_(0.0, std)
+                self.model.latent_logits.bias.zero_()
         # the transformer SAC's latents are read from: the fine-tuned one itself (latent_tau
         # 1, the paper's) or a Polyak-averaged copy of it (below 1), made again after
         # pre-training
