@@ -517,7 +517,7 @@ def _record(args: argparse.Namespace) -> int:
     import dataclasses as dc
     import re
 
-    from betrans import datasets
+    from betrans import training
     from betrans.envs.core import N_ACTIONS, OBS_DIM
     from betrans.latents.base import NoLatent
     from betrans.robots import ROBOTS
@@ -570,7 +570,7 @@ def _record(args: argparse.Namespace) -> int:
 
     label = re.sub(r"[^\w-]", "_", tc.partner)  # a Minari name: no '.' (module:Class)
     name = args.name or f"betrans/{label}-{tc.preset}-s{args.seed}"
-    path = datasets.record(
+    path = training.record_dataset(
         env_cfg, source, act, args.episodes, args.session or env_cfg.session_episodes,
         args.seed, name, args.datasets, robot=args.robot,
     )  # fmt: skip

@@ -41,8 +41,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
+from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
+from betrans.envs.copass import robot_spaces
+from betrans.envs.core import N_ACTIONS, OBS_DIM
 
 ENV_VAR = "MINARI_DATASETS_PATH"
 #: the co-pass settings two recordings (or a recording and a robot) must share to be played
@@ -261,10 +265,6 @@ def write_dataset(
     episodes: list[dict[str, Any]], name: str, root: str | Path | None = None, description: str = ""
 ) -> Path:
     """``episodes`` (``Recorder.kept()``) as the Minari dataset ``name`` under ``root``."""
-    from gymnasium import spaces
-
-    from betrans.envs.copass import robot_spaces
-
     ident = dataset_id(name)
     root = datasets_root(root)
     final = root / ident
@@ -492,32 +492,6 @@ class ReplayPartner:
         self.assigned = np.array(state["assigned"], dtype=np.int64)
 
 
-def record(
-    env_cfg: CoPassConfig,
-    source: Any,
-    act: Any,
-    episodes: int,
-    session: int,
-    seed: int,
-    name: str,
-    root: str | Path | None = None,
-    robot: str = "",
-) -> Path:
-    """Play ``episodes`` episodes of ``env_cfg`` (``ceil(episodes / session)`` humans in
-    parallel, ``session`` episodes each, reset with ``seed``), the robot acting by ``act`` on
-    ``source``'s latents (``training.play_sessions``), and write them as dataset ``name``."""
-    from betrans.training import play_sessions
-
-    ident = dataset_id(name)  # a bad name fails before anything is played
-    root = datasets_root(root)  # absolute, once
-    if (root / ident).exists():
-        raise ValueError(f"dataset {ident} already exists in {root}")
-    humans = max(1, math.ceil(episodes / session))
-    rec = Recorder(robot=robot, seed=seed, limit=episodes)
-    play_sessions(env_cfg, source, act, humans, session, seed, rec.on_step)
-    return rec.write(name, root)
-
-
 def replay_config(rec: Recording) -> CoPassConfig:
     """The recording's co-pass, its human replaced by the recording itself (the humans'
     stream, which seeds the observation noise too, is the recording's: the same seed then
@@ -548,8 +522,6 @@ def _whole(v: np.ndarray, low: int, high: int) -> np.ndarray:
 def _episode_problem(d: Any, cfg: CoPassConfig) -> str | None:
     """What makes the recorded episode ``d`` no co-pass trajectory of ``cfg``; None if
     nothing does."""
-    from betrans.envs.core import N_ACTIONS, OBS_DIM
-
     t = cfg.episode_steps
     try:
         obs = np.asarray(d.observations, dtype=float)
@@ -608,9 +580,6 @@ def pretrain_buffer(
     session (its episodes in order, whole trajectories), at most ``steps`` transitions in
     all (rounded up to whole lock-steps, as ``training.collect_random``). Its co-pass must
     be ``env_cfg``'s (N and K)."""
-    from betrans.buffers import SequenceBuffer
-    from betrans.envs.core import OBS_DIM
-
     rec = pretrain_recording(name, env_cfg, root)
     length = max(len(eps) for eps in rec.sessions.values())
     # the sessions of full length (a recording's last may be shorter), aligned episode by episode

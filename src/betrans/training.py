@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from betrans import devices, methods, plain
+from betrans import datasets, devices, methods, plain
 from betrans.agents.sac import DiscreteSAC, SACConfig
 from betrans.buffers import SequenceBuffer
 from betrans.checks import check_int
@@ -315,6 +315,31 @@ def play_sessions(
     return returns.T.reshape(-1)  # human-major: all episodes of human 0, then human 1, ...
 
 
+def record_dataset(
+    env_cfg: CoPassConfig,
+    source: Any,
+    act: Act,
+    episodes: int,
+    session: int,
+    seed: int,
+    name: str,
+    root: str | Path | None = None,
+    robot: str = "",
+) -> Path:
+    """Play ``episodes`` episodes of ``env_cfg`` (``ceil(episodes / session)`` humans in
+    parallel, ``session`` episodes each, reset with ``seed``), the robot acting by ``act`` on
+    ``source``'s latents (``play_sessions``), and write them as the Minari dataset ``name``
+    (``betrans.datasets``) under ``root``."""
+    ident = datasets.dataset_id(name)  # a bad name fails before anything is played
+    root = datasets.datasets_root(root)  # absolute, once
+    if (root / ident).exists():
+        raise ValueError(f"dataset {ident} already exists in {root}")
+    humans = max(1, math.ceil(episodes / session))
+    rec = datasets.Recorder(robot=robot, seed=seed, limit=episodes)
+    play_sessions(env_cfg, source, act, humans, session, seed, rec.on_step)
+    return rec.write(name, root)
+
+
 @dataclass
 class PlayedStep:
     """One step of ``play_sessions`` for every environment: what the robot saw and did, the
@@ -500,9 +525,7 @@ def pretrain(
     what = f"dataset {data}" if data else f"{request.steps} random-action steps"
     _say(progress, f"pre-training the latent source on {what}")
     if data:
-        from betrans.datasets import pretrain_buffer
-
-        buffer = pretrain_buffer(data, env_cfg, request.steps)
+        buffer = datasets.pretrain_buffer(data, env_cfg, request.steps)
     else:
         buffer = collect_random(env_cfg, request.steps, request.envs, request.seed)
     _say(progress, f"pre-training data ready: {buffer.size * buffer.num_envs} transitions")
@@ -535,10 +558,11 @@ class Trainer:
                     f"method {cfg.method!r} does not pre-train (with these options): "
                     "pretrain_data (--pretrain-data) is for methods that do, e.g. betrans"
                 )
-            from betrans.datasets import ENV_VAR, pretrain_recording
-
-            hint = f"--pretrain-data DIR/NAMESPACE/NAME-vN, the dataset's folder, or ${ENV_VAR}"
-            pretrain_recording(cfg.pretrain_data, env_cfg, hint=hint)  # the whole of it checked
+            hint = (
+                "--pretrain-data DIR/NAMESPACE/NAME-vN, the dataset's folder, or "
+                f"${datasets.ENV_VAR}"
+            )
+            datasets.pretrain_recording(cfg.pretrain_data, env_cfg, hint=hint)  # all of it checked
         env = CoPassVectorEnv(cfg.num_envs, config=env_cfg)
         capacity = max(1, cfg.buffer_size // cfg.num_envs)
         self.buffer = SequenceBuffer(capacity, cfg.num_envs, OBS_DIM)
