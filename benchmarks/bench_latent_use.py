@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from betrans.envs.core import OBS_DIM
-from betrans.training import RunPolicy, evaluate, greedy
+from betrans.training import RunPolicy, evaluate, greedy, return_summary
 
 VARIANTS = ("as trained", "other human's v", "v = 0")
 
@@ -62,7 +62,7 @@ def main() -> None:
         for variant in VARIANTS:
             act = with_latent(greedy(policy.agent), variant)
             returns = evaluate(cfg, policy.agent, policy.source, act=act)
-            rates.append(float(returns.mean() / passes))
+            rates.append(return_summary(returns, passes)["hit_rate"])
         cells = " | ".join(f"{r:.3f}" for r in rates)
         print(f"| {run} | {cells} | {time.perf_counter() - t0:.0f} |", flush=True)
 

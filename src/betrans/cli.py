@@ -381,12 +381,10 @@ def _span(n: int) -> str:
 def _evaluate(args: argparse.Namespace) -> int:
     import dataclasses as dc
 
-    import numpy as np
-
     from betrans import datasets
     from betrans.partners import DEFAULT, describe
     from betrans.play.robot import resolve_robot
-    from betrans.training import MAX_SEED, RunPolicy, evaluate
+    from betrans.training import MAX_SEED, RunPolicy, eval_settings, evaluate, return_summary
 
     for flag in ("episodes", "envs"):
         _positive(f"--{flag}", getattr(args, flag))
@@ -435,10 +433,9 @@ def _evaluate(args: argparse.Namespace) -> int:
         tc = cfg
         if args.partner is None and args.partner_opt:
             tc = dc.replace(cfg, partner_options={**cfg.partner_options, **dict(args.partner_opt)})
-        env_cfg = tc.env_config(humans="eval")
-        envs, episodes = args.envs or cfg.eval_envs, args.episodes
-        episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
-        seed = cfg.eval_seed if args.seed is None else args.seed
+        env_cfg, envs, episodes, seed = eval_settings(
+            cfg, tc.env_config(humans="eval"), args.envs, args.episodes, args.seed
+        )
         partner = describe(tc.partner, tc.partner_options)
         # human i is the same whatever --envs: the run's set of eval_envs humans, then more
         set_size = cfg.eval_envs
@@ -448,14 +445,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         cfg, policy.agent, policy.source, episodes, env_cfg=env_cfg, envs=envs, seed=seed,
         on_step=recorder.on_step if recorder else None, set_size=set_size,
     )  # fmt: skip
-    se = float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("nan")
     result = {
         "robot": str(args.robot),
         "method": cfg.method,
         "partner": partner,
-        "hit_rate": float(returns.mean() / env_cfg.passes),
-        "return": float(returns.mean()),
-        "return_se": se,
+        **return_summary(returns, env_cfg.passes),
         "humans": envs,
         "human_set": set_size or envs,
         "episodes": episodes,
@@ -469,7 +463,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     else:
         print(
             f"{args.robot} ({cfg.method}) against {partner}: hit rate {result['hit_rate']:.3f}, "
-            f"return {result['return']:.3f} +- {se:.3f} over {envs} humans x {episodes} episodes "
+            f"return {result['return']:.3f} +- {result['return_se']:.3f} over {envs} humans x "
+            f"{episodes} episodes "
             f"({which})" + (f"; recorded {result['recorded']}" if recorder is not None else "")
         )
     return 0

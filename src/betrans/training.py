@@ -407,10 +407,7 @@ def evaluate(
     human, and its returns the same, whatever ``envs`` (the first ``eval_envs`` are
     training's evaluation). ``act``: the robot instead of ``agent``'s greedy policy (e.g. with
     its input changed, ``benchmarks/bench_latent_use.py``)."""
-    env_cfg = env_cfg if env_cfg is not None else cfg.env_config(humans="eval")
-    episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
-    envs = envs or cfg.eval_envs
-    seed = cfg.eval_seed if seed is None else seed
+    env_cfg, envs, episodes, seed = eval_settings(cfg, env_cfg, envs, episodes, seed)
     size = set_size or envs
     act, out = act or greedy(agent), []
     for start, set_seed in zip(range(0, envs, size), human_set_seeds(seed), strict=False):
@@ -421,6 +418,30 @@ def evaluate(
         returns = play_sessions(env_cfg, source, act, size, episodes, set_seed, step)
         out.append(returns.reshape(size, episodes)[:k].reshape(-1))
     return np.concatenate(out)
+
+
+def eval_settings(
+    cfg: TrainConfig,
+    env_cfg: CoPassConfig | None = None,
+    envs: int | None = None,
+    episodes: int | None = None,
+    seed: int | None = None,
+) -> tuple[CoPassConfig, int, int, int]:
+    """The game, humans, episodes and seed of a held-out evaluation (``evaluate``): those
+    given, else the run's partner from the evaluation stream, ``eval_envs`` humans,
+    ``eval_episodes`` episodes (or a session) and ``eval_seed``."""
+    env_cfg = env_cfg if env_cfg is not None else cfg.env_config(humans="eval")
+    episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
+    return env_cfg, envs or cfg.eval_envs, episodes, cfg.eval_seed if seed is None else seed
+
+
+def return_summary(returns: np.ndarray, passes: int) -> dict[str, float]:
+    """Of played episodes' returns: ``return`` (their mean), ``return_se`` (its standard
+    error; NaN for one episode) and ``hit_rate`` (the mean return over the ``passes`` of an
+    episode)."""
+    mean = float(returns.mean())
+    se = float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else float("nan")
+    return {"return": mean, "return_se": se, "hit_rate": mean / passes}
 
 
 def human_set_seeds(seed: int) -> Iterator[int]:
@@ -743,16 +764,12 @@ class Trainer:
     def evaluate_now(self, writer: Any) -> dict[str, Any]:
         cfg = self.cfg
         returns = evaluate(cfg, self.agent, self.source)
-        passes = cfg.env_config().passes
+        scores = return_summary(returns, cfg.env_config().passes)
         row: dict[str, Any] = {
             "env_step": self.step,
             "wall_s": round(self.wall, 3),
             "updates": self.updates,
-            "eval_return": float(returns.mean()),
-            "eval_return_se": (
-                float(returns.std(ddof=1) / np.sqrt(len(returns))) if len(returns) > 1 else np.nan
-            ),
-            "eval_hit_rate": float(returns.mean() / passes),
+            **{f"eval_{k}": scores[k] for k in ("return", "return_se", "hit_rate")},
             "train_return": float(np.mean(self.train_returns)) if self.train_returns else np.nan,
         }
         row.update({k: float(v) for k, v in self.last_losses.items()})
@@ -841,8 +858,8 @@ def evaluate_run(run_dir: Path | str, episodes: int | None = None) -> dict[str, 
     (the same humans, seed and settings): ``eval_return`` and ``eval_hit_rate``."""
     policy = RunPolicy(run_dir)
     returns = evaluate(policy.cfg, policy.agent, policy.source, episodes)
-    passes = policy.cfg.env_config().passes
-    return {"eval_return": float(returns.mean()), "eval_hit_rate": float(returns.mean() / passes)}
+    scores = return_summary(returns, policy.cfg.env_config().passes)
+    return {"eval_return": scores["return"], "eval_hit_rate": scores["hit_rate"]}
 
 
 #: the files of a run folder an exported robot keeps besides its slim checkpoint

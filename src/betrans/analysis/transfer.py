@@ -170,24 +170,23 @@ def score(run_dir: Path | str, partner: PartnerSpec, humans: int | None = None,
     """The robot of ``run_dir`` against held-out humans of ``partner``: its hit rate and
     mean return, as ``betrans evaluate --partner`` gives them (defaults: the run's
     ``eval_envs`` humans, its evaluation episodes, its ``eval_seed``)."""
-    from betrans.training import RunPolicy, evaluate
+    from betrans.training import RunPolicy, eval_settings, evaluate, return_summary
 
     t0 = time.perf_counter()
     try:  # a partner's own checks run when it is built: name the partner and the robot
         policy = RunPolicy(run_dir, partner=partner.name, partner_options=partner.options)
         cfg = policy.cfg
-        env_cfg = cfg.env_config(humans="eval")
-        humans = humans or cfg.eval_envs
-        episodes = episodes or cfg.eval_episodes or env_cfg.session_episodes
+        env_cfg, humans, episodes, seed = eval_settings(cfg, None, humans, episodes, seed)
         returns = evaluate(
             cfg, policy.agent, policy.source, episodes, env_cfg=env_cfg, envs=humans,
-            seed=cfg.eval_seed if seed is None else seed, set_size=cfg.eval_envs,
+            seed=seed, set_size=cfg.eval_envs,
         )  # fmt: skip
     except ValueError as err:
         raise ValueError(f"--partner {partner.label!r} with robot {run_dir}: {err}") from None
+    scores = return_summary(returns, env_cfg.passes)
     return {
-        "hit_rate": float(returns.mean() / env_cfg.passes),
-        "return": float(returns.mean()),
+        "hit_rate": scores["hit_rate"],
+        "return": scores["return"],
         "humans": int(humans),
         "episodes": int(episodes),
         "seconds": round(time.perf_counter() - t0, 3),
