@@ -10,7 +10,8 @@ import pytest
 
 import betrans
 from betrans import partners
-from betrans.cli import CONFIRM_HOURS, build_parser, main
+from betrans.cli import build_parser, main
+from betrans.cli.grids import CONFIRM_HOURS
 from betrans.experiments.estimate import Estimate
 
 
@@ -111,7 +112,7 @@ class _Pipe(io.StringIO):
 @pytest.fixture
 def grid(monkeypatch):
     """`reproduce` with an estimate of ``hours`` and a grid that records that it started."""
-    import betrans.cli as cli
+    import betrans.cli.grids as cli
 
     started = []
     state = {"hours": 2 * CONFIRM_HOURS}

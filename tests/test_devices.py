@@ -135,7 +135,7 @@ def test_reproduce_prints_what_the_grid_would_take_on_the_gpu_that_is_here(
     GPU, measured there (here the measuring is stood in for: CI has no GPU)."""
     import argparse
 
-    from betrans.cli import _print_estimate
+    from betrans.cli.grids import _print_estimate
     from betrans.experiments import estimate as est_mod
     from betrans.experiments.presets import RunSpec
 

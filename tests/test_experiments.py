@@ -347,7 +347,7 @@ def test_the_estimate_counts_pre_training_data_once_and_each_update(monkeypatch)
 def test_reproduce_prints_its_estimate_before_it_starts(tmp_path, capsys):
     import argparse
 
-    from betrans.cli import _print_estimate
+    from betrans.cli.grids import _print_estimate
     from betrans.experiments.presets import RunSpec
     from betrans.training import train
 

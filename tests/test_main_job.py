@@ -94,11 +94,11 @@ def test_splice_replaces_only_the_block_between_the_markers():
 def test_report_writes_the_summary_into_a_readme_and_the_main_job_checks_it(
     small_grid, tmp_path, capsys, monkeypatch
 ):
-    from betrans import cli
     from betrans.analysis import build_report
+    from betrans.cli import results as cli
 
     # fewer bootstrap resamples than the default: the same code, a fraction of the time
-    monkeypatch.setattr(cli, "_build_report", lambda *a, **kw: build_report(*a, reps=100, **kw))
+    monkeypatch.setattr(cli, "build_report", lambda *a, **kw: build_report(*a, reps=100, **kw))
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n{summary.BEGIN}\nstale\n{summary.END}\n")
     out = tmp_path / "report"

@@ -11,7 +11,8 @@ import pytest
 import torch
 
 from betrans import methods
-from betrans.cli import _train_config, build_parser, main
+from betrans.cli import build_parser, main
+from betrans.cli.train import _train_config
 from betrans.latents.base import LatentSource
 from betrans.methods import Method
 from betrans.options import option_table

@@ -10,6 +10,7 @@ not a string against it, raising ``ValueError`` naming the field.
 
 from __future__ import annotations
 
+import argparse
 import ast
 import dataclasses
 import functools
@@ -322,3 +323,89 @@ __all__ = [
     "option_table",
     "signature_table",
 ]
+
+
+# ---------------------------------------------------------------------------- the CLI's options
+def parse_kv(text: str) -> tuple[str, Any]:
+    """Parse KEY=VALUE with a JSON value when it parses (numbers, true/false, lists)."""
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    return key, parse_value(value)
+
+
+#: dict-valued config fields and their KEY=VALUE flag (the rest: --NAME KEY=VALUE)
+DICT_FLAGS = {"latent": "--latent-opt", "partner_options": "--partner-opt"}
+
+
+def converter(opt: Option) -> Any:
+    def convert(text: str) -> Any:
+        try:
+            return coerce(opt, text)
+        except ValueError as err:
+            raise argparse.ArgumentTypeError(str(err).split(" is invalid: ")[-1]) from None
+
+    convert.__name__ = opt.describe_type()  # argparse names the type in its errors
+    return convert
+
+
+def help_text(text: str) -> str:
+    return text.replace("%", "%%")
+
+
+def add_config_options(
+    p: argparse.ArgumentParser,
+    cls: type,
+    prefix: str = "",
+    skip: tuple[str, ...] = (),
+    choices: dict[str, list[str]] | None = None,
+) -> None:
+    """One option per field of dataclass ``cls``, typed, documented from the field's comment
+    or docstring, default from the dataclass: ``--travel-steps 2``; a nested config
+    dataclass gives ``--sac.batch-size 64``; a dict field ``--env KEY=VALUE`` (repeatable)."""
+    choices = choices or {}
+    title = f"{cls.__name__} fields" + (f" (--{prefix}NAME)" if prefix else "")
+    group = p.add_argument_group(title)
+    for opt in option_table(cls).values():
+        if opt.name in skip:
+            continue
+        dest = prefix + opt.name
+        if opt.nested:
+            add_config_options(p, opt.type, f"{dest}.")
+            continue
+        if opt.is_dict:
+            group.add_argument(
+                DICT_FLAGS.get(dest, "--" + dest.replace("_", "-")),
+                dest=dest,
+                type=parse_kv,
+                action="append",
+                default=[],
+                metavar="KEY=VALUE",
+                help=help_text(f"{opt.doc} (repeatable)"),
+            )
+            continue
+        group.add_argument(
+            "--" + dest.replace("_", "-"),
+            dest=dest,
+            type=converter(opt),
+            default=argparse.SUPPRESS,
+            choices=choices.get(dest),
+            metavar=None if dest in choices else opt.describe_type().upper().replace(" ", ""),
+            help=help_text(f"{opt.doc} (default: {opt.default!r})"),
+        )
+
+
+def config_values(args: argparse.Namespace, cls: type, prefix: str = "") -> dict[str, Any]:
+    """The values of ``cls``'s fields given on the command line (nested configs as dicts,
+    dict fields from their KEY=VALUE pairs); fields not given are left out."""
+    out: dict[str, Any] = {}
+    for opt in option_table(cls).values():
+        dest = prefix + opt.name
+        if opt.nested:
+            sub = config_values(args, opt.type, f"{dest}.")
+            if sub:
+                out[opt.name] = sub
+        elif hasattr(args, dest):
+            value = getattr(args, dest)
+            out[opt.name] = dict(value) if opt.is_dict else value
+    return out
