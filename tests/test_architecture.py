@@ -94,5 +94,5 @@ def test_the_graph_finds_a_cycle_where_there_is_one():
 def test_no_module_imports_one_that_imports_it_back():
     graph = import_graph()
     assert len(graph) > 40 and "betrans.training" in graph["betrans.cli.train"]
-    assert "betrans.datasets" in graph["betrans.training"]
+    assert "betrans.datasets" in graph["betrans.training.evaluation"]
     assert cycles(graph) == []

@@ -1,0 +1,228 @@
+"""A run's configuration: ``TrainConfig`` (every field validated, older configs migrated on
+load) and the limits it checks against."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from betrans import devices, methods, partners
+from betrans.agents.sac import SACConfig
+from betrans.checks import check_int
+from betrans.envs.config import HUMAN_KEYS, PRESETS, CoPassConfig
+from betrans.options import coerce_all, option_table
+
+#: the largest seed: numpy and torch take 64-bit seeds, and sources derive seed + small offsets
+MAX_SEED = 2**62
+
+
+#: what loading a checkpoint of another run or layout into this one raises
+
+
+SCHEDULES = {"step": (4, 1), "paper": (1000, 5)}  # (env steps per round, updates per round)
+
+
+#: CoPassConfig fields that TrainConfig sets itself (not through ``env``)
+ENV_SET_DIRECTLY = ("travel_steps", "n_targets", "preset", "humans", "partner", "partner_options")
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines one run."""
+
+    # which latent source conditions SAC: oracle, sac, lili, rnn-lili, betrans
+    method: str = "oracle"
+    # co-pass experiment preset: fixed, noisy, changing, long-history
+    preset: str = "fixed"
+    # seed of the run (env, networks, sampling)
+    seed: int = 0
+    # environment steps to train for (summed over the parallel environments)
+    steps: int = 50_000
+    # co-pass travel steps N (paper: 1..20)
+    travel_steps: int = 5
+    # co-pass number of targets K (paper: 3..40)
+    n_targets: int = 15
+    # further CoPassConfig fields (e.g. obs_noise, passes, session_episodes, ball_observed)
+    env: dict[str, Any] = field(default_factory=dict)
+    # who plays the human in training, held-out evaluation and pre-training: biased (the
+    # paper's simulated human), replay (a recorded one), module:Class, or a name registered
+    # under the betrans.partners entry points (`betrans partners` lists them)
+    partner: str = "biased"
+    # options of the partner (biased: population, lf_episodes, stochastic, drift)
+    partner_options: dict[str, Any] = field(default_factory=dict)
+    # a dataset of recorded play (betrans.datasets: a name under the datasets folder, or a
+    # folder) that the method pre-trains on instead of random-action steps; "" = random steps
+    pretrain_data: str = ""
+    # environments stepped together for collection
+    num_envs: int = 4
+    # random-action steps before learning starts
+    learning_starts: int = 2_000
+    # update schedule: "step" (CleanRL: one SAC update per 4 env steps) or "paper" (five
+    # batches every 1000 env steps, paper section "RL method")
+    schedule: str = "step"
+    # env steps (summed over the parallel environments) between SAC update rounds; None: the
+    # schedule's (step: 4, paper: 1000)
+    update_every: int | None = None
+    # SAC updates per round; None: the schedule's (step: 1, paper: 5)
+    updates_per_round: int | None = None
+    # replay capacity in transitions
+    buffer_size: int = 200_000
+    # evaluate on held-out humans every this many env steps
+    eval_every: int = 5_000
+    # held-out humans evaluated in parallel (each for one session)
+    eval_envs: int = 16
+    # episodes per held-out human per evaluation (one session). None: the preset's
+    # session_episodes, the whole session (10; 30 in long-history, so that its human's full
+    # 10-episode window is in force for most of the evaluation)
+    eval_episodes: int | None = None
+    # seed of the held-out human stream (the same humans at every evaluation)
+    eval_seed: int = 1_000_003
+    # torch threads (set deliberately: 1 is fastest for these small networks)
+    threads: int = 1
+    # where the networks and the hot path's tensors live: cpu, cuda or cuda:N, and on the
+    # command line also auto (cuda where torch sees a GPU, else cpu); the game, the replay
+    # buffer and the random streams stay on the CPU (betrans.devices)
+    device: str = "cpu"
+    # discrete SAC hyperparameters
+    sac: SACConfig = field(default_factory=SACConfig)
+    # options of the method's latent source (`betrans methods` lists them)
+    latent: dict[str, Any] = field(default_factory=dict)
+    # name of the experiment this run belongs to (set by the grid runner; for analysis only)
+    experiment: str = ""
+
+    def __post_init__(self) -> None:
+        """Validate everything (method, options, types, ranges) before anything is written."""
+        if isinstance(self.sac, dict):
+            self.sac = SACConfig(**coerce_all(option_table(SACConfig), self.sac, "SAC option(s)"))
+        if not isinstance(self.sac, SACConfig):
+            raise ValueError(f"sac must be a SACConfig or a dict of its fields, got {self.sac!r}")
+        method = methods.get(self.method)  # ValueError listing the registered methods
+        for name in ("env", "latent", "partner_options"):
+            if not isinstance(getattr(self, name), dict):
+                raise ValueError(f"{name} must be a dict, got {getattr(self, name)!r}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {sorted(SCHEDULES)}, got {self.schedule!r}")
+        for name in ("update_every", "updates_per_round"):
+            if getattr(self, name) is not None:
+                check_int(name, getattr(self, name), 1, 1_000_000)
+        for name, lo in [
+            ("steps", 1),
+            ("num_envs", 1),
+            ("learning_starts", 0),
+            ("buffer_size", 1),
+            ("eval_every", 1),
+            ("eval_envs", 1),
+            ("threads", 1),
+            ("seed", 0),
+            ("eval_seed", 0),
+        ]:
+            check_int(name, getattr(self, name), lo, MAX_SEED if "seed" in name else None)
+        if self.eval_episodes is not None:
+            check_int("eval_episodes", self.eval_episodes, 1)
+        devices.check_name(self.device, "device")
+        if not isinstance(self.pretrain_data, str):
+            raise ValueError(
+                f"pretrain_data must be a dataset name or folder, got {self.pretrain_data!r}"
+            )
+        self._move_human_settings()
+        self.sac.validate()
+        if self.buffer_size < self.sac.batch_size:
+            raise ValueError(
+                f"buffer_size must be >= sac.batch_size = {self.sac.batch_size} (a batch is drawn "
+                f"from what the replay buffer holds), got {self.buffer_size}"
+            )
+        env_cfg = self.env_config()  # validates travel_steps, n_targets and the env overrides
+        # checked, kept as given (config.json unchanged); make_source converts the strings
+        method.check_options(self.latent, env_cfg)
+
+    def _move_human_settings(self) -> None:
+        """The simulated human's settings given among the game's (``env``, ``--env``, as
+        before 0.3.0) become the partner's options, where the partner has them."""
+        moved = {k: self.env[k] for k in HUMAN_KEYS if k in self.env}
+        if not moved:
+            return
+        table = partners.option_table(self.partner)
+        for k in moved:
+            if k not in table:
+                raise ValueError(
+                    f"env {k} is an option of the biased partner (--partner-opt {k}=...), and "
+                    f"this run's partner {self.partner!r} has no such option (its options: "
+                    f"{', '.join(sorted(table)) or 'none'})"
+                )
+            if k in self.partner_options:
+                raise ValueError(f"{k} given twice: in env and in partner_options (--partner-opt)")
+        self.env = {k: v for k, v in self.env.items() if k not in moved}
+        self.partner_options = {**self.partner_options, **moved}
+
+    # a pickled config (a grid worker's) carries its method's and its partner's registry
+    # entries, so a method or partner registered at runtime in the parent is known in the
+    # worker too
+    def __getstate__(self) -> dict[str, Any]:
+        return {
+            **self.__dict__,
+            "_method_entry": methods.find(self.method),
+            "_partner_entry": partners.find(self.partner),
+        }
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        entry = state.pop("_method_entry", None)
+        if entry is not None and methods.find(entry.name) != entry:
+            methods.register(entry, replace=True)
+        kind = state.pop("_partner_entry", None)
+        if kind is not None and partners.find(kind.name) != kind:
+            partners.register(kind, replace=True)
+        self.__dict__.update(state)
+
+    def update_schedule(self) -> tuple[int, int]:
+        """(env steps between SAC update rounds, updates per round)."""
+        every, per_round = SCHEDULES[self.schedule]
+        return self.update_every or every, self.updates_per_round or per_round
+
+    def env_config(self, humans: str = "train") -> CoPassConfig:
+        own = set(ENV_SET_DIRECTLY)
+        allowed = {f.name for f in fields(CoPassConfig)} - own
+        bad = sorted(set(self.env) - allowed)
+        if bad:
+            hints = [
+                "humans is set by the trainer (train and eval streams) and cannot be overridden"
+                if k == "humans"
+                else "partner_options: set them with --partner-opt KEY=VALUE"
+                if k == "partner_options"
+                else f"{k}: set it directly (--{k.replace('_', '-')})"
+                for k in bad
+                if k in own
+            ]
+            raise ValueError(
+                f"unknown co-pass option(s) {bad} in env; valid: {sorted(allowed)}"
+                + (f" ({'; '.join(hints)})" if hints else "")
+            )
+        table = {k: v for k, v in option_table(CoPassConfig).items() if k in allowed}
+        kw = coerce_all(table, self.env, "co-pass option(s)")
+        # typed here (strings as the CLI gives them), checked again by CoPassConfig
+        options = partners.check_options(self.partner, self.partner_options)
+        return CoPassConfig(
+            travel_steps=self.travel_steps,
+            n_targets=self.n_targets,
+            preset=self.preset,
+            humans=humans,
+            partner=self.partner,
+            partner_options=options,
+            **kw,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown TrainConfig fields: {sorted(unknown)}")
+        return cls(**d)
+
+    def run_name(self) -> str:
+        return f"{self.preset}-{self.method}-s{self.seed}"
