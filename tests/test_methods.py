@@ -179,3 +179,26 @@ def test_sweep_param_tables(capsys, tmp_path):
     argv = [*base, "--method", "betrans,sac", "--param", "latent.kind=continuous,discrete"]
     assert main(argv) == 0
     assert capsys.readouterr().out.strip().endswith("3 runs")
+
+
+def test_one_resolver_and_one_entry_point_loader_for_every_plug_in():
+    from betrans import registry
+
+    assert registry.resolve("betrans.methods:ORACLE") is methods.ORACLE
+    with pytest.raises(AttributeError):
+        registry.resolve("betrans.methods:NOPE")
+
+    class EntryPoint:
+        def __init__(self, name, obj):
+            self.name, self.obj = name, obj
+
+        def load(self):
+            if isinstance(self.obj, Exception):
+                raise self.obj
+            return self.obj
+
+    taken = []
+    found = [EntryPoint("a", 1), EntryPoint("bad", ImportError("gone")), EntryPoint("b", 2)]
+    with pytest.warns(UserWarning, match="thing entry point 'bad' failed: gone"):
+        registry.load_entry_points("g", taken.append, "thing", lambda group: found)
+    assert taken == [1, 2]  # the broken one hides no other

@@ -24,14 +24,13 @@ A method registered at runtime also reaches the grid's worker processes: a pickl
 from __future__ import annotations
 
 import functools
-import importlib
 import inspect
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 from betrans.options import Option, coerce_all, option_table, signature_table
-from betrans.registry import Registry
+from betrans.registry import Registry, resolve
 
 GROUP = "betrans.methods"
 #: the roles a method plays in the paper's comparison (claims and the report use them)
@@ -82,7 +81,7 @@ class Method:
         return self.display or self.name
 
     def source_class(self) -> type:
-        return _resolve(self.source)
+        return resolve(self.source)
 
     def option_table(self) -> dict[str, Option]:
         """Its options: name -> Option (type, default, doc)."""
@@ -97,7 +96,7 @@ class Method:
             raise ValueError(f"method {self.name!r} takes no latent options, got {sorted(options)}")
         out = coerce_all(table, dict(options or {}), f"latent options of {self.name!r}")
         if self.options is not None:
-            cls = _resolve(self.options)
+            cls = resolve(self.options)
             try:
                 opts = cls(**out)
             except TypeError as err:  # a required field missing
@@ -122,16 +121,11 @@ class Method:
         return None if opt is None else opt.default
 
 
-def _resolve(target: str) -> Any:
-    module, attr = target.split(":")
-    return getattr(importlib.import_module(module), attr)
-
-
 @functools.cache
 def _option_table(name: str, source: str, options: str | None) -> dict[str, Option]:
     if options is not None:
-        return option_table(_resolve(options), name)
-    cls = _resolve(source)
+        return option_table(resolve(options), name)
+    cls = resolve(source)
     # (self, obs_dim, n_actions, env_cfg, seed): the options come after
     return signature_table(cls.__init__, 5, name)
 

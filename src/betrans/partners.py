@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib
 import inspect
 import os
 from collections.abc import Iterator
@@ -49,7 +48,7 @@ from typing import Any
 
 from betrans.options import Option, check, coerce_all, signature_table
 from betrans.options import option_table as dataclass_table
-from betrans.registry import Registry
+from betrans.registry import Registry, resolve
 
 GROUP = "betrans.partners"
 DEFAULT = "biased"
@@ -221,9 +220,8 @@ def check_trusted(spec: Any, where: Any) -> None:
 def resolve_class(kind: PartnerKind) -> type:
     """The partner class ``kind`` names (imported); ValueError if it is no ``Partner`` or
     ``VectorPartner`` class (a function, an instance, another class)."""
-    module, attr = kind.source.split(":")
     try:
-        obj = getattr(importlib.import_module(module), attr)
+        obj = resolve(kind.source)
     except (ImportError, AttributeError) as err:
         raise ValueError(f"partner {kind.source!r} cannot be imported: {err}") from None
     if not inspect.isclass(obj):
@@ -245,8 +243,7 @@ def resolve_class(kind: PartnerKind) -> type:
 def _options_class(kind: PartnerKind) -> type | None:
     if kind.options is None:
         return None
-    module, attr = kind.options.split(":")
-    return getattr(importlib.import_module(module), attr)
+    return resolve(kind.options)
 
 
 @functools.cache

@@ -1,4 +1,6 @@
-"""One registry of named plug-ins, shared by the methods and the partners.
+"""One registry of named plug-ins, shared by the methods and the partners; the one loader of
+entry points (``load_entry_points``, the experiments' too) and the one ``module:attr``
+resolver (``resolve``).
 
 A ``Registry`` holds items (frozen dataclasses with a ``name``) of one type: the built-ins,
 then, on first use, every entry point of its group (an item, a callable returning an item or
@@ -9,12 +11,33 @@ item at run time; registering another item under a taken name is a ValueError un
 
 from __future__ import annotations
 
+import importlib
 import warnings
 from collections.abc import Callable, Iterable
 from importlib.metadata import entry_points
 from typing import Any, Generic, TypeVar
 
 T = TypeVar("T")
+
+
+def resolve(target: str) -> Any:
+    """The object ``"module:attr"`` names, its module imported (ImportError or
+    AttributeError when there is none)."""
+    module, attr = target.split(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def load_entry_points(
+    group: str, take: Callable[[Any], None], what: str, find: Callable[..., Any] = entry_points
+) -> None:
+    """Load every entry point of ``group`` (as ``find`` lists them) and hand its object to
+    ``take``; one that fails to load or to be taken warns (naming it as ``what``), and the
+    others still load."""
+    for ep in find(group=group):
+        try:
+            take(ep.load())
+        except Exception as err:  # a broken plugin must not break the others
+            warnings.warn(f"betrans: {what} entry point {ep.name!r} failed: {err}", stacklevel=3)
 
 
 class Registry(Generic[T]):
@@ -41,16 +64,13 @@ class Registry(Generic[T]):
         self.loaded = True
         for item in self.builtins:
             self.items.setdefault(item.name, item)
-        for ep in self.entry_points(group=self.group):
-            try:
-                obj = ep.load()
-                found = obj() if callable(obj) and not isinstance(obj, self.kind) else obj
-                for item in [found] if isinstance(found, self.kind) else list(found):
-                    self._add(item, replace=False)
-            except Exception as err:  # a broken plugin must not break the others
-                warnings.warn(
-                    f"betrans: {self.what} entry point {ep.name!r} failed: {err}", stacklevel=3
-                )
+
+        def take(obj: Any) -> None:
+            found = obj() if callable(obj) and not isinstance(obj, self.kind) else obj
+            for item in [found] if isinstance(found, self.kind) else list(found):
+                self._add(item, replace=False)
+
+        load_entry_points(self.group, take, self.what, self.entry_points)
 
     def reset(self) -> None:
         """Forget everything registered; the next use loads again (tests)."""

@@ -37,15 +37,14 @@ from __future__ import annotations
 
 import copy
 import functools
-import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any
 
 from betrans import methods as registry
 from betrans.envs.config import PRESETS
+from betrans.registry import load_entry_points
 
 
 def paper_methods() -> tuple[str, ...]:
@@ -295,17 +294,15 @@ def register_experiment(
 def _load_entry_points() -> None:
     """Experiments of installed packages: entry points whose object is a callable that
     registers them (or a (name, description, variants) tuple, or a list of such)."""
-    for ep in entry_points(group=EXPERIMENT_GROUP):
-        try:
-            obj = ep.load()
-            items = obj if isinstance(obj, list) else [obj]
-            for item in items:
-                if isinstance(item, tuple):
-                    register_experiment(*item, replace=True)
-                else:
-                    item()
-        except Exception as err:  # one broken plug-in must not hide the others
-            warnings.warn(f"experiment entry point {ep.name!r} failed: {err}", stacklevel=2)
+
+    def take(obj: Any) -> None:
+        for item in obj if isinstance(obj, list) else [obj]:
+            if isinstance(item, tuple):
+                register_experiment(*item, replace=True)
+            else:
+                item()
+
+    load_entry_points(EXPERIMENT_GROUP, take, "experiment")
 
 
 def experiment_names() -> list[str]:
