@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import contextlib
 import re
-import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -49,6 +48,7 @@ from betrans.training import (
     TrainConfig,
     Trainer,
     config_of,
+    drive,
     finish_run,
     open_run,
     undone_on_failure,
@@ -180,73 +180,46 @@ class PopulationTrainer:
                 out.append(fn(i, t))
         return out
 
-    def _sync_agents(self) -> None:
-        """Each member's ``agent`` made a copy of its slot of the stacked agent (for its
-        evaluation and checkpoint)."""
+    def pretrain(self, writers: list[Any], progress: bool) -> None:
+        self._each(lambda i, t: t.pretrain_once(writers[i], False))
+
+    def policy_inputs(self) -> list[np.ndarray]:
+        return self._each(lambda i, t: t.rollout.policy_input())
+
+    def act(self, xs: list[np.ndarray]) -> list[np.ndarray]:
+        generators = [t.gen for t in self.members]
+        return list(self.agent.act(torch.from_numpy(np.stack(xs)), generators=generators).numpy())
+
+    def sac_updates(self, n: int) -> None:
+        for _ in range(n):
+            batches = self._each(lambda i, t: t.sample_batch())
+            stacked = [torch.stack(part) for part in zip(*batches, strict=True)]
+            losses = self.agent.update(*stacked)
+            for i, t in enumerate(self.members):
+                t.last_losses.update({k: float(v[i]) for k, v in losses.items()})
+
+    def source_updates(self, rounds: int) -> None:
+        self._each(lambda i, t: t.update_source(rounds))
+
+    def evaluate(self, writers: list[Any]) -> list[dict[str, Any]]:
+        """Each member's evaluation and checkpoint, as its solo run makes them, its agent a
+        copy of its slot of the stacked agent; their rows."""
         for i, t in enumerate(self.members):
             t.agent = self.agent.member(i)
+        return self._each(lambda i, t: _evaluate_and_save(t, writers[i]))
 
     def run(self, progress: bool = True) -> list[dict[str, Any]]:
-        from torch.utils.tensorboard import SummaryWriter
-        from tqdm import tqdm
-
-        lead, m = self.members[0], len(self.members)
-        cfg = lead.cfg
-        writers = [
-            SummaryWriter(str(t.run_dir / "tb"), purge_step=t.step or None) for t in self.members
-        ]
-        self._each(lambda i, t: t.pretrain_once(writers[i], False))
+        cfg = self.members[0].cfg
         seeds = ",".join(str(t.cfg.seed) for t in self.members)
-        bar = tqdm(
-            total=cfg.steps,
-            initial=lead.step,
-            disable=not progress,
-            desc=f"{cfg.preset}-{cfg.method} seeds {seeds}",
-            unit="step",
-            dynamic_ncols=True,
-        )
-        walls = [t.wall for t in self.members]
-        t0 = time.perf_counter()
-        generators = [t.gen for t in self.members]
-        while True:
-            if lead.step >= lead.next_eval:
-                share = (time.perf_counter() - t0) / m
-                self._sync_agents()
-                for i, t in enumerate(self.members):
-                    t.wall = walls[i] + share
-                hits = self._each(lambda i, t: _evaluate_and_save(t, writers[i]))
-                bar.set_postfix(hit=f"{np.mean(hits):.2f}")
-            if lead.step >= cfg.steps:
-                break
-            xs = self._each(lambda i, t: t.rollout.policy_input())
-            actions = [t.random_action() for t in self.members]
-            if actions[0] is None:
-                x = torch.from_numpy(np.stack(xs))
-                actions = list(self.agent.act(x, generators=generators).numpy())
-            for t, a in zip(self.members, actions, strict=True):
-                t.take_step(a)
-            dues = [t.rounds_due() for t in self.members]
-            for _ in range(dues[0][0]):
-                batches = self._each(lambda i, t: t.sample_batch())
-                stacked = [torch.stack(part) for part in zip(*batches, strict=True)]
-                losses = self.agent.update(*stacked)
-                for i, t in enumerate(self.members):
-                    t.last_losses.update({k: float(v[i]) for k, v in losses.items()})
-            rounds = dues[0][1]
-            if rounds:
-                self._each(lambda i, t, n=rounds: t.update_source(n))
-            bar.update(cfg.num_envs)
-        bar.close()
-        for w in writers:
-            w.close()
+        drive(self, cfg.steps, progress, f"{cfg.preset}-{cfg.method} seeds {seeds}")
         return [t.rows[-1] for t in self.members]
 
 
-def _evaluate_and_save(trainer: Trainer, writer: Any) -> float:
-    """A member's evaluation and checkpoint, as its solo run makes them; its hit rate."""
+def _evaluate_and_save(trainer: Trainer, writer: Any) -> dict[str, Any]:
+    """A member's evaluation and checkpoint, as its solo run makes them; its row."""
     row = trainer.evaluate_now(writer)
     trainer.save_checkpoint()
-    return row["eval_hit_rate"]
+    return row
 
 
 def train_population(

@@ -53,8 +53,10 @@ from betrans.training.evaluation import (
 )
 from betrans.training.export import EXPORTED, RunPolicy, evaluate_run, export_robot
 from betrans.training.trainer import (
+    Solo,
     Trainer,
     config_of,
+    drive,
     finish_run,
     open_run,
     read_checkpoint,
@@ -63,6 +65,8 @@ from betrans.training.trainer import (
 )
 
 __all__ = [
+    "Solo",
+    "drive",
     "CHECKPOINT",
     "CONFIG",
     "DONE",

@@ -184,39 +184,8 @@ class Trainer:
         """Train to ``cfg.steps``, or stop at ``until`` env steps and go on from there at the
         next call (the same numbers as one call: benchmarks interleave runs this way);
         returns the last evaluation's row."""
-        from torch.utils.tensorboard import SummaryWriter
-        from tqdm import tqdm
-
-        cfg = self.cfg
-        stop = cfg.steps if until is None else min(until, cfg.steps)
-        writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step or None)
-        self.pretrain_once(writer, progress)
-        bar = tqdm(
-            total=cfg.steps,
-            initial=self.step,
-            disable=not progress,
-            desc=cfg.run_name(),
-            unit="step",
-            dynamic_ncols=True,
-        )
-        t_start = time.perf_counter() - self.wall
-        while True:
-            if self.step >= self.next_eval:
-                self.wall = time.perf_counter() - t_start
-                row = self.evaluate_now(writer)
-                bar.set_postfix(ret=f"{row['eval_return']:.2f}", hit=f"{row['eval_hit_rate']:.2f}")
-                self.save_checkpoint()
-            if self.step >= stop:
-                break
-            self.collect_step()
-            sac, rounds = self.rounds_due()
-            for _ in range(sac):
-                self.last_losses.update(self.sac_update())
-            self.update_source(rounds)
-            bar.update(cfg.num_envs)
-        self.wall = time.perf_counter() - t_start
-        bar.close()
-        writer.close()
+        stop = self.cfg.steps if until is None else min(until, self.cfg.steps)
+        drive(Solo(self), stop, progress, self.cfg.run_name())
         return self.rows[-1]
 
     def update_source(self, rounds: int) -> None:
@@ -224,12 +193,10 @@ class Trainer:
             self.last_losses.update(self.source.update(self.buffer, self.rng))
 
     def collect_step(self) -> None:
-        x = self.rollout.policy_input()
-        action = self.random_action()
-        if action is None:
-            with torch.no_grad():
-                action = self.agent.act(torch.from_numpy(x), generator=self.gen).numpy()
-        self.take_step(action)
+        """One step in every environment, as the loop takes it (the estimate times it)."""
+        solo = Solo(self)
+        xs, action = solo.policy_inputs(), self.random_action()
+        self.take_step(solo.act(xs)[0] if action is None else action)
 
     def random_action(self) -> np.ndarray | None:
         """The random actions of a step before ``learning_starts``; None after it."""
@@ -274,6 +241,95 @@ class Trainer:
         buf = io.BytesIO()
         np.savez(buf, env_step=[r["env_step"] for r in self.rows], returns=np.stack(self.returns))
         atomic_write_bytes(self.run_dir / RETURNS, buf.getvalue())
+
+
+# ---------------------------------------------------------------------------- the loop
+class Solo:
+    """The crew of one run: its ``Trainer`` and its own SAC agent (a population's crew,
+    ``populations.PopulationTrainer``, stacks its members' agents). ``drive`` asks a crew for
+    what differs between the two; everything else each member does itself."""
+
+    def __init__(self, trainer: Trainer):
+        self.members = [trainer]
+
+    def pretrain(self, writers: list[Any], progress: bool) -> None:
+        self.members[0].pretrain_once(writers[0], progress)
+
+    def policy_inputs(self) -> list[np.ndarray]:
+        return [self.members[0].rollout.policy_input()]
+
+    def act(self, xs: list[np.ndarray]) -> list[np.ndarray]:
+        t = self.members[0]
+        with torch.no_grad():
+            return [t.agent.act(torch.from_numpy(xs[0]), generator=t.gen).numpy()]
+
+    def sac_updates(self, n: int) -> None:
+        t = self.members[0]
+        for _ in range(n):
+            t.last_losses.update(t.sac_update())
+
+    def source_updates(self, rounds: int) -> None:
+        self.members[0].update_source(rounds)
+
+    def evaluate(self, writers: list[Any]) -> list[dict[str, Any]]:
+        """Each member's evaluation and checkpoint; their rows."""
+        t = self.members[0]
+        row = t.evaluate_now(writers[0])
+        t.save_checkpoint()
+        return [row]
+
+
+def drive(crew: Any, stop: int, progress: bool, desc: str) -> None:
+    """The training loop, for one run (``Solo``) or a population's members in lock-step:
+    pre-train once, then until ``stop`` env steps: evaluate and checkpoint when due, collect a
+    step in every environment (random actions before ``learning_starts``), then the SAC
+    updates and latent-source rounds due. Each member's ``wall`` is its share of the time."""
+    from torch.utils.tensorboard import SummaryWriter
+    from tqdm import tqdm
+
+    members = crew.members
+    lead, cfg = members[0], members[0].cfg
+    writers = [SummaryWriter(str(t.run_dir / "tb"), purge_step=t.step or None) for t in members]
+    crew.pretrain(writers, progress)
+    bar = tqdm(
+        total=cfg.steps,
+        initial=lead.step,
+        disable=not progress,
+        desc=desc,
+        unit="step",
+        dynamic_ncols=True,
+    )
+    walls, t0 = [t.wall for t in members], time.perf_counter()
+
+    def clock() -> None:
+        share = (time.perf_counter() - t0) / len(members)
+        for t, wall in zip(members, walls, strict=True):
+            t.wall = wall + share
+
+    while True:
+        if lead.step >= lead.next_eval:
+            clock()
+            rows = crew.evaluate(writers)
+            hit = np.mean([r["eval_hit_rate"] for r in rows])
+            ret = {"ret": f"{rows[0]['eval_return']:.2f}"} if len(rows) == 1 else {}
+            bar.set_postfix(**ret, hit=f"{hit:.2f}")
+        if lead.step >= stop:
+            break
+        xs = crew.policy_inputs()
+        actions = [t.random_action() for t in members]
+        if actions[0] is None:
+            actions = crew.act(xs)
+        for t, a in zip(members, actions, strict=True):
+            t.take_step(a)
+        sac, rounds = [t.rounds_due() for t in members][0]
+        crew.sac_updates(sac)
+        if rounds:
+            crew.source_updates(rounds)
+        bar.update(cfg.num_envs)
+    clock()
+    bar.close()
+    for w in writers:
+        w.close()
 
 
 def read_checkpoint(path: Path | str) -> dict[str, Any]:
