@@ -69,6 +69,8 @@ TOKENS_PER_STEP = 5
 """Tokens per timestep in the paper's layout: s_t, a_t, r_{t+1}, s_{t+1}, d_{t+1}."""
 LAYOUTS = (TOKENS_PER_STEP, 1)
 """The layouts (tokens per step): the paper's five, or one token per step."""
+LATENT_KINDS = ("continuous", "discrete")
+"""The latent's kinds: a diagonal Gaussian, or categories (Gumbel-softmax)."""
 
 
 @dataclass
@@ -123,9 +125,9 @@ class GPTConfig:
             )
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"GPTConfig.dropout must be in [0, 1), got {self.dropout!r}")
-        if self.latent_kind not in ("continuous", "discrete"):
+        if self.latent_kind not in LATENT_KINDS:
             raise ValueError(
-                f"GPTConfig.latent_kind must be 'continuous' or 'discrete', "
+                f"GPTConfig.latent_kind must be {' or '.join(map(repr, LATENT_KINDS))}, "
                 f"got {self.latent_kind!r}"
             )
         if self.latent_kind == "discrete" and self.latent_dim < 2:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from betrans.checks import check_int, is_real
-from betrans.latents.gpt import LAYOUTS, TOKENS_PER_STEP
+from betrans.latents.gpt import LATENT_KINDS, LAYOUTS, TOKENS_PER_STEP
 
 #: what the dynamics network reads besides s_t and v_t (``BeTransConfig.dn_inputs``)
 DN_INPUTS = ("clock", "first", "actions")
@@ -141,8 +141,8 @@ class BeTransConfig:
         if self.block_size is None and isinstance(self.chunk, int):
             self.block_size = 2 * P * self.chunk
 
-        if self.kind not in ("continuous", "discrete"):
-            bad("kind", "'continuous' or 'discrete'")
+        if self.kind not in LATENT_KINDS:
+            bad("kind", " or ".join(map(repr, LATENT_KINDS)))
         ints = {
             "n_layer": 1,
             "n_embd": 1,
