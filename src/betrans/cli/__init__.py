@@ -54,7 +54,6 @@ docs/ has the details: copass.md (the game), training.md, reproduce.md, play.md.
 
 
 def build_parser() -> argparse.ArgumentParser:
-
     parser = _Parser(
         prog="betrans",
         description="BeTrans: robots that collaborate with a non-stationary human (co-pass).",

@@ -29,7 +29,6 @@ from betrans.rundir import ERROR, RunFolderError, check_run, steps_done
 
 
 def _add_grid_options(p: argparse.ArgumentParser) -> None:
-
     p.add_argument(
         "--backend",
         default="local",
@@ -137,7 +136,6 @@ def _run_specs(specs: list, args: argparse.Namespace, cost: Any = None) -> int:
 
 
 def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
-
     experiment_names()  # the paper's and the installed packages' (entry points)
 
     lines = "\n".join(f"  {name:<20} {desc}" for name, (desc, _) in EXPERIMENTS.items())
@@ -202,7 +200,6 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_profile_options(p: argparse.ArgumentParser, what: str) -> None:
-
     p.add_argument(
         "--profile", choices=sorted(PROFILES), default=None, help=f"{what} (default: full)"
     )
@@ -292,7 +289,6 @@ def _grid_seeds(args: argparse.Namespace) -> int | list[int] | None:
 
 
 def _reproduce(args: argparse.Namespace) -> int:
-
     out = Path(args.out)
     specs = expand(
         args.experiments,
@@ -417,7 +413,6 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def add_main_job_parser(sub: argparse._SubParsersAction) -> None:
-
     p = sub.add_parser(
         "main-job",
         help="the main job (make run): the committed 10-seed results rebuilt and checked, "
@@ -450,7 +445,6 @@ def add_main_job_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _main_job(args: argparse.Namespace) -> int:
-
     positive("--seeds", args.seeds)
     positive("--workers", args.workers)
     job = MainJob(

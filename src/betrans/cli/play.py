@@ -101,7 +101,6 @@ def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-
     for flag in ("episodes", "envs"):
         positive(f"--{flag}", getattr(args, flag))
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
@@ -187,7 +186,6 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 
 def add_record_parser(sub: argparse._SubParsersAction) -> None:
-
     p = sub.add_parser(
         "record",
         help="record play against a partner as a Minari dataset",
@@ -224,7 +222,6 @@ def add_record_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _record(args: argparse.Namespace) -> int:
-
     positive("--episodes", args.episodes)
     positive("--session", args.session)
     if not 0 <= args.seed <= MAX_SEED:
@@ -308,7 +305,6 @@ def add_demo_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _demo(args: argparse.Namespace) -> int:
-
     cfg = CoPassConfig(travel_steps=args.travel_steps, n_targets=args.n_targets, preset=args.preset)
     print(
         f"co-pass preset={cfg.preset} travel_steps={cfg.travel_steps} n_targets={cfg.n_targets} "
@@ -420,7 +416,6 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
-
     p = sub.add_parser(
         "benchmark",
         help="score trained robots, without further training, on partners they were not "
@@ -468,7 +463,6 @@ def add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _benchmark(args: argparse.Namespace) -> int:
-
     for flag in ("humans", "episodes", "workers"):
         positive(f"--{flag}", getattr(args, flag))
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:

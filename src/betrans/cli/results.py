@@ -45,7 +45,6 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _report(args: argparse.Namespace) -> int:
-
     root = Path(args.runs)
     if not root.is_dir():
         raise ValueError(f"no such folder: {root}")
@@ -83,7 +82,6 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _probe(args: argparse.Namespace) -> int:
-
     results = {}
     for d in map(Path, args.run_dirs):
         kw = {
@@ -115,7 +113,6 @@ def add_export_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _export(args: argparse.Namespace) -> int:
-
     out = export_robot(args.run_dir, args.out)
     size = sum(f.stat().st_size for f in out.iterdir() if f.is_file())
     recorded = float(read_done(out)["eval_hit_rate"])
@@ -145,7 +142,6 @@ def add_export_results_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _export_results(args: argparse.Namespace) -> int:
-
     written = export_results(args.runs, args.out)
     size = sum(f.stat().st_size for d in written for f in d.iterdir())
     print(f"{args.out}: {len(written)} runs, {size / 1e6:.2f} MB")
@@ -169,7 +165,6 @@ def add_seal_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _seal(args: argparse.Namespace) -> int:
-
     root = Path(args.runs)
     if not root.is_dir():
         raise ValueError(f"no such folder: {root}")

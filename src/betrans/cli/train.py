@@ -22,7 +22,6 @@ from betrans.training import SCHEDULES, TrainConfig, train
 
 
 def add_train_parser(sub: argparse._SubParsersAction) -> None:
-
     listing = "\n".join(f"  {m.name:<9} {m.summary}" for m in methods.all_methods())
     p = sub.add_parser(
         "train",
@@ -106,7 +105,6 @@ def _train_config(args: argparse.Namespace) -> Any:
 
 
 def _train(args: argparse.Namespace) -> int:
-
     cfg = _train_config(args)
     progress = not args.no_progress
     if cfg.eval_every > cfg.steps:
@@ -147,7 +145,6 @@ def add_methods_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _methods(args: argparse.Namespace) -> int:
-
     for m in methods.all_methods():
         label = f"; variant label: {m.label}" if m.label else ""
         print(f"{m.name} ({m.title}): {m.summary or m.source}{label}")
@@ -166,7 +163,6 @@ def add_partners_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _partners(args: argparse.Namespace) -> int:
-
     for k in partners.all_partners():
         print(f"{k.name}: {k.summary or k.source}")
         table = partners.option_table(k)
