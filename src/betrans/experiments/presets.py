@@ -44,7 +44,6 @@ from typing import Any
 
 from betrans import methods as registry
 from betrans.envs.config import PRESETS
-from betrans.latents.gpt import LATENT_KINDS
 from betrans.registry import load_entry_points
 
 
@@ -249,7 +248,7 @@ def _targets(p: Profile) -> list[Variant]:
 def _latent(p: Profile) -> list[Variant]:
     return [
         Variant(f"latent={kind}", {"preset": "fixed", "latent": {"kind": kind}}, ("betrans",))
-        for kind in LATENT_KINDS
+        for kind in ("continuous", "discrete")  # claim 7's two arms (gpt.LATENT_KINDS)
     ]
 
 
