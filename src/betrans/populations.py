@@ -206,20 +206,13 @@ class PopulationTrainer:
         copy of its slot of the stacked agent; their rows."""
         for i, t in enumerate(self.members):
             t.agent = self.agent.member(i)
-        return self._each(lambda i, t: _evaluate_and_save(t, writers[i]))
+        return self._each(lambda i, t: t.evaluate_and_save(writers[i]))
 
     def run(self, progress: bool = True) -> list[dict[str, Any]]:
         cfg = self.members[0].cfg
         seeds = ",".join(str(t.cfg.seed) for t in self.members)
         drive(self, cfg.steps, progress, f"{cfg.preset}-{cfg.method} seeds {seeds}")
         return [t.rows[-1] for t in self.members]
-
-
-def _evaluate_and_save(trainer: Trainer, writer: Any) -> dict[str, Any]:
-    """A member's evaluation and checkpoint, as its solo run makes them; its row."""
-    row = trainer.evaluate_now(writer)
-    trainer.save_checkpoint()
-    return row
 
 
 def train_population(

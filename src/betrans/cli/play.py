@@ -11,8 +11,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from betrans import datasets, training
-from betrans import partners as registry
+from betrans import datasets, partners
 from betrans.analysis.transfer import (
     PARTNERS,
     TABLE_JSON,
@@ -33,7 +32,6 @@ from betrans.envs.config import PRESETS, CoPassConfig
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents.base import NoLatent
 from betrans.options import parse_kv
-from betrans.partners import DEFAULT, describe
 from betrans.play.robot import resolve_robot
 from betrans.robots import ROBOTS, drift_figures, hit_rate, targets_played
 from betrans.training import (
@@ -43,6 +41,7 @@ from betrans.training import (
     eval_settings,
     evaluate,
     greedy,
+    record_dataset,
     return_summary,
 )
 
@@ -106,7 +105,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
         raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
     # another partner than the run's: the run's own is not imported (nor need be trusted)
-    other = DEFAULT if args.dataset else args.partner
+    other = partners.DEFAULT if args.dataset else args.partner
     run_dir = resolve_robot(args.robot, own_partner=other is None)
     if args.record:  # a bad or taken name fails before anything is played
         taken = datasets.datasets_root(args.datasets) / datasets.dataset_id(args.record)
@@ -151,7 +150,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         env_cfg, envs, episodes, seed = eval_settings(
             cfg, tc.env_config(humans="eval"), args.envs, args.episodes, args.seed
         )
-        partner = describe(tc.partner, tc.partner_options)
+        partner = partners.describe(tc.partner, tc.partner_options)
         # human i is the same whatever --envs: the run's set of eval_envs humans, then more
         set_size = cfg.eval_envs
         which = f"held-out human{'s' if envs > 1 else ''} {span(envs)}"
@@ -266,7 +265,7 @@ def _record(args: argparse.Namespace) -> int:
 
     label = re.sub(r"[^\w-]", "_", tc.partner)  # a Minari name: no '.' (module:Class)
     name = args.name or f"betrans/{label}-{tc.preset}-s{args.seed}"
-    path = training.record_dataset(
+    path = record_dataset(
         env_cfg, source, act, args.episodes, args.session or env_cfg.session_episodes,
         args.seed, name, args.datasets, robot=args.robot,
     )  # fmt: skip
@@ -469,10 +468,10 @@ def _benchmark(args: argparse.Namespace) -> int:
         raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
     specs = [parse_partner(t) for t in (args.partner_specs or PARTNERS)]
     robots = find_robots(args.robots)
-    named = tuple(s.name for s in specs if s.name and registry.imports_code(s.name))
+    named = tuple(s.name for s in specs if s.name and partners.imports_code(s.name))
     trusted = named + (("*",) if args.trust_partner else ())
     bar = tqdm(total=len(robots), desc="benchmark", unit="robot", disable=args.no_progress)
-    with registry.trusting(*named, every=args.trust_partner):
+    with partners.trusting(*named, every=args.trust_partner):
         doc = benchmark(
             robots, specs, args.out, args.humans, args.episodes, args.seed, args.workers,
             trusted, on_robot=lambda run_dir, n: bar.update(1),

@@ -136,6 +136,12 @@ class Trainer:
         torch.save(self.state(), buf)
         atomic_write_bytes(self.run_dir / CHECKPOINT, buf.getvalue())
 
+    def evaluate_and_save(self, writer: Any) -> dict[str, Any]:
+        """The evaluation due now and the checkpoint after it; the evaluation's row."""
+        row = self.evaluate_now(writer)
+        self.save_checkpoint()
+        return row
+
     # -- one SAC update on a sampled batch
     def sample_batch(self) -> tuple[torch.Tensor, ...]:
         """The next SAC batch (x, a, r, x_next, terminated), sampled with the run's rng and
@@ -194,9 +200,7 @@ class Trainer:
 
     def collect_step(self) -> None:
         """One step in every environment, as the loop takes it (the estimate times it)."""
-        solo = Solo(self)
-        xs, action = solo.policy_inputs(), self.random_action()
-        self.take_step(solo.act(xs)[0] if action is None else action)
+        collect(Solo(self))
 
     def random_action(self) -> np.ndarray | None:
         """The random actions of a step before ``learning_starts``; None after it."""
@@ -273,10 +277,18 @@ class Solo:
 
     def evaluate(self, writers: list[Any]) -> list[dict[str, Any]]:
         """Each member's evaluation and checkpoint; their rows."""
-        t = self.members[0]
-        row = t.evaluate_now(writers[0])
-        t.save_checkpoint()
-        return [row]
+        return [self.members[0].evaluate_and_save(writers[0])]
+
+
+def collect(crew: Any) -> None:
+    """One step in every environment of every member: random actions before
+    ``learning_starts``, else the crew's policy."""
+    xs = crew.policy_inputs()
+    actions = [t.random_action() for t in crew.members]
+    if actions[0] is None:
+        actions = crew.act(xs)
+    for t, a in zip(crew.members, actions, strict=True):
+        t.take_step(a)
 
 
 def drive(crew: Any, stop: int, progress: bool, desc: str) -> None:
@@ -315,13 +327,9 @@ def drive(crew: Any, stop: int, progress: bool, desc: str) -> None:
             bar.set_postfix(**ret, hit=f"{hit:.2f}")
         if lead.step >= stop:
             break
-        xs = crew.policy_inputs()
-        actions = [t.random_action() for t in members]
-        if actions[0] is None:
-            actions = crew.act(xs)
-        for t, a in zip(members, actions, strict=True):
-            t.take_step(a)
-        sac, rounds = [t.rounds_due() for t in members][0]
+        collect(crew)
+        dues = [t.rounds_due() for t in members]  # every member's credit moves; all agree
+        sac, rounds = dues[0]
         crew.sac_updates(sac)
         if rounds:
             crew.source_updates(rounds)
