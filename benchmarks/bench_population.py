@@ -37,6 +37,7 @@ from timing import matmul_peak_flops, timeit  # noqa: E402
 
 from betrans.agents import DiscreteSAC, SACConfig  # noqa: E402
 from betrans.agents.population import PopulationSAC  # noqa: E402
+from betrans.agents.sac import Batch  # noqa: E402
 
 INPUT_DIM, N_ACTIONS, HIDDEN = 5 + 16, 3, 256
 MEMBERS, BATCHES = (1, 4, 10), (64, 256)
@@ -53,14 +54,15 @@ class VmapPopulationSAC(PopulationSAC):
         self._actor_tmpl = copy.deepcopy(members[0].actor).to("meta")
         self._q_tmpl = copy.deepcopy(members[0].q).to("meta")
 
-    def _actor_forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _logits(self, x: torch.Tensor) -> torch.Tensor:
         params = {  # nn.Linear's (out, in) weights: views of the stacked (M, in, out)
             n: (p.mT if t else p)
             for n, p, t in zip(self._actor_names, self.actor_params, self._actor_t, strict=True)
         }
         return vmap(lambda p, xx: functional_call(self._actor_tmpl, p, (xx,)))(params, x)
 
-    def _q_forward(self, params, x: torch.Tensor) -> torch.Tensor:
+    def _twin_q(self, x: torch.Tensor, target: bool = False) -> torch.Tensor:
+        params = self._q_target_params if target else self._q_params
         p = dict(zip(self._q_names, params, strict=True))
         return vmap(lambda p, xx: functional_call(self._q_tmpl, p, (xx,)))(p, x)
 
@@ -99,18 +101,18 @@ def time_update(m: int, batch: int, cfg: SACConfig) -> tuple[float, float, float
     solos = make_members(m, cfg)
     bf16 = PopulationSAC(make_members(m, dataclasses.replace(cfg, bf16=True)))
     # the two implementations compute the same update
-    lb, lv = pop.update(x, a, r, xn, te), vpop.update(x, a, r, xn, te)
+    lb, lv = pop.update(Batch(x, a, r, xn, te)), vpop.update(Batch(x, a, r, xn, te))
     for k in lb:
         assert abs(lb[k] - lv[k]).max() <= 1e-4 * (1 + abs(lb[k]).max()), k
 
     def solo_round() -> None:
         for i, s in enumerate(solos):
-            s.update(x[i], a[i], r[i], xn[i], te[i])
+            s.update(Batch(x[i], a[i], r[i], xn[i], te[i]))
 
-    t_bmm = timeit(lambda: pop.update(x, a, r, xn, te), REPS, warmup=3)
-    t_vmap = timeit(lambda: vpop.update(x, a, r, xn, te), REPS, warmup=3)
+    t_bmm = timeit(lambda: pop.update(Batch(x, a, r, xn, te)), REPS, warmup=3)
+    t_vmap = timeit(lambda: vpop.update(Batch(x, a, r, xn, te)), REPS, warmup=3)
     t_solo = timeit(solo_round, REPS, warmup=3)
-    t_bf16 = timeit(lambda: bf16.update(x, a, r, xn, te), REPS, warmup=3)
+    t_bf16 = timeit(lambda: bf16.update(Batch(x, a, r, xn, te)), REPS, warmup=3)
     return t_bmm, t_vmap, t_solo, t_bf16
 
 

@@ -5,6 +5,7 @@ import time
 import torch
 
 from betrans.agents import DiscreteSAC, SACConfig
+from betrans.agents.sac import Batch
 
 BATCH, INPUT_DIM, N_ACTIONS = 256, 5 + 16, 3  # observation 5 + latent 16
 WARMUP, ITERS = 50, 300
@@ -20,10 +21,10 @@ def main() -> None:
     x_next = torch.randn(BATCH, INPUT_DIM)
     term = (torch.rand(BATCH) < 0.1).float()
     for _ in range(WARMUP):
-        agent.update(x, a, r, x_next, term)
+        agent.update(Batch(x, a, r, x_next, term))
     t0 = time.perf_counter()
     for _ in range(ITERS):
-        agent.update(x, a, r, x_next, term)
+        agent.update(Batch(x, a, r, x_next, term))
     ms = (time.perf_counter() - t0) / ITERS * 1e3
     print(f"sac update: {ms:.2f} ms (batch {BATCH}, 256x256, 1 thread)")
 

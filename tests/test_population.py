@@ -7,6 +7,7 @@ import torch
 
 from betrans.agents import DiscreteSAC, SACConfig
 from betrans.agents.population import LOSS_KEYS, PopulationSAC
+from betrans.agents.sac import Batch
 
 torch.set_num_threads(1)
 
@@ -57,10 +58,10 @@ def test_members_follow_their_solo_runs(autotune: bool, clip: float | None) -> N
     assert _max_param_diff(pop, solos) == 0.0  # stacked exactly from the solo initialisation
     worst_loss = worst_param = 0.0
     for x, a, r, xn, te in _batches(len(SEEDS), 32, steps=50):
-        out = pop.update(x, a, r, xn, te)
+        out = pop.update(Batch(x, a, r, xn, te))
         assert set(out) == set(LOSS_KEYS)
         for i, solo in enumerate(solos):
-            ref = solo.update(x[i], a[i], r[i], xn[i], te[i])
+            ref = solo.update(Batch(x[i], a[i], r[i], xn[i], te[i]))
             for k in LOSS_KEYS:
                 assert out[k].shape == (len(SEEDS),)
                 worst_loss = max(worst_loss, abs(out[k][i] - ref[k]))
@@ -78,9 +79,9 @@ def test_clipping_is_per_member() -> None:
     pop = PopulationSAC(_agents(cfg))
     for x, a, r, xn, te in _batches(3, 16, steps=5, seed=1):
         r = r * torch.tensor([1.0, 100.0, 0.01]).view(3, 1)  # very different gradient norms
-        out = pop.update(x, a, r, xn, te)
+        out = pop.update(Batch(x, a, r, xn, te))
         for i, solo in enumerate(solos):
-            ref = solo.update(x[i], a[i], r[i], xn[i], te[i])
+            ref = solo.update(Batch(x[i], a[i], r[i], xn[i], te[i]))
             assert abs(out["critic_loss"][i] - ref["critic_loss"]) <= 1e-5 * max(
                 1.0, abs(ref["critic_loss"])
             )
@@ -104,7 +105,7 @@ def test_members_are_independent(what: str) -> None:
         if what == "batch":
             xm[0] += 5.0
             rm[0] *= -3.0
-        o1, o2 = base.update(x, a, r, xn, te), moved.update(xm, a, rm, xn, te)
+        o1, o2 = base.update(Batch(x, a, r, xn, te)), moved.update(Batch(xm, a, rm, xn, te))
         assert o1["critic_loss"][0] != o2["critic_loss"][0]  # member 0 did change
         for k in LOSS_KEYS:
             np.testing.assert_array_equal(o1[k][1:], o2[k][1:])
@@ -121,9 +122,9 @@ def test_act_matches_solo_agents() -> None:
     solos = _agents(cfg)
     pop = PopulationSAC(_agents(cfg))
     for x, a, r, xn, te in _batches(3, 16, steps=3, seed=3):  # a few steps away from init
-        pop.update(x, a, r, xn, te)
+        pop.update(Batch(x, a, r, xn, te))
         for i, s in enumerate(solos):
-            s.update(x[i], a[i], r[i], xn[i], te[i])
+            s.update(Batch(x[i], a[i], r[i], xn[i], te[i]))
     x = torch.randn(3, 200, IN, generator=torch.Generator().manual_seed(4))
     greedy = pop.act(x, greedy=True)
     assert greedy.shape == (3, 200) and greedy.dtype == torch.long
@@ -147,7 +148,7 @@ def test_member_round_trip() -> None:
     pop = PopulationSAC(_agents(cfg))
     batches = list(_batches(3, 16, steps=6, seed=5))
     for batch in batches[:3]:
-        pop.update(*batch)
+        pop.update(batch)
     rng_before = torch.get_rng_state()
     solos = [pop.member(i) for i in range(3)]
     assert torch.equal(torch.get_rng_state(), rng_before)  # member() draws no random numbers
@@ -155,10 +156,12 @@ def test_member_round_trip() -> None:
     # a member is a copy: the solo agents and the population go on alike
     again = PopulationSAC(solos)  # stacking trained members carries their Adam states over
     for x, a, r, xn, te in batches[3:]:
-        out = pop.update(x, a, r, xn, te)
-        assert all(np.array_equal(out[k], v) for k, v in again.update(x, a, r, xn, te).items())
+        out = pop.update(Batch(x, a, r, xn, te))
+        assert all(
+            np.array_equal(out[k], v) for k, v in again.update(Batch(x, a, r, xn, te)).items()
+        )
         for i, s in enumerate(solos):
-            ref = s.update(x[i], a[i], r[i], xn[i], te[i])
+            ref = s.update(Batch(x[i], a[i], r[i], xn[i], te[i]))
             assert all(abs(out[k][i] - ref[k]) < 1e-5 for k in LOSS_KEYS)
     # a member state is an ordinary DiscreteSAC checkpoint
     torch.manual_seed(99)
@@ -170,7 +173,7 @@ def test_member_round_trip() -> None:
     other = PopulationSAC(_agents(cfg, seeds=[7, 8, 9]))
     other.load_full_state(snap)
     batch = next(_batches(3, 16, steps=1, seed=6))
-    o1, o2 = pop.update(*batch), other.update(*batch)
+    o1, o2 = pop.update(batch), other.update(batch)
     assert all(np.array_equal(o1[k], o2[k]) for k in LOSS_KEYS)
     with pytest.raises(ValueError, match="n_members"):
         PopulationSAC(_agents(cfg, seeds=[1, 2])).load_full_state(snap)
@@ -182,11 +185,11 @@ def test_members_at_different_steps_are_refused() -> None:
     cfg = SACConfig(hidden=8)
     members = _agents(cfg, seeds=[0, 1])
     x, a, r, xn, te = next(_batches(1, 8, steps=1))
-    members[1].update(x[0], a[0], r[0], xn[0], te[0])
+    members[1].update(Batch(x[0], a[0], r[0], xn[0], te[0]))
     with pytest.raises(ValueError, match="all be fresh or all trained"):
         PopulationSAC(members)
-    members[0].update(x[0], a[0], r[0], xn[0], te[0])
-    members[1].update(x[0], a[0], r[0], xn[0], te[0])
+    members[0].update(Batch(x[0], a[0], r[0], xn[0], te[0]))
+    members[1].update(Batch(x[0], a[0], r[0], xn[0], te[0]))
     with pytest.raises(ValueError, match="different steps"):
         PopulationSAC(members)
 
@@ -209,6 +212,6 @@ def test_bad_members_raise_one_line_errors() -> None:
     pop = PopulationSAC(_agents(cfg, [0, 1]))
     x, a, r, xn, te = next(_batches(2, 4, steps=1))
     with pytest.raises(ValueError, match="x must be"):
-        pop.update(x[:1], a[:1], r[:1], xn[:1], te[:1])
+        pop.update(Batch(x[:1], a[:1], r[:1], xn[:1], te[:1]))
     with pytest.raises(ValueError, match="r must be"):
-        pop.update(x, a, r[:, :2], xn, te)
+        pop.update(Batch(x, a, r[:, :2], xn, te))

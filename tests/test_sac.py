@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from betrans.agents import DiscreteSAC, SACConfig
+from betrans.agents.sac import Batch
 
 torch.set_num_threads(1)
 
@@ -46,7 +47,7 @@ def test_losses_match_hand_computation(autotune: bool) -> None:
     x, a, r, x_next = _batch(input_dim, n_actions, batch=3)
     term = torch.tensor([0.0, 1.0, 0.0])
     with torch.no_grad():
-        out = agent.compute_losses(x, a, r, x_next, term)
+        out = agent.compute_losses(Batch(x, a, r, x_next, term))
 
     with torch.no_grad():
         logits = agent.actor(x).double().numpy()  # (B, A)
@@ -93,15 +94,15 @@ def test_terminated_cuts_bootstrap() -> None:
     agent = DiscreteSAC(4, 3, SACConfig(hidden=8, n_hidden_layers=1))
     x, a, r, x_next = _batch(4, 3, batch=3, seed=1)
     term = torch.tensor([0.0, 1.0, 0.0])
-    base = agent.compute_losses(x, a, r, x_next, term)["critic_loss"]
+    base = agent.compute_losses(Batch(x, a, r, x_next, term))["critic_loss"]
     moved = x_next.clone()
     moved[1] += 10.0  # a terminated row: its next state must not matter
-    assert agent.compute_losses(x, a, r, moved, term)["critic_loss"].item() == pytest.approx(
+    assert agent.compute_losses(Batch(x, a, r, moved, term))["critic_loss"].item() == pytest.approx(
         base.item(), abs=1e-6
     )
     moved = x_next.clone()
     moved[0] += 10.0  # a non-terminated row: its next state does matter
-    assert agent.compute_losses(x, a, r, moved, term)["critic_loss"].item() != pytest.approx(
+    assert agent.compute_losses(Batch(x, a, r, moved, term))["critic_loss"].item() != pytest.approx(
         base.item(), abs=1e-3
     )
 
@@ -114,13 +115,15 @@ def test_a_batch_of_the_wrong_shape_is_one_clear_error() -> None:
     term = torch.zeros(3)
     for step in (agent.compute_losses, agent.update):
         with pytest.raises(ValueError, match=r"r must be \(B\)=\(3,\) like x's leading axes"):
-            step(x, a, r[:, None], x_next, term)
+            step(Batch(x, a, r[:, None], x_next, term))
         with pytest.raises(ValueError, match=r"terminated must be \(B\)"):
-            step(x, a, r, x_next, term[:2])
+            step(Batch(x, a, r, x_next, term[:2]))
         with pytest.raises(ValueError, match=r"x must be \(B, input_dim=4\), got \(3, 5\)"):
-            step(torch.zeros(3, 5), a, r, x_next, term)
+            step(Batch(torch.zeros(3, 5), a, r, x_next, term))
         with pytest.raises(ValueError, match=r"x_next must be shaped like x"):
-            step(x, a, r, x_next[:2], term)
+            step(Batch(x, a, r, x_next[:2], term))
+        with pytest.raises(ValueError, match=r"a SAC batch is \(x, a, r, x_next, terminated\)"):
+            step((x, a, r, x_next))
 
 
 # ---------------------------------------------------------------------------- stacked critics
@@ -167,10 +170,10 @@ def test_target_soft_update() -> None:
     agent = DiscreteSAC(4, 3, cfg)
     x, a, r, x_next = _batch(4, 3, batch=16, seed=3)
     term = torch.zeros(16)
-    agent.update(x, a, r, x_next, term)  # target != online from here on
+    agent.update(Batch(x, a, r, x_next, term))  # target != online from here on
     old_target = [t.detach().clone() for t in agent.q_target.parameters()]
     old_online = [p.detach().clone() for p in agent.q.parameters()]
-    agent.update(x, a, r, x_next, term)
+    agent.update(Batch(x, a, r, x_next, term))
     for t_old, p_old, t, p in zip(
         old_target, old_online, agent.q_target.parameters(), agent.q.parameters(), strict=True
     ):
@@ -211,7 +214,7 @@ def test_learns_contextual_bandit() -> None:
         c = torch.randint(n, (64,), generator=g)
         a = torch.randint(n, (64,), generator=g)  # off-policy uniform behaviour data
         r = (a == c).float()
-        stats = agent.update(eye[c], a, r, eye[c], torch.ones(64))
+        stats = agent.update(Batch(eye[c], a, r, eye[c], torch.ones(64)))
     assert torch.equal(agent.act(eye, greedy=True), ctx)  # 100% greedy accuracy
     p_correct = agent.action_probs(eye)[ctx, ctx]
     assert (p_correct > 0.6).all()  # the stochastic policy beats chance (1/3) clearly too
@@ -228,13 +231,13 @@ def test_full_state_round_trip() -> None:
     x, a, r, x_next = _batch(5, 3, batch=32, seed=6)
     term = (torch.rand(32) < 0.2).float()
     for _ in range(5):
-        a1.update(x, a, r, x_next, term)
+        a1.update(Batch(x, a, r, x_next, term))
     state = a1.full_state()
     torch.manual_seed(123)
     a2 = DiscreteSAC(5, 3, cfg)
     a2.load_full_state(state)
     for _ in range(3):
-        assert a1.update(x, a, r, x_next, term) == a2.update(x, a, r, x_next, term)
+        assert a1.update(Batch(x, a, r, x_next, term)) == a2.update(Batch(x, a, r, x_next, term))
     for p1, p2 in zip(a1.state_dict().values(), a2.state_dict().values(), strict=True):
         assert torch.equal(p1, p2)
     # the snapshot is a copy: training after it did not change it
@@ -300,7 +303,7 @@ def test_zero_latent_init_starts_as_plain_sac() -> None:
     torch.testing.assert_close(zero.q(x), plain.q(x[:, :5]))
     # the latent's weights learn (their gradient is not zero)
     a, r = torch.randint(0, 3, (4,)), torch.ones(4)
-    zero.update(x, a, r, y, torch.zeros(4))
+    zero.update(Batch(x, a, r, y, torch.zeros(4)))
     assert zero.q.weights[0][:, 5:, :].abs().sum() > 0
     with pytest.raises(ValueError, match=r"latent_init='ones' is invalid: must be one of"):
         SACConfig(latent_init="ones").validate()

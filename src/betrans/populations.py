@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from betrans.agents.population import PopulationSAC
+from betrans.agents.sac import Batch
 from betrans.rundir import (
     CHECKPOINT,
     RunLockedError,
@@ -193,8 +194,8 @@ class PopulationTrainer:
     def sac_updates(self, n: int) -> None:
         for _ in range(n):
             batches = self._each(lambda i, t: t.sample_batch())
-            stacked = [torch.stack(part) for part in zip(*batches, strict=True)]
-            losses = self.agent.update(*stacked)
+            stacked = Batch(*(torch.stack(part) for part in zip(*batches, strict=True)))
+            losses = self.agent.update(stacked)
             for i, t in enumerate(self.members):
                 t.last_losses.update({k: float(v[i]) for k, v in losses.items()})
 

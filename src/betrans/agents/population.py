@@ -35,18 +35,14 @@ from torch import nn
 
 from betrans.agents.sac import (
     LOSS_KEYS,
+    OPTIMIZERS,
+    Batch,
     DiscreteSAC,
-    _adam,
+    SACCore,
     autocast,
     check_batch,
     mlp_bmm,
-    on,
-    policy_losses,
-    sac_step,
-    soft_target,
 )
-
-_OPTIMIZERS = ("q_optimizer", "actor_optimizer", "alpha_optimizer")
 
 
 def _check_members(members: list[Any]) -> None:
@@ -90,7 +86,7 @@ def _stack_param(
     return nn.Parameter(_stack(tensors, transpose), requires_grad=grad)
 
 
-class PopulationSAC(nn.Module):
+class PopulationSAC(SACCore):
     """M discrete SAC agents with every parameter stacked along a leading member axis.
 
     Inputs carry the member axis first: ``x`` ``(M, B, input_dim)``, actions ``(M, B)`` long,
@@ -130,22 +126,17 @@ class PopulationSAC(nn.Module):
             requires_grad=self.cfg.alpha_autotune,
         )
 
-        cfg = self.cfg
         self._q_params = list(self.q_params)
         self._q_target_params = list(self.q_target_params)
         self._actor_params = list(self.actor_params)
-        self.q_optimizer = _adam(self._q_params, cfg.q_lr, cfg.adam_eps)
-        self.actor_optimizer = _adam(self._actor_params, cfg.policy_lr, cfg.adam_eps)
-        self.alpha_optimizer = (
-            _adam([self.log_alpha], cfg.q_lr, cfg.adam_eps) if cfg.alpha_autotune else None
-        )
+        self._init_optimizers()
         # per optimizer, which of its parameters are stored transposed
         self._transposed = {
             "q_optimizer": [False] * len(self._q_params),
             "actor_optimizer": self._actor_t,
             "alpha_optimizer": [False],
         }
-        for attr in _OPTIMIZERS:
+        for attr in OPTIMIZERS:
             if getattr(self, attr) is not None:
                 self._stack_optimizer_state(attr, members)
 
@@ -182,15 +173,16 @@ class PopulationSAC(nn.Module):
 
     # ------------------------------------------------------------------ forward passes
 
-    def _actor_forward(self, x: torch.Tensor) -> torch.Tensor:
+    def _logits(self, x: torch.Tensor) -> torch.Tensor:
         """x (M, B, in) -> logits (M, B, A)."""
         p = self.actor_params
         return mlp_bmm(x, [(p[2 * k], p[2 * k + 1].unsqueeze(1)) for k in range(self._n_layers)])
 
-    def _q_forward(self, params: Sequence[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
-        """Twin critics (online or target `params`) of every member: x (M, B, in) -> (M, 2, B, A).
+    def _twin_q(self, x: torch.Tensor, target: bool = False) -> torch.Tensor:
+        """Twin critics (online or target) of every member: x (M, B, in) -> (M, 2, B, A).
 
         Both critics of all members are one batch of 2M matrices per layer."""
+        params = self._q_target_params if target else self._q_params
         m, b, d = x.shape
         h = x.unsqueeze(1).expand(m, 2, b, d).reshape(2 * m, b, d)
         n = self._n_layers
@@ -198,16 +190,6 @@ class PopulationSAC(nn.Module):
         return mlp_bmm(h, layers).view(m, 2, b, -1)
 
     # ------------------------------------------------------------------ acting
-
-    @property
-    def alpha(self) -> torch.Tensor:
-        """Current temperatures exp(log_alpha), detached, shape (M,)."""
-        return self.log_alpha.detach().exp()
-
-    @property
-    def device(self) -> torch.device:
-        """Where the stacked networks are (as ``DiscreteSAC.device``)."""
-        return self.log_alpha.device
 
     def _check_x(self, name: str, x: torch.Tensor) -> None:
         if x.dim() != 3 or x.shape[0] != self.n_members or x.shape[2] != self.input_dim:
@@ -231,7 +213,7 @@ class PopulationSAC(nn.Module):
         x = x.to(self.device).float()
         self._check_x("x", x)
         with autocast(self.cfg, x):
-            logits = self._actor_forward(x)  # (M, B, A)
+            logits = self._logits(x)  # (M, B, A)
         if greedy:
             return logits.argmax(dim=-1).cpu()
         probs = F.softmax(logits, dim=-1).cpu()  # sampled on the CPU, with CPU generators
@@ -249,73 +231,16 @@ class PopulationSAC(nn.Module):
             ]
         )
 
-    @torch.no_grad()
-    def action_probs(self, x: torch.Tensor) -> torch.Tensor:
-        """Policy probabilities (M, B, A), on the population's device."""
-        x = x.to(self.device)
-        with autocast(self.cfg, x):
-            return F.softmax(self._actor_forward(x.float()), dim=-1)
+    def _per_member(self, t: torch.Tensor) -> torch.Tensor:
+        return t.view(self.n_members, 1, 1)  # (M,) -> broadcastable to (M, B, A)
 
-    # ------------------------------------------------------------------ losses
-
-    def _critic_loss(
-        self,
-        x: torch.Tensor,
-        a: torch.Tensor,
-        r: torch.Tensor,
-        x_next: torch.Tensor,
-        terminated: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-member critic losses (M,) (sum over the twins of the MSE to the soft Bellman
-        target, as DiscreteSAC) and per-member mean Q(x, a) (M,)."""
-        m, b = a.shape
-        alpha = self.alpha.view(m, 1, 1)
-        with torch.no_grad():
-            logits_n = self._actor_forward(x_next)  # (M, B, A)
-            q_targ_n = self._q_forward(self._q_target_params, x_next).amin(dim=1)  # (M, B, A)
-            y = soft_target(self.cfg, logits_n, q_targ_n, alpha, r, terminated)  # (M, B)
-        q = self._q_forward(self._q_params, x)  # (M, 2, B, A)
-        q_a = q.gather(3, a.view(m, 1, b, 1).expand(m, 2, b, 1)).squeeze(3)  # (M, 2, B)
-        losses = (q_a - y.unsqueeze(1)).square().mean(dim=2).sum(dim=1)  # (M,)
-        return losses, q_a.detach().mean(dim=(1, 2))
-
-    def _actor_alpha_losses(
-        self, x: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Per-member actor losses, temperature losses, mean entropies, alphas; each (M,)."""
-        m = x.shape[0]
-        alpha = self.alpha
-        logits = self._actor_forward(x)  # (M, B, A)
-        with torch.no_grad():
-            min_q = self._q_forward(self._q_params, x).amin(dim=1)  # (M, B, A)
-        a, la = alpha.view(m, 1, 1), self.log_alpha.view(m, 1, 1)
-        losses = policy_losses(self.cfg, logits, min_q, a, la, self.target_entropy)
-        return (*losses, alpha)
-
-    def _check_batch(self, x, a, r, x_next, terminated) -> None:
-        self._check_x("x", x)
-        check_batch(x, a, r, x_next, terminated, input_dim=self.input_dim, lead="M, B")
-
-    def compute_losses(
-        self,
-        x: torch.Tensor,
-        a: torch.Tensor,
-        r: torch.Tensor,
-        x_next: torch.Tensor,
-        terminated: torch.Tensor,
-    ) -> dict[str, torch.Tensor]:
-        """Every member's losses at the current parameters (no step), each (M,)."""
-        x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
-        self._check_batch(x, a, r, x_next, terminated)
-        with autocast(self.cfg, x):
-            critic, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
-            actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
-        vals = (critic, actor, alpha_loss, q_mean, entropy, alpha)
-        return dict(zip(LOSS_KEYS, vals, strict=True))
+    def _check(self, b: Batch) -> None:
+        self._check_x("x", b.x)
+        check_batch(b, input_dim=self.input_dim, lead="M, B")
 
     # ------------------------------------------------------------------ learning
 
-    def _clip_per_member(self, params: list[nn.Parameter], max_norm: float) -> None:
+    def _clip(self, params: list[nn.Parameter], max_norm: float) -> None:
         """clip_grad_norm_ of each member's own gradients (its global norm over `params`)."""
         grads = [p.grad for p in params if p.grad is not None]
         if not grads:
@@ -327,21 +252,11 @@ class PopulationSAC(nn.Module):
         for g in grads:
             g.mul_(coef.view((m,) + (1,) * (g.dim() - 1)))
 
-    def update(
-        self,
-        x: torch.Tensor,
-        a: torch.Tensor,
-        r: torch.Tensor,
-        x_next: torch.Tensor,
-        terminated: torch.Tensor,
-    ) -> dict[str, np.ndarray]:
-        """One SAC step of every member on its own batch (``sac_step``, as DiscreteSAC.update;
-        gradient clipping by each member's own norm). Returns each loss and diagnostic as a
-        float64 array over the members (one host sync)."""
-        x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
-        self._check_batch(x, a, r, x_next, terminated)
-        vals = sac_step(self, x, a, r, x_next, terminated, self._clip_per_member)
-        rows = vals.to(torch.float64).cpu().numpy()
+    def update(self, batch: Batch | tuple) -> dict[str, np.ndarray]:
+        """One SAC step of every member on its own batch (as DiscreteSAC.update; gradient
+        clipping by each member's own norm). Returns each loss and diagnostic as a float64
+        array over the members (one host sync)."""
+        rows = self._step(self._batch(batch)).to(torch.float64).cpu().numpy()
         return {k: rows[j].copy() for j, k in enumerate(LOSS_KEYS)}
 
     # ------------------------------------------------------------------ members
@@ -370,7 +285,7 @@ class PopulationSAC(nn.Module):
                 for name, p, t in zip(names, stacked, transposed, strict=True):
                     own[name].copy_(p[i].mT if t else p[i])
             solo.log_alpha.copy_(self.log_alpha[i])
-        for attr in _OPTIMIZERS:
+        for attr in OPTIMIZERS:
             opt = getattr(self, attr)
             if opt is None:
                 continue
@@ -398,27 +313,9 @@ class PopulationSAC(nn.Module):
             "cfg": asdict(self.cfg),
         }
 
-    def full_state(self) -> dict[str, Any]:
-        """Deep-copied snapshot of the whole population (stacked params and optimizer states)."""
-        return copy.deepcopy(
-            {
-                "meta": self._meta(),
-                "model": self.state_dict(),
-                **{attr: self._optimizer_state(attr) for attr in _OPTIMIZERS},
-            }
-        )
-
-    def _optimizer_state(self, attr: str) -> dict[str, Any] | None:
-        opt = getattr(self, attr)
-        return opt.state_dict() if opt is not None else None
-
     def load_full_state(self, d: dict[str, Any]) -> None:
         """Restore a ``full_state()`` snapshot of a population of the same shape and config."""
         if d["meta"] != self._meta():
             diff = sorted(k for k in self._meta() if d["meta"].get(k) != self._meta()[k])
             raise ValueError(f"full_state is for another population: it differs in {diff}")
-        d = copy.deepcopy(d)  # optimizers would otherwise alias the snapshot's tensors
-        self.load_state_dict(d["model"])
-        for attr in _OPTIMIZERS:
-            if getattr(self, attr) is not None:
-                getattr(self, attr).load_state_dict(d[attr])
+        self._load_full(d)

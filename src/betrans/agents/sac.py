@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -156,50 +156,17 @@ def mlp_bmm(h: torch.Tensor, layers: list[tuple[torch.Tensor, torch.Tensor]]) ->
 LOSS_KEYS = ("critic_loss", "actor_loss", "alpha_loss", "q_mean", "entropy", "alpha")
 
 
-def sac_step(
-    agent: Any,
-    x: torch.Tensor,
-    a: torch.Tensor,
-    r: torch.Tensor,
-    x_next: torch.Tensor,
-    terminated: torch.Tensor,
-    clip: Any,
-) -> torch.Tensor:
-    """One SAC step of ``agent`` (a DiscreteSAC or a PopulationSAC): critic step, then actor
-    and temperature steps (the actor sees the updated critics, as CleanRL), then the soft
-    target update. The losses are summed before backward (a scalar for one agent; a
-    population's members have disjoint graphs, so each gets its own gradient);
-    ``clip(params, max_norm)`` clips gradients when ``grad_clip`` is set. Returns the
-    ``LOSS_KEYS`` values stacked along a first axis, detached."""
-    cfg = agent.cfg
-    with autocast(cfg, x):
-        critic, q_mean = agent._critic_loss(x, a.long(), r, x_next, terminated)
-    agent.q_optimizer.zero_grad(set_to_none=True)
-    critic.sum().backward()
-    if cfg.grad_clip is not None:
-        clip(agent._q_params, cfg.grad_clip)
-    agent.q_optimizer.step()
+class Batch(NamedTuple):
+    """A SAC batch: inputs ``x`` and ``x_next`` (..., B, input_dim), actions ``a`` (..., B)
+    long, rewards ``r`` and ``terminated`` flags (..., B) float (``terminated`` 0 for a
+    time-limit truncation, which still bootstraps). One agent's batch has no leading axes; a
+    population's has the member axis first."""
 
-    # actor and alpha losses touch disjoint parameters, so one backward serves both
-    with autocast(cfg, x):
-        actor, alpha_loss, entropy, alpha = agent._actor_alpha_losses(x)
-    agent.actor_optimizer.zero_grad(set_to_none=True)
-    if agent.alpha_optimizer is not None:
-        agent.alpha_optimizer.zero_grad(set_to_none=True)
-        (actor.sum() + alpha_loss.sum()).backward()
-    else:
-        actor.sum().backward()
-    if cfg.grad_clip is not None:
-        clip(agent._actor_params, cfg.grad_clip)
-    agent.actor_optimizer.step()
-    if agent.alpha_optimizer is not None:
-        agent.alpha_optimizer.step()
-
-    with torch.no_grad():
-        torch._foreach_lerp_(agent._q_target_params, agent._q_params, cfg.tau)
-    return torch.stack(
-        [critic.detach(), actor.detach(), alpha_loss.detach(), q_mean, entropy, alpha]
-    )
+    x: torch.Tensor
+    a: torch.Tensor
+    r: torch.Tensor
+    x_next: torch.Tensor
+    terminated: torch.Tensor
 
 
 def soft_target(
@@ -248,24 +215,20 @@ def autocast(cfg: SACConfig, x: torch.Tensor) -> Any:
     return torch.autocast(x.device.type, dtype=torch.bfloat16, enabled=cfg.bf16)
 
 
-def on(device: torch.device, x, a, r, x_next, terminated) -> tuple[torch.Tensor, ...]:
-    """A SAC batch on ``device``: inputs, rewards and flags as float32, actions as given."""
-    floats = [t.to(device).float() for t in (x, r, x_next, terminated)]
-    return floats[0], a.to(device), floats[1], floats[2], floats[3]
-
-
-def check_batch(x, a, r, x_next, terminated, *, input_dim: int, lead: str) -> None:
+def check_batch(batch: Batch, *, input_dim: int, lead: str) -> None:
     """A SAC batch's shapes: ``x`` and ``x_next`` (``lead``..., input_dim), ``a``, ``r`` and
     ``terminated`` shaped like x's leading axes (``lead``: their names, e.g. "B"). A (B, 1)
     reward would otherwise broadcast the critic's target to (B, B) without a word."""
+    x = batch.x
     shape = tuple(x.shape[:-1])
     if x.dim() != len(lead.split(",")) + 1 or x.shape[-1] != input_dim:
         raise ValueError(f"x must be ({lead}, input_dim={input_dim}), got {tuple(x.shape)}")
-    if tuple(x_next.shape) != tuple(x.shape):
+    if tuple(batch.x_next.shape) != tuple(x.shape):
         raise ValueError(
-            f"x_next must be shaped like x {tuple(x.shape)}, got {tuple(x_next.shape)}"
+            f"x_next must be shaped like x {tuple(x.shape)}, got {tuple(batch.x_next.shape)}"
         )
-    for name, t in (("a", a), ("r", r), ("terminated", terminated)):
+    for name in ("a", "r", "terminated"):
+        t = getattr(batch, name)
         if tuple(t.shape) != shape:
             raise ValueError(
                 f"{name} must be ({lead})={shape} like x's leading axes, got {tuple(t.shape)}"
@@ -282,10 +245,6 @@ def _actor_mlp(input_dim: int, hidden: int, n_hidden_layers: int, n_actions: int
     return nn.Sequential(*layers)
 
 
-def _clip_global(params: list[nn.Parameter], max_norm: float) -> None:
-    nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
-
-
 def _adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.Adam:
     try:
         return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
@@ -293,12 +252,170 @@ def _adam(params: list[nn.Parameter], lr: float, eps: float) -> torch.optim.Adam
         return torch.optim.Adam(params, lr=lr, eps=eps, foreach=True)
 
 
-class DiscreteSAC(nn.Module):
+#: the optimizers of an agent, in the order of its checkpoint
+OPTIMIZERS = ("q_optimizer", "actor_optimizer", "alpha_optimizer")
+
+
+class SACCore(nn.Module):
+    """The discrete SAC algorithm, written once for one agent and for a population.
+
+    A subclass owns the parameters and says how to run them: ``_logits(x)`` (..., B, A) and
+    ``_twin_q(x, target)`` (..., 2, B, A) in float32, ``_per_member(t)`` (a per-agent tensor
+    made broadcastable to (..., B, A)), ``_check(batch)``, ``_clip(params, max_norm)`` and
+    ``_meta()``. It sets ``cfg``, ``input_dim``, ``n_actions``, ``target_entropy``,
+    ``log_alpha``, the parameter lists ``_q_params``, ``_q_target_params``, ``_actor_params``
+    and the three optimizers (``alpha_optimizer`` None when the temperature is fixed). The
+    losses, the update and the snapshot are the same for both.
+    """
+
+    cfg: SACConfig
+    input_dim: int
+    n_actions: int
+    target_entropy: float
+    log_alpha: nn.Parameter
+    q_optimizer: torch.optim.Optimizer
+    actor_optimizer: torch.optim.Optimizer
+    alpha_optimizer: torch.optim.Optimizer | None
+
+    def _init_optimizers(self) -> None:
+        """The parameter lists and Adam optimizers (CleanRL: the temperature uses the
+        critic's learning rate)."""
+        cfg = self.cfg
+        self.q_optimizer = _adam(self._q_params, cfg.q_lr, cfg.adam_eps)
+        self.actor_optimizer = _adam(self._actor_params, cfg.policy_lr, cfg.adam_eps)
+        self.alpha_optimizer = (
+            _adam([self.log_alpha], cfg.q_lr, cfg.adam_eps) if cfg.alpha_autotune else None
+        )
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        """Current temperature(s) exp(log_alpha), detached: shape () or (M,)."""
+        return self.log_alpha.detach().exp()
+
+    @property
+    def device(self) -> torch.device:
+        """Where the agent's networks are (``.to(device)`` moves them)."""
+        return self.log_alpha.device
+
+    @torch.no_grad()
+    def action_probs(self, x: torch.Tensor) -> torch.Tensor:
+        """Policy probabilities (..., B, A), on the agent's device."""
+        x = x.to(self.device)
+        with autocast(self.cfg, x):
+            return F.softmax(self._logits(x.float()), dim=-1)
+
+    def _batch(self, batch: Batch | tuple) -> Batch:
+        """``batch`` on the agent's device (inputs, rewards and flags float32), checked."""
+        if not isinstance(batch, tuple) or len(batch) != len(Batch._fields):
+            got = f"{len(batch)} items" if isinstance(batch, tuple) else type(batch).__name__
+            raise ValueError(f"a SAC batch is (x, a, r, x_next, terminated), got {got}")
+        x, a, r, x_next, terminated = batch
+        x, r, x_next, terminated = (t.to(self.device).float() for t in (x, r, x_next, terminated))
+        out = Batch(x, a.to(self.device), r, x_next, terminated)
+        self._check(out)
+        return out
+
+    # ------------------------------------------------------------------ losses
+
+    def _critic_loss(self, b: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per agent: the sum over the twin critics of the MSE to the soft Bellman target,
+        and the mean Q(x, a)."""
+        with torch.no_grad():
+            logits_n = self._logits(b.x_next)  # (..., B, A)
+            q_targ_n = self._twin_q(b.x_next, target=True).amin(dim=-3)  # min over the twins
+            alpha = self._per_member(self.alpha)
+            y = soft_target(self.cfg, logits_n, q_targ_n, alpha, b.r, b.terminated)  # (..., B)
+        q = self._twin_q(b.x)  # (..., 2, B, A)
+        index = b.a.long().unsqueeze(-2).unsqueeze(-1).expand(*q.shape[:-1], 1)
+        q_a = q.gather(-1, index).squeeze(-1)  # (..., 2, B)
+        loss = (q_a - y.unsqueeze(-2)).square().mean(dim=-1).sum(dim=-1)  # qf1 + qf2 losses
+        return loss, q_a.detach().mean(dim=(-2, -1))
+
+    def _actor_alpha_losses(
+        self, x: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Per agent: actor loss (Q detached), temperature loss, mean entropy, alpha used."""
+        alpha = self.alpha
+        logits = self._logits(x)  # (..., B, A)
+        with torch.no_grad():
+            min_q = self._twin_q(x).amin(dim=-3)  # (..., B, A)
+        a, la = self._per_member(alpha), self._per_member(self.log_alpha)
+        losses = policy_losses(self.cfg, logits, min_q, a, la, self.target_entropy)
+        return (*losses, alpha)
+
+    def compute_losses(self, batch: Batch | tuple) -> dict[str, torch.Tensor]:
+        """Every ``LOSS_KEYS`` value at the current parameters (no step), per agent."""
+        b = self._batch(batch)
+        with autocast(self.cfg, b.x):
+            critic, q_mean = self._critic_loss(b)
+            actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(b.x)
+        vals = (critic, actor, alpha_loss, q_mean, entropy, alpha)
+        return dict(zip(LOSS_KEYS, vals, strict=True))
+
+    # ------------------------------------------------------------------ learning
+
+    def _step(self, b: Batch) -> torch.Tensor:
+        """One SAC step: critic step, then actor and temperature steps (the actor sees the
+        updated critics, as CleanRL), then the soft target update. The losses are summed
+        before backward (a scalar for one agent; a population's members have disjoint
+        graphs, so each gets its own gradient); ``_clip`` clips gradients when
+        ``grad_clip`` is set. Returns the ``LOSS_KEYS`` values stacked along a first axis,
+        detached."""
+        cfg = self.cfg
+        with autocast(cfg, b.x):
+            critic, q_mean = self._critic_loss(b)
+        self.q_optimizer.zero_grad(set_to_none=True)
+        critic.sum().backward()
+        if cfg.grad_clip is not None:
+            self._clip(self._q_params, cfg.grad_clip)
+        self.q_optimizer.step()
+
+        # actor and alpha losses touch disjoint parameters, so one backward serves both
+        with autocast(cfg, b.x):
+            actor, alpha_loss, entropy, alpha = self._actor_alpha_losses(b.x)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.zero_grad(set_to_none=True)
+            (actor.sum() + alpha_loss.sum()).backward()
+        else:
+            actor.sum().backward()
+        if cfg.grad_clip is not None:
+            self._clip(self._actor_params, cfg.grad_clip)
+        self.actor_optimizer.step()
+        if self.alpha_optimizer is not None:
+            self.alpha_optimizer.step()
+
+        with torch.no_grad():
+            torch._foreach_lerp_(self._q_target_params, self._q_params, cfg.tau)
+        return torch.stack(
+            [critic.detach(), actor.detach(), alpha_loss.detach(), q_mean, entropy, alpha]
+        )
+
+    # ------------------------------------------------------------------ checkpointing
+
+    def full_state(self) -> dict[str, Any]:
+        """Deep-copied snapshot: parameters, targets, log_alpha and every optimizer state."""
+        opts = {
+            a: None if getattr(self, a) is None else getattr(self, a).state_dict()
+            for a in OPTIMIZERS
+        }
+        return copy.deepcopy({"meta": self._meta(), "model": self.state_dict(), **opts})
+
+    def _load_full(self, d: dict[str, Any]) -> None:
+        """Load a checked ``full_state()`` snapshot (a copy: optimizers would otherwise alias
+        the snapshot's tensors)."""
+        d = copy.deepcopy(d)
+        self.load_state_dict(d["model"])
+        for attr in OPTIMIZERS:
+            if getattr(self, attr) is not None:
+                getattr(self, attr).load_state_dict(d[attr])
+
+
+class DiscreteSAC(SACCore):
     """Discrete SAC: categorical actor, stacked twin soft Q critics, autotuned temperature.
 
-    Input x is the caller-built float32 vector [observation, latent] (B, input_dim); actions are
-    LongTensor (B,), rewards and `terminated` flags float (B,). Pass terminated=0 for time-limit
-    truncation so that it still bootstraps.
+    Input x is the caller-built float32 vector [observation, latent] (B, input_dim); a batch
+    is a ``Batch`` without leading axes.
     """
 
     def __init__(
@@ -340,28 +457,27 @@ class DiscreteSAC(nn.Module):
             requires_grad=cfg.alpha_autotune,
         )
         self.target_entropy = cfg.target_entropy_scale * math.log(n_actions)
-
         self._q_params = list(self.q.parameters())
         self._q_target_params = list(self.q_target.parameters())
         self._actor_params = list(self.actor.parameters())
-        self.q_optimizer = _adam(self._q_params, cfg.q_lr, cfg.adam_eps)
-        self.actor_optimizer = _adam(self._actor_params, cfg.policy_lr, cfg.adam_eps)
-        # CleanRL: the temperature uses the critic's learning rate
-        self.alpha_optimizer = (
-            _adam([self.log_alpha], cfg.q_lr, cfg.adam_eps) if cfg.alpha_autotune else None
-        )
+        self._init_optimizers()
 
-    # ------------------------------------------------------------------ acting
+    # ------------------------------------------------------------------ how it runs
 
-    @property
-    def alpha(self) -> torch.Tensor:
-        """Current temperature exp(log_alpha), detached, shape ()."""
-        return self.log_alpha.detach().exp()
+    def _logits(self, x: torch.Tensor) -> torch.Tensor:
+        return self.actor(x).float()
 
-    @property
-    def device(self) -> torch.device:
-        """Where the agent's networks are (``.to(device)`` moves them)."""
-        return self.log_alpha.device
+    def _twin_q(self, x: torch.Tensor, target: bool = False) -> torch.Tensor:
+        return (self.q_target if target else self.q)(x).float()
+
+    def _per_member(self, t: torch.Tensor) -> torch.Tensor:
+        return t  # one agent: a scalar broadcasts as it is
+
+    def _check(self, b: Batch) -> None:
+        check_batch(b, input_dim=self.input_dim, lead="B")
+
+    def _clip(self, params: list[nn.Parameter], max_norm: float) -> None:
+        nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
 
     @torch.no_grad()
     def act(
@@ -376,7 +492,7 @@ class DiscreteSAC(nn.Module):
         """
         x = x.to(self.device)
         with autocast(self.cfg, x):
-            logits = self.actor(x.float()).float()  # (B, A) or (A,)
+            logits = self._logits(x.float())  # (B, A) or (A,)
         if greedy:
             return logits.argmax(dim=-1).cpu()
         probs = F.softmax(logits, dim=-1).cpu()
@@ -384,83 +500,10 @@ class DiscreteSAC(nn.Module):
             return torch.multinomial(probs, 1, generator=generator).squeeze(0)
         return torch.multinomial(probs, 1, generator=generator).squeeze(1)
 
-    @torch.no_grad()
-    def action_probs(self, x: torch.Tensor) -> torch.Tensor:
-        """Policy probabilities (B, A), on the agent's device."""
-        x = x.to(self.device)
-        with autocast(self.cfg, x):
-            return F.softmax(self.actor(x.float()).float(), dim=-1)
-
-    # ------------------------------------------------------------------ losses
-
-    def _critic_loss(
-        self,
-        x: torch.Tensor,
-        a: torch.Tensor,
-        r: torch.Tensor,
-        x_next: torch.Tensor,
-        terminated: torch.Tensor,
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sum over the two critics of the MSE to the soft Bellman target; also mean Q(x, a)."""
-        with torch.no_grad():
-            logits_n = self.actor(x_next).float()  # (B, A)
-            q_targ_n = self.q_target(x_next).float().amin(dim=0)  # (B, A) min over the twin targets
-            y = soft_target(self.cfg, logits_n, q_targ_n, self.alpha, r, terminated)  # (B,)
-        q = self.q(x).float()  # (2, B, A)
-        q_a = q.gather(2, a.view(1, -1, 1).expand(2, -1, 1)).squeeze(2)  # (2, B)
-        loss = (q_a - y).square().mean(dim=1).sum()  # qf1_loss + qf2_loss
-        return loss, q_a.detach().mean()
-
-    def _actor_alpha_losses(
-        self, x: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Actor loss (Q detached), temperature loss, mean policy entropy, alpha used."""
-        alpha = self.alpha
-        logits = self.actor(x).float()  # (B, A)
-        with torch.no_grad():
-            min_q = self.q(x).float().amin(dim=0)  # (B, A)
-        losses = policy_losses(self.cfg, logits, min_q, alpha, self.log_alpha, self.target_entropy)
-        return (*losses, alpha)
-
-    def compute_losses(
-        self,
-        x: torch.Tensor,
-        a: torch.Tensor,
-        r: torch.Tensor,
-        x_next: torch.Tensor,
-        terminated: torch.Tensor,
-    ) -> dict[str, torch.Tensor]:
-        """All losses at the current parameters (no step). Keys: critic_loss, actor_loss,
-        alpha_loss, q_mean, entropy, alpha."""
-        x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
-        check_batch(x, a, r, x_next, terminated, input_dim=self.input_dim, lead="B")
-        with autocast(self.cfg, x):
-            critic_loss, q_mean = self._critic_loss(x, a.long(), r, x_next, terminated)
-            actor_loss, alpha_loss, entropy, alpha = self._actor_alpha_losses(x)
-        return {
-            "critic_loss": critic_loss,
-            "actor_loss": actor_loss,
-            "alpha_loss": alpha_loss,
-            "q_mean": q_mean,
-            "entropy": entropy,
-            "alpha": alpha,
-        }
-
-    # ------------------------------------------------------------------ learning
-
-    def update(
-        self,
-        x: torch.Tensor,
-        a: torch.Tensor,
-        r: torch.Tensor,
-        x_next: torch.Tensor,
-        terminated: torch.Tensor,
-    ) -> dict[str, float]:
-        """One SAC step (``sac_step``) on a batch on any device. Returns the losses and
-        diagnostics of compute_losses as floats (one host sync)."""
-        x, a, r, x_next, terminated = on(self.device, x, a, r, x_next, terminated)
-        check_batch(x, a, r, x_next, terminated, input_dim=self.input_dim, lead="B")
-        vals = sac_step(self, x, a, r, x_next, terminated, _clip_global).tolist()
+    def update(self, batch: Batch | tuple) -> dict[str, float]:
+        """One SAC step on a batch on any device. Returns the losses and diagnostics of
+        compute_losses as floats (one host sync)."""
+        vals = self._step(self._batch(batch)).tolist()
         return dict(zip(LOSS_KEYS, vals, strict=True))
 
     # ------------------------------------------------------------------ checkpointing
@@ -468,25 +511,11 @@ class DiscreteSAC(nn.Module):
     def _meta(self) -> dict[str, Any]:
         return {"input_dim": self.input_dim, "n_actions": self.n_actions, "cfg": asdict(self.cfg)}
 
-    def full_state(self) -> dict[str, Any]:
-        """Deep-copied snapshot: params, target params, log_alpha and all optimizer states."""
-        return copy.deepcopy(
-            {
-                "meta": self._meta(),
-                "model": self.state_dict(),
-                "q_optimizer": self.q_optimizer.state_dict(),
-                "actor_optimizer": self.actor_optimizer.state_dict(),
-                "alpha_optimizer": (
-                    self.alpha_optimizer.state_dict() if self.alpha_optimizer is not None else None
-                ),
-            }
-        )
-
     def acting_state(self) -> dict[str, Any]:
         """What a robot that only acts ships: the actor's weights (no critics, targets,
         temperature or optimizers). ``load_full_state`` restores it into the actor alone;
         such an agent acts, it does not train."""
-        return copy.deepcopy({"meta": self.full_state()["meta"], "actor": self.actor.state_dict()})
+        return copy.deepcopy({"meta": self._meta(), "actor": self.actor.state_dict()})
 
     def load_full_state(self, d: dict[str, Any]) -> None:
         """Restore a full_state() snapshot into this agent (same input_dim, n_actions, nets),
@@ -502,9 +531,4 @@ class DiscreteSAC(nn.Module):
             return
         if (d["alpha_optimizer"] is None) != (self.alpha_optimizer is None):
             raise ValueError("full_state and this agent disagree on alpha_autotune")
-        d = copy.deepcopy(d)  # optimizers would otherwise alias the snapshot's tensors
-        self.load_state_dict(d["model"])
-        self.q_optimizer.load_state_dict(d["q_optimizer"])
-        self.actor_optimizer.load_state_dict(d["actor_optimizer"])
-        if self.alpha_optimizer is not None:
-            self.alpha_optimizer.load_state_dict(d["alpha_optimizer"])
+        self._load_full(d)

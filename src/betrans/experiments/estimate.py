@@ -106,12 +106,13 @@ def _population_update(trainer: Any, members: int) -> float:
     import torch
 
     from betrans.agents.population import PopulationSAC
+    from betrans.agents.sac import Batch
 
     pop = PopulationSAC([copy.deepcopy(trainer.agent) for _ in range(members)])
     batches = [trainer.sample_batch() for _ in range(members)]
-    stacked = [torch.stack(part) for part in zip(*batches, strict=True)]
+    stacked = Batch(*(torch.stack(part) for part in zip(*batches, strict=True)))
     sampling = median_time(trainer.sample_batch, 3)
-    return median_time(lambda: pop.update(*stacked), 3) / members + sampling
+    return median_time(lambda: pop.update(stacked), 3) / members + sampling
 
 
 def _late_latents(trainer: Any) -> float:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from betrans import datasets, devices, plain
+from betrans.agents.sac import Batch
 from betrans.buffers import SequenceBuffer
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import N_ACTIONS, OBS_DIM
@@ -143,8 +144,8 @@ class Trainer:
         return row
 
     # -- one SAC update on a sampled batch
-    def sample_batch(self) -> tuple[torch.Tensor, ...]:
-        """The next SAC batch (x, a, r, x_next, terminated), sampled with the run's rng and
+    def sample_batch(self) -> Batch:
+        """The next SAC batch, sampled with the run's rng and
         its latents from the source; counts the update it is for."""
         g, env = self.buffer.sample(self.rng, self.cfg.sac.batch_size)
         z, z_next = self.source.sac_latents(self.buffer, g, env)
@@ -156,10 +157,10 @@ class Trainer:
         r = torch.from_numpy(b.reward[s, env])
         terminated = torch.zeros_like(r)  # co-pass episodes end by time limit only
         self.updates += 1
-        return x, a, r, x_next, terminated
+        return Batch(x, a, r, x_next, terminated)
 
     def sac_update(self) -> dict[str, float]:
-        return self.agent.update(*self.sample_batch())
+        return self.agent.update(self.sample_batch())
 
     def pretrain_once(self, writer: Any, progress: bool) -> None:
         """Pre-train the source (once per run: a resumed run has done it)."""
