@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from betrans.envs import CoPassConfig, CoPassEnv
+from betrans.humans import RecordedHuman
 from betrans.humans.scripted import PARTNERS, Alternator, LaggedFollower, MissSeeker
 from betrans.robots import hit_rate
 
@@ -128,3 +129,30 @@ def test_a_robot_trains_against_each_by_name(name, tmp_path):
     assert main(argv) == 0
     run = tmp_path / "changing-sac-s0"
     assert RunPolicy(run).cfg.env_config().partner == name  # it reloads with its partner
+
+
+def test_a_recorded_human_plays_a_hand_written_schedule_back_and_names_what_it_lacks():
+    """``RecordedHuman`` (the playback behind ``replay``) sets, at each choice moment, the
+    target its session holds for that episode and pass, whatever the robot does; a session
+    shorter than the game is one clear error, as is a target outside the game."""
+    schedule = [[1, 2, 3], [8, 0, 4]]
+    human = RecordedHuman([{"choices": schedule}], name="schedule", n_targets=9)
+    env = CoPassEnv(preset="changing", travel_steps=2, n_targets=9, passes=3, partner=human,
+                    target_changes="pass", session_episodes=3)  # fmt: skip
+    seen = []
+    for e in range(2):
+        _, info = env.reset(seed=0 if e == 0 else None)
+        targets, before, truncated = [], None, False
+        while not truncated:
+            _, _, _, truncated, info = env.step(e)  # the robot stays or moves up: no matter
+            if env.core.target is not before:
+                before = env.core.target
+                targets.append(int(info["target"]))
+        seen.append(targets)
+    assert seen == schedule
+    with pytest.raises(ValueError, match="schedule: the recording has no choice for episode 2"):
+        env.reset()
+        for _ in range(env.core.T):
+            env.step(1)
+    with pytest.raises(ValueError, match=r"session 0, episode 1 has a target outside 0\.\.8"):
+        RecordedHuman([{"choices": [[1], [9]]}], name="schedule", n_targets=9)

@@ -47,6 +47,7 @@ from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import robot_spaces
 from betrans.envs.core import N_ACTIONS, OBS_DIM
+from betrans.humans.replay import RecordedHuman
 
 ENV_VAR = "MINARI_DATASETS_PATH"
 #: the co-pass settings two recordings (or a recording and a robot) must share to be played
@@ -406,16 +407,12 @@ def check_same_game(rec: Recording, cfg: CoPassConfig, what: str) -> None:
 
 
 # ---------------------------------------------------------------------------- replay
-class ReplayPartner:
-    """A recorded human played back (partner ``replay``, a ``VectorPartner``).
-
-    Each environment plays one recorded session: the first reset gives environment i the
-    dataset's session i, later resets the next sessions (after the last, the first again).
-    At each choice moment the target is the one the recorded human set at the same choice
-    moment (episode of the session, and pass in the "pass" mode); a moment the recording
-    does not have (more episodes, or other settings than it was played with) is a
-    ValueError saying so. The recorded human does not react to the robot: it repeats what
-    it did against the robot it was recorded with."""
+class ReplayPartner(RecordedHuman):
+    """A recorded human played back (partner ``replay``): the sessions of a dataset, as
+    ``humans.replay.RecordedHuman`` plays them (session i to environment i, then the next;
+    at each choice moment the target the recorded human set at the same moment). The
+    recorded human does not react to the robot: it repeats what it did against the robot it
+    was recorded with."""
 
     def __init__(self, dataset: str | None = None, root: str = "", n_targets: int | None = None):
         """
@@ -428,68 +425,20 @@ class ReplayPartner:
         if not dataset:
             raise ValueError("the replay partner needs a dataset: --partner-opt dataset=NAME")
         self.recording = rec = load(dataset, root or None)
-        self.name = rec.name
         if n_targets is not None and n_targets != rec.config.n_targets:
             raise ValueError(
                 f"dataset {rec.name} was played with n_targets={rec.config.n_targets}, "
                 f"not {n_targets}"
             )
-        self.sessions = [
+        sessions = [
             {
-                "choices": [np.asarray(m["choices"], dtype=np.int64).reshape(-1) for m in eps],
-                "human_id": int(eps[0]["human_id"]),
-                "weights": np.asarray(eps[0].get("weights", [np.nan] * 3), dtype=float).reshape(-1)[
-                    :3
-                ],
+                "choices": [m["choices"] for m in eps],
+                "human_id": eps[0]["human_id"],
+                "weights": eps[0].get("weights", [np.nan] * 3),
             }
             for eps in rec.sessions.values()
         ]
-        self.cursor = 0
-        self.assigned = np.zeros(0, dtype=np.int64)
-
-    def reset(self, rng: np.random.Generator, n: int) -> None:
-        m = len(self.sessions)
-        self.assigned = (self.cursor + np.arange(n)) % m
-        self.cursor = int((self.cursor + n) % m)
-
-    def choose_batch(self, h: Any) -> tuple[np.ndarray, np.ndarray]:
-        n = len(self.assigned)
-        targets = np.empty(n, dtype=np.int64)
-        for i, s in enumerate(self.assigned):
-            eps = self.sessions[s]["choices"]
-            if h.episode >= len(eps) or h.pass_index >= len(eps[h.episode]):
-                held = (
-                    f"{len(eps[h.episode])} choices in that episode"
-                    if h.episode < len(eps)
-                    else f"that session holds {len(eps)} episodes"
-                )
-                raise ValueError(
-                    f"dataset {self.name}: the recording has no choice for episode {h.episode}, "
-                    f"choice {h.pass_index} of its session {s} ({held}): play it with the "
-                    "co-pass settings it was recorded with (`betrans evaluate --dataset` does; "
-                    "session_episodes at most its session length)"
-                )
-            targets[i] = eps[h.episode][h.pass_index]
-        if (targets < 0).any() or (targets >= h.n_targets).any():
-            raise ValueError(
-                f"dataset {self.name}: a recorded target is outside 0..{h.n_targets - 1} "
-                "(recorded with another n_targets?)"
-            )
-        latent = np.zeros((n, h.n_targets))
-        latent[np.arange(n), targets] = 1.0
-        return targets, latent
-
-    def describe(self) -> dict[str, np.ndarray]:
-        ids = np.array([self.sessions[s]["human_id"] for s in self.assigned], dtype=np.int64)
-        w = np.array([self.sessions[s]["weights"] for s in self.assigned], dtype=float)
-        return {"weights": w.reshape(len(self.assigned), 3), "human_id": ids}
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"cursor": self.cursor, "assigned": self.assigned}
-
-    def load_state_dict(self, state: dict[str, Any], rng: Any) -> None:
-        self.cursor = int(state["cursor"])
-        self.assigned = np.array(state["assigned"], dtype=np.int64)
+        super().__init__(sessions, name=f"dataset {rec.name}")
 
 
 def replay_config(rec: Recording) -> CoPassConfig:

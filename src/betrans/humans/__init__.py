@@ -3,6 +3,7 @@
 from betrans.humans.biased import BiasedHuman
 from betrans.humans.partner import Partner, PassHistory, PerEnvPartners, VectorPartner
 from betrans.humans.population import HumanPopulation
+from betrans.humans.replay import RecordedHuman
 
 __all__ = [
     "BiasedHuman",
@@ -10,5 +11,6 @@ __all__ = [
     "PassHistory",
     "Partner",
     "PerEnvPartners",
+    "RecordedHuman",
     "VectorPartner",
 ]
