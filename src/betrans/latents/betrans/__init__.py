@@ -17,13 +17,16 @@ full account with every default and its source. One module per idea:
   the transformer (lr 4e-4) and the DN (lr 1e-3) together.
 - ``store`` (**latent store**): SAC's latents of the stored steps, refreshed round robin, and
   the one rule for the latent of a next state at episode and session ends.
-- ``source`` (``BeTransLatent``): the seam; SAC sees detached latents (continuous: the
-  Gaussian mean; discrete: the one-hot of the argmax).
+- ``reading`` (``LatentReader``): the latents SAC sees, detached (continuous: the Gaussian
+  mean; discrete: the one-hot of the argmax): the full-window forward, the live latents
+  through a KV cache, the store's latents of replayed steps.
+- ``source`` (``BeTransLatent``): the seam; pre-training and fine-tuning.
 - ``config`` (``BeTransConfig``): every option, its default and its source.
 """
 
 from betrans.latents.betrans.config import BeTransConfig
 from betrans.latents.betrans.dynamics import DynamicsNetwork
-from betrans.latents.betrans.source import BeTransContext, BeTransLatent
+from betrans.latents.betrans.reading import BeTransContext, LatentReader
+from betrans.latents.betrans.source import BeTransLatent
 
-__all__ = ["BeTransConfig", "BeTransContext", "BeTransLatent", "DynamicsNetwork"]
+__all__ = ["BeTransConfig", "BeTransContext", "BeTransLatent", "DynamicsNetwork", "LatentReader"]
