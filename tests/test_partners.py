@@ -124,7 +124,7 @@ OPT = ["--partner", SPEC, "--partner-opt"]
         (["--partner-opt", "stochastic=maybe"], "stochastic"),
         (["--partner-opt", 'population={"lam": 0.3}'], "unknown population option(s) ['lam']"),
         (["--partner", SPEC, "--env", "drift=false"], "env drift is an option of the biased "
-         "partner (--partner-opt drift=...), and this run's partner"),
+         "partner (--partner-opt drift=...), not of co-pass, and this run's partner"),
         (["--env", "drift=false", "--partner-opt", "drift=true"], "drift given twice"),
         (["--env", "partner=biased"], "set it directly (--partner)"),
     ],

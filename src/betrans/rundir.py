@@ -43,6 +43,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from betrans.envs.config import move_human_settings
+
 CONFIG = "config.json"
 METRICS = "metrics.csv"
 RETURNS = "returns.npz"
@@ -281,8 +283,6 @@ def _version(text: Any) -> tuple[int, ...]:
         return (0,)
 
 
-#: the simulated human's settings, among the game's (``env``) before 0.3.0
-_HUMAN_KEYS = ("population", "lf_episodes", "stochastic", "drift")
 #: TrainConfig fields added in 0.3.0 and what a config without them ran with
 _ADDED_0_3 = {"partner": "biased", "partner_options": {}, "pretrain_data": ""}
 #: SACConfig fields added in 0.4.0 and what a config without them ran with
@@ -333,9 +333,9 @@ def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
     if "partner" not in train:
         train = {**train, **{k: v for k, v in _ADDED_0_3.items() if k not in train}}
         if isinstance(env, dict) and isinstance(train["partner_options"], dict):
-            moved = {k: env[k] for k in _HUMAN_KEYS if k in env}
-            train["env"] = {k: v for k, v in env.items() if k not in moved}
-            train["partner_options"] = {**moved, **train["partner_options"]}
+            train["env"], train["partner_options"] = move_human_settings(
+                env, train["partner_options"]
+            )
         doc = {**doc, "train": train}
     return doc
 

@@ -106,20 +106,8 @@ class CoPassConfig:
             raise ValueError(f"partner_options must be a dict, got {self.partner_options!r}")
         given = dict(population=population, lf_episodes=lf_episodes, stochastic=stochastic)
         given["drift"] = drift
-        legacy = {k: v for k, v in given.items() if v is not None}
-        options = dict(self.partner_options)
-        if legacy:
-            table = partners.option_table(self.partner)
-            for k in legacy:
-                if k not in table:
-                    raise ValueError(
-                        f"{k} is an option of the biased partner, not of co-pass, and partner "
-                        f"{self.partner!r} has no such option (its options: "
-                        f"{', '.join(sorted(table)) or 'none'})"
-                    )
-                if k in options:
-                    raise ValueError(f"{k} given twice: as an argument and in partner_options")
-            options.update(legacy)
+        given = {k: v for k, v in given.items() if v is not None}
+        _, options = move_human_settings(given, self.partner_options, self.partner, "argument")
         typed = partners.check_options(self.partner, options, convert=False)
         object.__setattr__(self, "partner_options", typed)
         lf = self.partner_settings().get("lf_episodes")
@@ -180,9 +168,9 @@ class CoPassConfig:
         if "preset" in changes and changes["preset"] != self.preset:
             derived = {"passes", "session_episodes", *PRESETS[self.preset]} - set(_PRESET_HUMAN)
             changes = {**{k: None for k in derived}, **changes}
-        legacy = {k: changes.pop(k) for k in HUMAN_KEYS if k in changes}
-        if legacy:
-            options = {**changes.get("partner_options", self.partner_options), **legacy}
+        options = changes.get("partner_options", self.partner_options)
+        changes, options = move_human_settings(changes, options)
+        if options != self.partner_options:
             changes["partner_options"] = options
         # (dataclasses.replace would pass the properties' values as the InitVar arguments)
         return replace(self, **changes, **dict.fromkeys(HUMAN_KEYS))
@@ -216,8 +204,7 @@ def upgrade_dict(d: dict[str, Any]) -> dict[str, Any]:
     the current layout: those settings moved into ``partner_options`` of ``biased``."""
     if "partner" in d or not any(k in d for k in HUMAN_KEYS):
         return dict(d)
-    d = dict(d)
-    moved = {k: d.pop(k) for k in HUMAN_KEYS if k in d}
+    d, moved = move_human_settings(d, {})
     if moved.get("lf_episodes") is not None:
         preset = d.get("preset", "fixed")
         if moved["lf_episodes"] == PRESETS.get(preset, {}).get("lf_episodes"):
@@ -225,3 +212,36 @@ def upgrade_dict(d: dict[str, Any]) -> dict[str, Any]:
     d["partner"] = partners.DEFAULT
     d["partner_options"] = {k: v for k, v in moved.items() if v is not None}
     return d
+
+
+def move_human_settings(
+    game: dict[str, Any],
+    options: dict[str, Any],
+    partner: str | None = None,
+    where: str = "env",
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The simulated human's settings given among the game's (``HUMAN_KEYS``: co-pass
+    fields before 0.3.0, still accepted as arguments and in ``--env``) moved into the
+    partner's options: ``(game without them, options with them)``, new dicts.
+
+    With ``partner``, each moved setting must be one of its options and not in ``options``
+    already (a one-line ValueError saying so, the setting named as given ``where``: "env",
+    "argument"); without (an old config, whose partner was the simulated human, or a
+    ``replace``), the moved settings win."""
+    moved = {k: game[k] for k in HUMAN_KEYS if k in game}
+    rest = {k: v for k, v in game.items() if k not in moved}
+    if partner is not None and moved:
+        table = partners.option_table(partner)
+        for k in moved:
+            if k not in table:
+                raise ValueError(
+                    f"{where} {k} is an option of the biased partner (--partner-opt {k}=...), "
+                    f"not of co-pass, and this run's partner {partner!r} has no such option "
+                    f"(its options: {', '.join(sorted(table)) or 'none'})"
+                )
+            if k in options:
+                raise ValueError(
+                    f"{k} given twice: {where} {k}={moved[k]!r} and partner_options "
+                    f"{k}={options[k]!r} (--partner-opt)"
+                )
+    return rest, {**options, **moved}

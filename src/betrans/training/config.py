@@ -9,7 +9,7 @@ from typing import Any
 from betrans import devices, methods, partners
 from betrans.agents.sac import SACConfig
 from betrans.checks import check_int
-from betrans.envs.config import HUMAN_KEYS, PRESETS, CoPassConfig
+from betrans.envs.config import PRESETS, CoPassConfig, move_human_settings
 from betrans.options import coerce_all, option_table
 
 #: the largest seed: numpy and torch take 64-bit seeds, and sources derive seed + small offsets
@@ -140,21 +140,9 @@ class TrainConfig:
     def _move_human_settings(self) -> None:
         """The simulated human's settings given among the game's (``env``, ``--env``, as
         before 0.3.0) become the partner's options, where the partner has them."""
-        moved = {k: self.env[k] for k in HUMAN_KEYS if k in self.env}
-        if not moved:
-            return
-        table = partners.option_table(self.partner)
-        for k in moved:
-            if k not in table:
-                raise ValueError(
-                    f"env {k} is an option of the biased partner (--partner-opt {k}=...), and "
-                    f"this run's partner {self.partner!r} has no such option (its options: "
-                    f"{', '.join(sorted(table)) or 'none'})"
-                )
-            if k in self.partner_options:
-                raise ValueError(f"{k} given twice: in env and in partner_options (--partner-opt)")
-        self.env = {k: v for k, v in self.env.items() if k not in moved}
-        self.partner_options = {**self.partner_options, **moved}
+        self.env, self.partner_options = move_human_settings(
+            self.env, self.partner_options, self.partner, "env"
+        )
 
     # a pickled config (a grid worker's) carries its method's and its partner's registry
     # entries, so a method or partner registered at runtime in the parent is known in the

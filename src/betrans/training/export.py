@@ -10,8 +10,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from betrans import plain
+from betrans import partners, plain
 from betrans.buffers import SequenceBuffer
+from betrans.envs.config import move_human_settings
 from betrans.envs.core import OBS_DIM
 from betrans.rundir import (  # the run folder (its helpers are still importable from here)
     CHECKPOINT,
@@ -50,17 +51,14 @@ class RunPolicy:
         train = read_config(Path(run_dir), values_only=partner is not None)["train"]
         robot_cfg = None
         if partner is not None:
-            from betrans.envs.config import HUMAN_KEYS  # the run's partner's, given in env
-            from betrans.partners import DEFAULT as DEFAULT_PARTNER
-
             own = train
-            env = {k: v for k, v in dict(train.get("env") or {}).items() if k not in HUMAN_KEYS}
+            env, _ = move_human_settings(dict(train.get("env") or {}), {})  # the run's partner's
             train = {**train, "env": env, "partner": partner}
             train["partner_options"] = dict(partner_options or {})
             # (``read_config`` moved a pre-0.3.0 run's lf_episodes from env to its options)
             lf = dict(own.get("partner_options") or {}).get("lf_episodes")
             robot_cfg = TrainConfig.from_dict(
-                {**train, "partner": DEFAULT_PARTNER, "partner_options": {"lf_episodes": lf}}
+                {**train, "partner": partners.DEFAULT, "partner_options": {"lf_episodes": lf}}
             )
         self.cfg = TrainConfig.from_dict(train)
         env_cfg = self.cfg.env_config()
