@@ -5,7 +5,7 @@ docstrings and docs/methods.md quote).
     python benchmarks/bench_learning.py [--config sac|lili|betrans|all] [--seeds 0 1 2]
         [--humans drifting first-wave] [--workers 2] [--latent-opt history=2]
         [--partners biased lagged-follower alternator miss-seeker]
-        [--sac-opt latent_init=zero] [--methods betrans] [--steps 24000]
+        [--sac latent_init=zero] [--methods betrans] [--steps 24000]
         [--experiment changing] [--keep DIR]
 
 Configurations (the learning checks' own, from ``betrans.testing``, so they cannot drift
@@ -124,7 +124,10 @@ def main() -> None:
     p.add_argument("--humans", nargs="+", choices=HUMANS, default=HUMANS)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--latent-opt", action="append", default=[], help="KEY=VALUE, latent methods")
-    p.add_argument("--sac-opt", action="append", default=[], help="KEY=VALUE, SAC of every method")
+    p.add_argument(
+        "--sac", "--sac-opt", dest="sac_opt", action="append", default=[],
+        help="KEY=VALUE, SAC of every method (as betrans train --sac)",
+    )  # fmt: skip
     p.add_argument("--methods", nargs="+", default=None, help="only these of each configuration")
     p.add_argument("--steps", type=int, default=None, help="env steps (default: the test's)")
     p.add_argument(
