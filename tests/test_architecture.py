@@ -96,3 +96,39 @@ def test_no_module_imports_one_that_imports_it_back():
     assert len(graph) > 40 and "betrans.training" in graph["betrans.cli.train"]
     assert "betrans.datasets" in graph["betrans.training.evaluation"]
     assert cycles(graph) == []
+
+
+def test_every_option_of_a_config_is_documented_by_its_attribute_docstring() -> None:
+    """One convention for the fields users set (the text ``--help``, ``betrans methods`` and
+    ``betrans partners`` print): an attribute docstring right below each field, none empty."""
+    import dataclasses
+
+    from betrans.agents.sac import SACConfig
+    from betrans.envs.config import CoPassConfig
+    from betrans.experiments.presets import Profile
+    from betrans.humans.biased import BiasedOptions
+    from betrans.latents.betrans.config import BeTransConfig
+    from betrans.latents.gpt import GPTConfig
+    from betrans.latents.lili import LILIConfig
+    from betrans.methods import Method
+    from betrans.partners import PartnerKind
+    from betrans.training.config import TrainConfig
+
+    configs = (SACConfig, CoPassConfig, Profile, BiasedOptions, BeTransConfig, GPTConfig)
+    for cls in (*configs, LILIConfig, Method, PartnerKind, TrainConfig):
+        tree = ast.parse(Path(__import__("inspect").getsourcefile(cls)).read_text())
+        node = next(
+            n for n in ast.walk(tree) if isinstance(n, ast.ClassDef) and n.name == cls.__name__
+        )
+        body = node.body
+        documented = {
+            f.target.id
+            for f, nxt in zip(body, body[1:], strict=False)
+            if isinstance(f, ast.AnnAssign)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+            and nxt.value.value.strip()
+        }
+        names = {f.name for f in dataclasses.fields(cls)}
+        assert names <= documented, f"{cls.__name__}: {sorted(names - documented)} undocumented"

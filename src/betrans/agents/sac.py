@@ -31,43 +31,45 @@ from betrans.checks import check_int
 class SACConfig:
     """Hyperparameters of discrete SAC (CleanRL ``sac_atari.py`` style, paper learning rates)."""
 
-    # width of every hidden layer of the actor and of each critic
     hidden: int = 256
-    # number of hidden layers (each `hidden` wide) in the actor and in each critic
+    """width of every hidden layer of the actor and of each critic"""
     n_hidden_layers: int = 2
-    # discount factor
+    """number of hidden layers (each `hidden` wide) in the actor and in each critic"""
     gamma: float = 0.99
-    # soft target update coefficient, applied after every update: targ <- (1-tau) targ + tau online
+    """discount factor"""
     tau: float = 0.005
-    # learning rate of the actor (paper value)
+    """soft target update coefficient, applied after every update: targ <- (1-tau) targ + tau online
+    """
     policy_lr: float = 3e-4
-    # learning rate of the twin critics and of the temperature (paper value)
+    """learning rate of the actor (paper value)"""
     q_lr: float = 3e-4
-    # minibatch size the caller should sample from the replay buffer (not used inside update)
+    """learning rate of the twin critics and of the temperature (paper value)"""
     batch_size: int = 256
-    # learn the entropy temperature alpha towards the target entropy
+    """minibatch size the caller should sample from the replay buffer (not used inside update)"""
     alpha_autotune: bool = True
-    # initial temperature alpha (stored as log_alpha); the fixed alpha if autotune is off
+    """learn the entropy temperature alpha towards the target entropy"""
     alpha_init: float = 1.0
-    # target entropy = scale * ln(n_actions). CleanRL sac_atari uses 0.89; on co-pass (3
-    # actions) that keeps the policy near uniform and the Oracle stalled at ~0.75 hit rate
-    # after 30k steps, while 0.5 reaches 1.0 by ~25k (docs/training.md; 0.89 is one flag away)
+    """initial temperature alpha (stored as log_alpha); the fixed alpha if autotune is off"""
     target_entropy_scale: float = 0.5
-    # rewards are multiplied by this inside update; with reward 1 the entropy bonus swamped the
-    # action-value gaps in a measured prototype
+    """target entropy = scale * ln(n_actions). CleanRL sac_atari uses 0.89; on co-pass (3 actions)
+    that keeps the policy near uniform and the Oracle stalled at ~0.75 hit rate after 30k steps,
+    while 0.5 reaches 1.0 by ~25k (docs/training.md; 0.89 is one flag away)"""
     reward_scale: float = 10.0
-    # max global grad norm for the critic and for the actor, clipped separately; None = no clipping
+    """rewards are multiplied by this inside update; with reward 1 the entropy bonus swamped the
+    action-value gaps in a measured prototype"""
     grad_clip: float | None = None
-    # Adam epsilon for all optimizers (CleanRL sac_atari uses 1e-4)
+    """max global grad norm for the critic and for the actor, clipped separately; None = no clipping
+    """
     adam_eps: float = 1e-4
-    # matmuls in bfloat16 (torch.autocast; fast on CPUs with AMX and on GPUs), everything
-    # else in float32. Off by default: it changes the numbers (docs/training.md measures it)
+    """Adam epsilon for all optimizers (CleanRL sac_atari uses 1e-4)"""
     bf16: bool = False
-    # how SAC's networks start on a latent: "default" (nn.Linear's init over the whole input)
-    # or "zero" (drawn as for the observation alone, the latent's input weights zero: built
-    # from the run's seed (training.build_robot), every method's SAC then starts as the plain
-    # SAC of that seed and uses a latent only as far as its gradients find it useful)
+    """matmuls in bfloat16 (torch.autocast; fast on CPUs with AMX and on GPUs), everything else in
+    float32. Off by default: it changes the numbers (docs/training.md measures it)"""
     latent_init: str = "zero"
+    """how SAC's networks start on a latent: "default" (nn.Linear's init over the whole input) or
+    "zero" (drawn as for the observation alone, the latent's input weights zero: built from the
+    run's seed (training.build_robot), every method's SAC then starts as the plain SAC of that
+    seed and uses a latent only as far as its gradients find it useful)"""
 
     def validate(self) -> None:
         """Raise ValueError naming the first field of the wrong type or outside its range."""

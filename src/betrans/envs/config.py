@@ -52,26 +52,40 @@ class CoPassConfig:
     ``partner_options``) and read back as properties of the options in force.
     """
 
-    travel_steps: int = 5  # N: steps the ball needs between the paddles (paper: 1..20)
-    n_targets: int = 15  # K: target rows on the robot's side (paper: 3..40)
-    passes: int | None = None  # human passes per episode (default 5)
+    travel_steps: int = 5
+    """N: steps the ball needs between the paddles (paper: 1..20)"""
+    n_targets: int = 15
+    """K: target rows on the robot's side (paper: 3..40)"""
+    passes: int | None = None
+    """human passes per episode (default 5)"""
     preset: str = "fixed"
-    target_changes: str | None = None  # "episode" or "pass"
-    obs_noise: float | None = None  # scale of the paper's observation noise (0 = none)
-    ball_observed: bool = True  # False hides the ball from the robot
-    session_episodes: int | None = None  # consecutive episodes with the same human (default 10)
-    humans: str = "train"  # random stream of the humans: "train" or held-out "eval"
-    history_memory: int = 10  # episodes of arrivals a partner is shown
-    # who plays the human: biased (the paper's simulated human), module:Class or a name
-    # registered under betrans.partners (betrans.partners)
+    """the paper's setting: fixed, noisy, changing or long-history (docs/copass.md)"""
+    target_changes: str | None = None
+    """when the human picks a new target: "episode" or "pass" (None: the preset's)"""
+    obs_noise: float | None = None
+    """scale of the paper's observation noise (0 = none)"""
+    ball_observed: bool = True
+    """False hides the ball from the robot"""
+    session_episodes: int | None = None
+    """consecutive episodes with the same human (default 10)"""
+    humans: str = "train"
+    """random stream of the humans: "train" or the held-out "eval" """
+    history_memory: int = 10
+    """episodes of arrivals a partner is shown"""
     partner: str = partners.DEFAULT
-    # the partner's options (biased: population, lf_episodes, stochastic, drift)
+    """who plays the human: biased (the paper's simulated human), module:Class or a name registered
+    under betrans.partners (betrans.partners)"""
     partner_options: dict[str, Any] = field(default_factory=dict)
-    # the biased human's settings as arguments (before 0.3.0 fields): go to partner_options
+    """the partner's options (biased: population, lf_episodes, stochastic, drift)"""
     population: InitVar[Any] = None
+    """a setting of the biased human (a partner option since 0.3.0), still accepted as an
+    argument: it goes to partner_options"""
     lf_episodes: InitVar[Any] = None
+    """as ``population``"""
     stochastic: InitVar[Any] = None
+    """as ``population``"""
     drift: InitVar[Any] = None
+    """as ``population``"""
 
     def __post_init__(self, population, lf_episodes, stochastic, drift) -> None:
         if not isinstance(self.preset, str) or self.preset not in PRESETS:

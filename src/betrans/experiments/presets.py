@@ -57,28 +57,31 @@ class Profile:
     """How big a grid is: seeds, run length and the settings layered over ``TrainConfig``."""
 
     name: str
+    """the profile's name, as in ``--profile``"""
     seeds: int
-    #: TrainConfig fields (``env``, ``sac`` and ``latent`` excluded) for every run
+    """seeds per cell (0..seeds-1)"""
     train: dict[str, Any] = field(default_factory=dict)
-    #: co-pass overrides for every run; a preset's own settings (e.g. long-history's
-    #: passes=1, session_episodes=30) win over these
+    """TrainConfig fields (``env``, ``sac`` and ``latent`` excluded) for every run"""
     env: dict[str, Any] = field(default_factory=dict)
-    #: SACConfig overrides for every run
+    """co-pass overrides for every run; a preset's own settings (e.g. long-history's passes=1,
+    session_episodes=30) win over these"""
     sac: dict[str, Any] = field(default_factory=dict)
-    #: latent-source options per method
+    """SACConfig overrides for every run"""
     latent: dict[str, dict[str, Any]] = field(default_factory=dict)
-    #: per-method TrainConfig overrides (e.g. fewer steps for the slow methods)
+    """latent-source options per method"""
     per_method: dict[str, dict[str, Any]] = field(default_factory=dict)
-    #: per-experiment TrainConfig overrides (e.g. a longer budget where learning is slower);
-    #: over ``train`` and ``per_method``, under a variant's own overrides
+    """per-method TrainConfig overrides (e.g. fewer steps for the slow methods)"""
     per_experiment: dict[str, dict[str, Any]] = field(default_factory=dict)
-    #: points of the sweeps
+    """per-experiment TrainConfig overrides (e.g. a longer budget where learning is slower); over
+    ``train`` and ``per_method``, under a variant's own overrides"""
     travel_steps: tuple[int, ...] = ()
-    #: K of every point of the travel-steps sweep (K / max N must stay > 2)
+    """points of the sweeps"""
     travel_targets: int = 40
+    """K of every point of the travel-steps sweep (K / max N must stay > 2)"""
     n_targets: tuple[int, ...] = ()
-    #: methods of the sweeps (None: the paper's methods)
+    """points of the targets sweep (K, at the default N)"""
     sweep_methods: dict[str, tuple[str, ...] | None] = field(default_factory=dict)
+    """methods of the sweeps (None: the paper's methods)"""
 
 
 FULL = Profile(

@@ -57,16 +57,16 @@ class BiasedOptions:
     """The options of the ``biased`` partner (``--partner-opt KEY=VALUE``): the simulated
     human's own settings, apart from the game's (``CoPassConfig``)."""
 
-    # the population the humans' weights (w_c, w_lf, w_hf) are drawn from: lam_c, lam_lf,
-    # lam_hf in (0, 1) or fixed weights, e.g. {"weights": [1, 0, 0]}
     population: HumanPopulation = field(default_factory=HumanPopulation)
-    # episodes z_lf looks back over, 1..1000 (None: the preset's, 10 in long-history, else 1)
+    """the population the humans' weights (w_c, w_lf, w_hf) are drawn from: lam_c, lam_lf, lam_hf in
+    (0, 1) or fixed weights, e.g. {"weights": [1, 0, 0]}"""
     lf_episodes: int | None = None
-    # sample the target from the mixture instead of taking its argmax
+    """episodes z_lf looks back over, 1..1000 (None: the preset's, 10 in long-history, else 1)"""
     stochastic: bool = False
-    # shift z_lf and z_hf by per-human offsets so that the human keeps changing; false: the
-    # first-wave human, which stops changing against a robot that intercepts
+    """sample the target from the mixture instead of taking its argmax"""
     drift: bool = True
+    """shift z_lf and z_hf by per-human offsets so that the human keeps changing; false: the
+    first-wave human, which stops changing against a robot that intercepts"""
 
     def __post_init__(self) -> None:
         pop = self.population

@@ -30,65 +30,65 @@ ENV_SET_DIRECTLY = ("travel_steps", "n_targets", "preset", "humans", "partner", 
 class TrainConfig:
     """Everything that defines one run."""
 
-    # which latent source conditions SAC: oracle, sac, lili, rnn-lili, betrans
     method: str = "oracle"
-    # co-pass experiment preset: fixed, noisy, changing, long-history
+    """which latent source conditions SAC: oracle, sac, lili, rnn-lili, betrans"""
     preset: str = "fixed"
-    # seed of the run (env, networks, sampling)
+    """co-pass experiment preset: fixed, noisy, changing, long-history"""
     seed: int = 0
-    # environment steps to train for (summed over the parallel environments)
+    """seed of the run (env, networks, sampling)"""
     steps: int = 50_000
-    # co-pass travel steps N (paper: 1..20)
+    """environment steps to train for (summed over the parallel environments)"""
     travel_steps: int = 5
-    # co-pass number of targets K (paper: 3..40)
+    """co-pass travel steps N (paper: 1..20)"""
     n_targets: int = 15
-    # further CoPassConfig fields (e.g. obs_noise, passes, session_episodes, ball_observed)
+    """co-pass number of targets K (paper: 3..40)"""
     env: dict[str, Any] = field(default_factory=dict)
-    # who plays the human in training, held-out evaluation and pre-training: biased (the
-    # paper's simulated human), replay (a recorded one), module:Class, or a name registered
-    # under the betrans.partners entry points (`betrans partners` lists them)
+    """further CoPassConfig fields (e.g. obs_noise, passes, session_episodes, ball_observed)"""
     partner: str = "biased"
-    # options of the partner (biased: population, lf_episodes, stochastic, drift)
+    """who plays the human in training, held-out evaluation and pre-training: biased (the paper's
+    simulated human), replay (a recorded one), module:Class, or a name registered under the
+    betrans.partners entry points (`betrans partners` lists them)"""
     partner_options: dict[str, Any] = field(default_factory=dict)
-    # a dataset of recorded play (betrans.datasets: a name under the datasets folder, or a
-    # folder) that the method pre-trains on instead of random-action steps; "" = random steps
+    """options of the partner (biased: population, lf_episodes, stochastic, drift)"""
     pretrain_data: str = ""
-    # environments stepped together for collection
+    """a dataset of recorded play (betrans.datasets: a name under the datasets folder, or a folder)
+    that the method pre-trains on instead of random-action steps; "" = random steps"""
     num_envs: int = 4
-    # random-action steps before learning starts
+    """environments stepped together for collection"""
     learning_starts: int = 2_000
-    # update schedule: "step" (CleanRL: one SAC update per 4 env steps) or "paper" (five
-    # batches every 1000 env steps, paper section "RL method")
+    """random-action steps before learning starts"""
     schedule: str = "step"
-    # env steps (summed over the parallel environments) between SAC update rounds; None: the
-    # schedule's (step: 4, paper: 1000)
+    """update schedule: "step" (CleanRL: one SAC update per 4 env steps) or "paper" (five batches
+    every 1000 env steps, paper section "RL method")"""
     update_every: int | None = None
-    # SAC updates per round; None: the schedule's (step: 1, paper: 5)
+    """env steps (summed over the parallel environments) between SAC update rounds; None: the
+    schedule's (step: 4, paper: 1000)"""
     updates_per_round: int | None = None
-    # replay capacity in transitions
+    """SAC updates per round; None: the schedule's (step: 1, paper: 5)"""
     buffer_size: int = 200_000
-    # evaluate on held-out humans every this many env steps
+    """replay capacity in transitions"""
     eval_every: int = 5_000
-    # held-out humans evaluated in parallel (each for one session)
+    """evaluate on held-out humans every this many env steps"""
     eval_envs: int = 16
-    # episodes per held-out human per evaluation (one session). None: the preset's
-    # session_episodes, the whole session (10; 30 in long-history, so that its human's full
-    # 10-episode window is in force for most of the evaluation)
+    """held-out humans evaluated in parallel (each for one session)"""
     eval_episodes: int | None = None
-    # seed of the held-out human stream (the same humans at every evaluation)
+    """episodes per held-out human per evaluation (one session). None: the preset's
+    session_episodes, the whole session (10; 30 in long-history, so that its human's full
+    10-episode window is in force for most of the evaluation)"""
     eval_seed: int = 1_000_003
-    # torch threads (set deliberately: 1 is fastest for these small networks)
+    """seed of the held-out human stream (the same humans at every evaluation)"""
     threads: int = 1
-    # where the networks and the hot path's tensors live: cpu, cuda or cuda:N, and on the
-    # command line also auto (cuda where torch sees a GPU, else cpu); the game, the replay
-    # buffer and the random streams stay on the CPU (betrans.devices)
+    """torch threads (set deliberately: 1 is fastest for these small networks)"""
     device: str = "cpu"
-    # discrete SAC hyperparameters
+    """where the networks and the hot path's tensors live: cpu, cuda or cuda:N, and on the command
+    line also auto (cuda where torch sees a GPU, else cpu); the game, the replay buffer and the
+    random streams stay on the CPU (betrans.devices)"""
     sac: SACConfig = field(default_factory=SACConfig)
-    # options of the method's latent source (`betrans methods` lists them)
+    """discrete SAC hyperparameters"""
     latent: dict[str, Any] = field(default_factory=dict)
-    # name of the experiment this run belongs to (set by the grid runner; for analysis only)
+    """options of the method's latent source (`betrans methods` lists them)"""
     experiment: str = ""
+    """name of the experiment this run belongs to (set by the grid runner; for analysis only)"""
 
     def __post_init__(self) -> None:
         """Validate everything (method, options, types, ranges) before anything is written."""
