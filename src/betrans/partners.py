@@ -46,6 +46,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from betrans.humans.partner import Partner, PerEnvPartners, VectorPartner
 from betrans.options import Option, check, coerce_all, signature_table
 from betrans.options import option_table as dataclass_table
 from betrans.registry import Registry, resolve
@@ -229,7 +230,6 @@ def resolve_class(kind: PartnerKind) -> type:
             f"partner {kind.source!r} is a {type(obj).__name__}, not a class: a partner is a "
             "Partner or VectorPartner class (betrans.humans.partner)"
         )
-    from betrans.humans.partner import Partner, VectorPartner
 
     if not issubclass(obj, Partner | VectorPartner):
         raise ValueError(
@@ -327,7 +327,6 @@ def settings(spec: str, options: dict[str, Any], defaults: dict[str, Any]) -> di
 def build(cfg: Any) -> Any:
     """The ``VectorPartner`` that ``cfg`` (a ``CoPassConfig``) names, with its options; a
     ``Partner`` class runs one instance per environment (``PerEnvPartners``)."""
-    from betrans.humans.partner import PerEnvPartners
 
     kind = get(cfg.partner)
     cls = resolve_class(kind)

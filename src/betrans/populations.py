@@ -37,6 +37,7 @@ import torch
 
 from betrans.agents.population import PopulationSAC
 from betrans.agents.sac import Batch
+from betrans.checks import check_int
 from betrans.rundir import (
     CHECKPOINT,
     RunLockedError,
@@ -46,6 +47,7 @@ from betrans.rundir import (
     run_dir_for,
 )
 from betrans.training import (
+    MAX_SEED,
     TrainConfig,
     Trainer,
     config_of,
@@ -62,7 +64,6 @@ MAX_MEMBERS = 1024
 def parse_seeds(text: str, name: str = "--seeds", most: int | None = None) -> list[int]:
     """Seeds from "0-9", "0,3,5", "2" or a mix ("0-4,7"); ValueError naming ``name``, also
     when there are more than ``most`` (checked before a long range is spelled out)."""
-    from betrans.training import MAX_SEED
 
     seeds: list[int] = []
     for part in str(text).replace(" ", "").split(","):
@@ -235,8 +236,6 @@ def train_population(
     cfgs = list(cfgs)
     check_population(cfgs)
     if population is not None:
-        from betrans.checks import check_int
-
         check_int("population", population, 1, MAX_MEMBERS)
     size = population or len(cfgs)
     dirs = [run_dir_for(c, out) for c in cfgs]

@@ -25,6 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from betrans.checks import check_int
+from betrans.options import check_fields
 
 
 @dataclass
@@ -73,7 +74,6 @@ class SACConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first field of the wrong type or outside its range."""
-        from betrans.options import check_fields
 
         check_fields(self)
 

@@ -92,7 +92,8 @@ from typing import Any
 
 import numpy as np
 
-from betrans.analysis.stats import paired_cluster_ci
+from betrans.analysis.measures import describe_variant
+from betrans.analysis.stats import paired_cluster_ci, rank_correlation_ci
 from betrans.rundir import (
     CHECKPOINT,
     CONFIG,
@@ -809,7 +810,6 @@ def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     """Markdown lines: one row per experiment x variant x method, means over seeds of the
     per-phase gains over the state and of the clock's decoding ('-' where the probe.json
     files lack them)."""
-    from betrans.analysis.measures import describe_variant
 
     rows = _rows(runs, results)
     if not rows:
@@ -841,8 +841,6 @@ def lead_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     rate with the trained gain, with its 95% bootstrap interval (the seeds' pairs
     resampled; ``stats.rank_correlation_ci``). A lead is a hit rate less a constant, so the
     correlation is the lead's too. [] when no group has enough probed seeds."""
-    from betrans.analysis.measures import describe_variant
-    from betrans.analysis.stats import rank_correlation_ci
 
     lines = []
     for g in runs.groups:
@@ -894,8 +892,6 @@ def probe_figure(runs: Any, results: dict[Path, dict], out_dir: Path) -> list[Pa
     black tick). Means over seeds; a value the probe.json files lack is not drawn. [] when
     nothing was probed."""
     from matplotlib.figure import Figure
-
-    from betrans.analysis.measures import describe_variant
 
     rows = _rows(runs, results)
     if not rows:

@@ -22,6 +22,7 @@ from betrans.analysis.measures import (
 )
 from betrans.analysis.robot_figures import robot_figures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet, load_runs
+from betrans.partners import describe
 from betrans.rundir import atomic_write_text
 
 DEFINITIONS = f"""\
@@ -70,7 +71,6 @@ SUMMARY = "summary.md"
 def _partner_of(train: dict) -> str:
     """How the report names a run's partner: ``biased`` (the paper's simulated human) or
     the partner's name, with its options."""
-    from betrans.partners import describe
 
     options = train.get("partner_options") or {}
     options = {k: v for k, v in options.items() if not isinstance(v, dict | list)}

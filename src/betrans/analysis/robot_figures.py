@@ -14,7 +14,8 @@ import sys
 import textwrap
 from pathlib import Path
 
-from betrans.analysis.runs import MAIN_EXPERIMENTS, Run, RunSet
+from betrans.analysis.measures import describe_variant
+from betrans.analysis.runs import MAIN_EXPERIMENTS, Group, Run, RunSet
 from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.render import plot_snapshots, plot_traces, record_rollout
 from betrans.rundir import CHECKPOINT, RunFolderError
@@ -56,8 +57,6 @@ def typical(runs: list[Run]) -> Run:
 def describe_pick(run: Run, runs: RunSet | None = None) -> str:
     """Which run the figures show and why: its experiment, preset, N and K, seed, and its
     final hit rate against its group's."""
-    from betrans.analysis.measures import describe_variant
-    from betrans.analysis.runs import Group
 
     same = [
         r

@@ -14,6 +14,7 @@ from betrans import methods as registry
 from betrans.analysis.claims import Claim
 from betrans.analysis.measures import Measures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet
+from betrans.rundir import CONFIG
 
 BEGIN = "<!-- begin: betrans report summary (generated; do not edit) -->"
 END = "<!-- end: betrans report summary -->"
@@ -95,8 +96,6 @@ def versions(runs: RunSet) -> str:
     """The betrans versions that trained the runs, as their config.json records them, with
     how many runs each: ``0.4.0 (110 runs), 0.5.0 (280 runs)``."""
     import json
-
-    from betrans.rundir import CONFIG
 
     counts: dict[str, int] = {}
     for r in runs.runs:

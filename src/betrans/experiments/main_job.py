@@ -18,12 +18,25 @@ With ``quick_grid`` the live part is the whole quick grid instead (``betrans rep
 from __future__ import annotations
 
 import os
+import resource
 import sys
 import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+from betrans import __version__
+from betrans.analysis import build_report, figures, load_runs
+from betrans.analysis.report import SUMMARY
+from betrans.analysis.robot_figures import EPISODES
+from betrans.analysis.summary import block_of
+from betrans.experiments.estimate import estimate
+from betrans.experiments.grid import finished, run_grid
+from betrans.experiments.presets import expand
+from betrans.rundir import steps_done
 
 #: the live comparison: the preset, the methods and the seeds (the quick profile's scale)
 PRESET = "changing"
@@ -48,7 +61,6 @@ def live_specs(
     """The runs of the live part: the quick profile's ``PRESET`` cell for ``METHODS``
     (``seeds`` seeds), or with ``quick_grid`` every experiment of the quick profile;
     ``overrides``: TrainConfig fields set in every run (``presets.expand``)."""
-    from betrans.experiments.presets import expand
 
     if quick_grid:
         return expand(None, "quick", root=root, overrides=overrides)
@@ -65,7 +77,6 @@ class Phase:
 
 def cpu_seconds() -> float:
     """CPU seconds (user + system) of this process and its ended children so far."""
-    import resource
 
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -94,7 +105,6 @@ class MainJob:
         return value
 
     def run(self) -> int:
-        from betrans.analysis import build_report
 
         start = time.perf_counter()
         workers = self.workers or os.cpu_count() or 1
@@ -111,7 +121,6 @@ class MainJob:
         live = self.out / "live"  # --quick-grid then skips the runs already trained
         specs = live_specs(live, self.seeds, self.quick_grid, self.overrides)
         population = 10 if self.quick_grid else POPULATION
-        from betrans.experiments.grid import finished
 
         todo = [sp for sp in specs if not finished(sp.run_dir, sp.config)]
         say(f"2/3: training {len(todo)} runs here ({len(specs) - len(todo)} already done); "
@@ -123,7 +132,6 @@ class MainJob:
             f"     {est.describe(workers)}; with the report (~{report_s:.0f} s), about "
             f"{left / 60:.1f} min left ({time.perf_counter() - start:.0f} s so far)"
         )
-        from betrans.experiments.grid import run_grid
 
         grid = self._timed("training", lambda: run_grid(
             specs, workers=workers, progress=self.progress, population=population,
@@ -143,8 +151,6 @@ def say(text: str) -> None:
 
 def estimate_live(specs: list, population: int) -> Any:
     """The estimate of the runs still to do (each from the step its checkpoint holds)."""
-    from betrans.experiments.estimate import estimate
-    from betrans.rundir import steps_done
 
     starts = [steps_done(s.run_dir) for s in specs]
     return estimate([s.config for s in specs], population=population, starts=starts)
@@ -155,7 +161,6 @@ def report_seconds(specs: list, est: Any) -> float:
     ``2 x robot_figures.EPISODES`` episodes of one human (at most a measured evaluation
     episode's cost each); the figures and tables take a few seconds. The live runs are not
     probed (``betrans probe`` does it, ~15 s a BeTrans run here)."""
-    from betrans.analysis.robot_figures import EPISODES
 
     robot = max((est.episode_cost(s.config) for s in specs), default=0.0)
     return FIGURES_S + 2 * EPISODES * robot
@@ -164,7 +169,6 @@ def report_seconds(specs: list, est: Any) -> float:
 def live_report(root: Path) -> Path:
     """The live runs' report (figures, report.md, robot figures; no probes) and a one-panel
     learning-curve figure of the live preset (``live_curves.png``)."""
-    from betrans.analysis import build_report, figures, load_runs
 
     report = build_report(root, root / "report", max_probes=0)
     runs = load_runs(root)
@@ -175,8 +179,6 @@ def live_report(root: Path) -> Path:
 
 def readme_check(readme: Path | None, report_dir: Path) -> str:
     """Whether the README's summary block is what the committed runs give."""
-    from betrans.analysis.report import SUMMARY
-    from betrans.analysis.summary import block_of
 
     if readme is None or not Path(readme).is_file():
         return "no README to check the summary against"
@@ -203,9 +205,6 @@ def _results_of(report_dir: Path) -> Path:
 
 def _final_rows(root: Path) -> list[str]:
     """Markdown rows of the live runs: method, each seed's final hit rate, their mean."""
-    import numpy as np
-
-    from betrans.analysis import load_runs
 
     runs = load_runs(root)
     rows = ["| method | seeds | final hit rate per seed | mean |", "|---|---|---|---|"]
@@ -219,8 +218,6 @@ def write_overview(
     job: MainJob, paper_dir: Path, live: Path, check: str, left: float, total: float, grid: Any
 ) -> Path:
     """OUT/README.md: what the main job measured and where its figures are."""
-    from betrans import __version__
-    from betrans.analysis.report import SUMMARY
 
     rel = lambda p: os.path.relpath(p, job.out)  # noqa: E731
     when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")

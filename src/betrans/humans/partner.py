@@ -31,6 +31,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from betrans.plain import generator_from_state
+
 
 @dataclass
 class PassHistory:
@@ -197,7 +199,6 @@ class PerEnvPartners:
         if isinstance(v, dict) and _RNG in v:
             if v[_RNG] == "env":
                 return rng
-            from betrans.plain import generator_from_state
 
             return generator_from_state(v[_RNG])
         if isinstance(v, dict):
