@@ -43,6 +43,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from betrans import partners
 from betrans.envs.config import move_human_settings
 
 CONFIG = "config.json"
@@ -267,8 +268,6 @@ def read_config(run_dir: Path, values_only: bool = False) -> dict[str, Any]:
         raise RunFolderError(f"{path} has no 'train' object (not a betrans run config)")
     doc = upgrade_config(doc)
     if not values_only:
-        from betrans import partners
-
         try:
             partners.check_trusted(doc["train"].get("partner"), path)
         except ValueError as err:

@@ -11,6 +11,8 @@ from typing import Any
 
 from betrans.agents.sac import SACConfig
 from betrans.envs.config import CoPassConfig
+from betrans.envs.core import N_ACTIONS, OBS_DIM
+from betrans.latents.betrans import BeTransLatent
 from betrans.training import TrainConfig
 
 
@@ -98,8 +100,6 @@ BETRANS_TINY: dict[str, Any] = dict(
 
 def tiny_betrans(seed: int = 0, env: CoPassConfig = BETRANS_ENV, **options: Any) -> Any:
     """A tiny BeTrans latent source on ``env``; ``options`` over BETRANS_TINY."""
-    from betrans.envs.core import N_ACTIONS, OBS_DIM
-    from betrans.latents.betrans import BeTransLatent
 
     return BeTransLatent(OBS_DIM, N_ACTIONS, env, seed=seed, **(BETRANS_TINY | options))
 

@@ -94,6 +94,9 @@ import numpy as np
 
 from betrans.analysis.measures import describe_variant
 from betrans.analysis.stats import paired_cluster_ci, rank_correlation_ci
+from betrans.buffers import SequenceBuffer
+from betrans.envs.copass import CoPassVectorEnv
+from betrans.envs.core import OBS_DIM
 from betrans.rundir import (
     CHECKPOINT,
     CONFIG,
@@ -218,9 +221,6 @@ def collect_play(env_cfg: Any, sources: list[Any], act: Any, humans: int = HUMAN
     ``seed``); two latent sources (trained, untrained) see the identical history, each in a
     buffer of its own. Also the offline probe of ``benchmarks/bench_latent_budget.py``,
     where a scripted robot plays."""
-    from betrans.buffers import SequenceBuffer
-    from betrans.envs.copass import CoPassVectorEnv
-    from betrans.envs.core import OBS_DIM
 
     n, steps = env_cfg.travel_steps, env_cfg.episode_steps
     env = CoPassVectorEnv(humans, config=env_cfg)

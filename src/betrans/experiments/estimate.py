@@ -25,6 +25,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
+from betrans import methods
 from betrans.experiments.grid import in_tasks
 from betrans.rundir import cell_key
 
@@ -133,7 +134,6 @@ def _pretrain_seconds(cfg: Any) -> float:
     """Seconds of a run's pre-training (sources with a ``pretrain_updates`` option): its
     random-action data collected once, then its updates, each at the median cost of a warm
     update of a copy whose source makes one per call (3 calls; the first warms up)."""
-    from betrans import methods
     from betrans.training import build_robot, collect_random
 
     table = methods.get(cfg.method).option_table()
