@@ -94,7 +94,7 @@ def test_layout_mismatch_and_overflow_raise():
     model = make_model()
     data = random_steps(2, 2)
     with pytest.raises(ValueError, match="holds 2 states"):
-        model(data["states"][:, :1], data["actions"], data["rewards"], data["next_states"])
+        model(**{**data, "states": data["states"][:, :1], "dones": None})
     with pytest.raises(ValueError, match="block_size"):
         big = random_steps(1, 8, extra_state=True)  # 41 tokens > 40
         model(**big)

@@ -414,17 +414,10 @@ class GPT(nn.Module):
             if name.endswith("c_proj.weight"):
                 nn.init.normal_(p, mean=0.0, std=0.02 / math.sqrt(2 * config.n_layer))
 
-    def forward(
-        self,
-        states: Tensor | None = None,
-        actions: Tensor | None = None,
-        rewards: Tensor | None = None,
-        next_states: Tensor | None = None,
-        dones: Tensor | None = None,
-        start: int = 0,
-    ) -> Tensor:
-        """Hidden states (B, L, H) at every token of a chunk (a whole window by default)."""
-        x = self.embed(states, actions, rewards, next_states, dones, start)  # (B, L, H)
+    def forward(self, start: int = 0, **tokens: Tensor | None) -> Tensor:
+        """Hidden states (B, L, H) at every token of a chunk (a whole window by default);
+        ``tokens``: the named token inputs of ``TokenEmbedding.forward``."""
+        x = self.embed(start=start, **tokens)  # (B, L, H)
         for block in self.blocks:
             x = block(x)
         return self.ln_f(x)
@@ -440,28 +433,21 @@ class GPT(nn.Module):
         )
 
     @torch.no_grad()
-    def step(
-        self,
-        cache: KVCache,
-        states: Tensor | None = None,
-        actions: Tensor | None = None,
-        rewards: Tensor | None = None,
-        next_states: Tensor | None = None,
-        dones: Tensor | None = None,
-    ) -> Tensor:
-        """Append a chunk at window position ``cache.length``; hidden states (B, n, H) of the
-        new tokens, equal to those of a full forward over the window. Inference only."""
-        tokens = (states, actions, rewards, next_states, dones)
+    def step(self, cache: KVCache, **tokens: Tensor | None) -> Tensor:
+        """Append a chunk (the named token inputs of ``TokenEmbedding.forward``) at window
+        position ``cache.length``; hidden states (B, n, H) of the new tokens, equal to those
+        of a full forward over the window. Inference only."""
         if self.config.tokens_per_step == 1:
+            states = tokens.get("states")
             n = 0 if states is None else states.shape[1]
         else:
-            n = sum(t.shape[1] for t in tokens if t is not None)
+            n = sum(t.shape[1] for t in tokens.values() if t is not None)
         if n > cache.free:
             raise ValueError(
                 f"the window holds {cache.length} of {cache.block_size} tokens; {n} more do "
                 f"not fit: start a new window (cache.reset() and refill)"
             )
-        x = self.embed(*tokens, start=cache.length)  # (B, n, H)
+        x = self.embed(start=cache.length, **tokens)  # (B, n, H)
         if x.shape[0] != cache.batch_size:
             raise ValueError(f"batch of {x.shape[0]} rows for a cache of {cache.batch_size}")
         for block, k_buf, v_buf in zip(self.blocks, cache.keys, cache.values, strict=True):
@@ -507,22 +493,14 @@ class BehaviourTransformer(nn.Module):
             if name != "gpt":  # the trunk has its own (scaled) initialisation
                 head.apply(_init_weights)
 
-    def forward(
-        self,
-        states: Tensor | None = None,
-        actions: Tensor | None = None,
-        rewards: Tensor | None = None,
-        next_states: Tensor | None = None,
-        dones: Tensor | None = None,
-        start: int = 0,
-    ) -> Tensor:
+    def forward(self, start: int = 0, **tokens: Tensor | None) -> Tensor:
         """Hidden states (B, L, H) of the trunk; see ``GPT.forward``."""
-        return self.gpt(states, actions, rewards, next_states, dones, start)
+        return self.gpt(start=start, **tokens)
 
     def init_cache(self, batch_size: int) -> KVCache:
         return self.gpt.init_cache(batch_size)
 
-    def step(self, cache: KVCache, **tokens: Tensor) -> Tensor:
+    def step(self, cache: KVCache, **tokens: Tensor | None) -> Tensor:
         """See ``GPT.step``: hidden states of the appended tokens."""
         return self.gpt.step(cache, **tokens)
 
