@@ -17,7 +17,7 @@ import pytest
 from betrans import methods, testing
 from betrans.cli import main
 from betrans.experiments import run_grid
-from betrans.experiments.grid import ERROR, SUMMARY
+from betrans.experiments.grid import ERROR, SUMMARY, _worker_init, worker_context
 from betrans.latents.base import LatentSource
 from betrans.methods import Method
 from betrans.testing import tiny_grid
@@ -165,18 +165,23 @@ def test_run_grid_bad_input(tmp_path, monkeypatch):
     assert not (tmp_path / SUMMARY).exists()  # nothing started
 
 
-def _children(pid: int) -> list[int]:
-    """The processes whose parent is ``pid`` (from /proc)."""
-    kids = []
+def _descendants(pid: int) -> list[int]:
+    """The processes below ``pid``: its children, theirs, ... (from /proc). The grid's
+    workers are forked by a forkserver, a child of the grid process."""
+    parent_of = {}
     for d in Path("/proc").iterdir():
         if d.name.isdigit():
             try:
                 fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
             except OSError:
                 continue
-            if int(fields[1]) == pid:
-                kids.append(int(d.name))
-    return kids
+            parent_of[int(d.name)] = int(fields[1])
+    below, frontier = [], [pid]
+    while frontier:
+        kids = [p for p, parent in parent_of.items() if parent in frontier]
+        below += kids
+        frontier = kids
+    return below
 
 
 def _alive(pid: int) -> bool:
@@ -207,8 +212,8 @@ def test_killed_grid_leaves_no_orphan_workers_and_resumes(tmp_path):
             assert parent.poll() is None, parent.stderr.read().decode()
             assert time.monotonic() < deadline, "the runs did not start"
             time.sleep(0.2)
-        workers = _children(parent.pid)
-        assert len(workers) >= 2  # (and multiprocessing's resource tracker)
+        workers = _descendants(parent.pid)
+        assert len(workers) >= 3  # two workers (and the forkserver, the resource tracker)
         parent.send_signal(signal.SIGKILL)
         parent.wait()
         t0 = time.monotonic()
@@ -243,3 +248,31 @@ def test_killed_grid_leaves_no_orphan_workers_and_resumes(tmp_path):
     s = summary(tmp_path)
     assert "running" not in {e["status"] for e in s.values()}
     assert {s[k]["status"] for k in killed} == {"done"}
+
+
+@pytest.mark.skipif(os.name != "posix", reason="forkserver is POSIX's")
+def test_workers_fork_from_a_server_and_get_the_callers_environment_of_now(monkeypatch):
+    """The workers come from a forkserver (started once, torch imported there), yet each pool
+    hands its workers the caller's environment as it is when the pool starts, as "spawn"
+    would: a variable set after the server started is seen."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = worker_context()
+    assert ctx.get_start_method() == "forkserver"
+
+    def pool() -> ProcessPoolExecutor:
+        env = dict(os.environ)
+        return ProcessPoolExecutor(
+            1, mp_context=ctx, initializer=_worker_init, initargs=(None, env)
+        )
+
+    with pool() as p:
+        server = p.submit(os.getppid).result()  # the server runs from here on
+    monkeypatch.setenv("BETRANS_GRID_ENV_CHECK", "set after the server started")
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    with pool() as p:
+        assert (
+            p.submit(os.getenv, "BETRANS_GRID_ENV_CHECK").result() == "set after the server started"
+        )
+        assert p.submit(os.getppid).result() == server != os.getpid()
+        assert p.submit(os.getenv, "OMP_NUM_THREADS").result() == "1"

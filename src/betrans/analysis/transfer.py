@@ -19,6 +19,7 @@ score is reused while its robot's checkpoint and the evaluation settings are unc
 from __future__ import annotations
 
 import json
+import os
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -268,11 +269,16 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
         for run_dir, keys, todo in tasks:
             done(run_dir, keys, todo, _score_robot(str(run_dir), partners, todo, *args))
     else:
-        import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
-        ctx = mp.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=ctx) as pool:
+        from betrans.experiments.grid import _worker_init, worker_context
+
+        with ProcessPoolExecutor(
+            max_workers=min(workers, len(tasks)),
+            mp_context=worker_context(),
+            initializer=_worker_init,
+            initargs=(None, dict(os.environ)),
+        ) as pool:
             futures = {
                 pool.submit(_score_robot, str(r), partners, todo, *args): (r, keys, todo)
                 for r, keys, todo in tasks

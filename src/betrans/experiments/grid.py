@@ -20,14 +20,16 @@ progress=False)``:
   ``elsewhere``; ``counts`` counts every entry, ``grid.counts`` this grid's own;
   ``started`` and ``wall_s`` are the last writer's).
 
-Backends: ``local`` -- a ``ProcessPoolExecutor`` ("spawn") of ``workers`` processes (default
-``os.cpu_count()``), each with one torch thread; nothing to start. ``ray`` -- the optional
-``ray`` extra (``pip install 'betrans[ray]'``): ``address=None`` starts a private local Ray
-with ``workers`` CPUs, ``"auto"`` or ``"ray://host:10001"`` joins a running cluster; each run
-is a task with ``num_cpus=1`` calling the same ``train``.
+Backends: ``local`` -- a ``ProcessPoolExecutor`` of ``workers`` processes (default
+``os.cpu_count()``), each with one torch thread; nothing to start. Its workers are forked from
+a server process that has imported torch and betrans once (``worker_context``: "forkserver",
+where the platform has it; "spawn" elsewhere), with the grid's environment variables.
+``ray`` -- the optional ``ray`` extra (``pip install 'betrans[ray]'``): ``address=None``
+starts a private local Ray with ``workers`` CPUs, ``"auto"`` or ``"ray://host:10001"`` joins a
+running cluster; each run is a task with ``num_cpus=1`` calling the same ``train``.
 
-The local backend starts its workers with "spawn": a script that calls ``run_grid`` must
-guard its top level with ``if __name__ == "__main__":``.
+A worker imports the main module afresh (as under "spawn"): a script that calls ``run_grid``
+must guard its top level with ``if __name__ == "__main__":``.
 """
 
 from __future__ import annotations
@@ -241,7 +243,30 @@ def tasks_of(results: Sequence[RunResult], population: int) -> list[list[RunResu
     return in_tasks(results, cell, population)
 
 
-def _worker_init(parent_pid: int | None = None) -> None:
+#: what a worker needs imported, once, in the server process workers are forked from
+WORKER_PRELOAD = ("betrans.training", "betrans.populations", "betrans.analysis.transfer")
+
+
+def worker_context() -> Any:
+    """The multiprocessing context grid and scoring workers start from: "forkserver" where
+    the platform has it (POSIX), its server preloading ``WORKER_PRELOAD``, so that a worker
+    starts in a tenth of a second rather than spending seconds importing torch; "spawn"
+    elsewhere. A worker is a fresh process either way: nothing of the caller's state but
+    what its task pickles (pass the caller's environment with ``worker_init``'s
+    ``environ``: the server's is the caller's of when it started)."""
+    import multiprocessing as mp
+
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    return ctx
+
+
+def _worker_init(parent_pid: int | None = None, environ: dict[str, str] | None = None) -> None:
+    if environ is not None:  # the caller's environment now, not the server's at its start
+        os.environ.clear()
+        os.environ.update(environ)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if parent_pid is not None:
         _exit_with_parent(parent_pid)
@@ -257,12 +282,14 @@ def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
     A daemon thread waits on the parent's sentinel (a pipe the parent holds open on POSIX, a
     process handle on Windows: ready when the parent is gone), and checks every ``poll_s``
     seconds that this process still has its parent (``os.getppid()`` changes when the parent
-    dies on POSIX), the fallback where there is no sentinel."""
+    dies on POSIX), the fallback where there is no sentinel. A worker forked by a forkserver
+    has the server as its parent process, which ends when the grid process does."""
     import multiprocessing as mp
     from multiprocessing.connection import wait
 
     parent = mp.parent_process()
     sentinel = parent.sentinel if parent is not None and parent.pid == parent_pid else None
+    ppid = os.getppid()  # the grid process, or the forkserver it started
 
     def watch() -> None:
         while True:
@@ -271,7 +298,7 @@ def _exit_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
                     break
             else:
                 time.sleep(poll_s)
-            if os.name == "posix" and os.getppid() != parent_pid:
+            if os.name == "posix" and os.getppid() != ppid:
                 break
         os._exit(1)  # no cleanup: the run resumes from its last (atomic) checkpoint
 
@@ -537,7 +564,6 @@ def run_grid(
 
 
 def _run_local(tracker: _Tracker, tasks: list[list[RunResult]], workers: int) -> None:
-    import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
 
@@ -546,9 +572,9 @@ def _run_local(tracker: _Tracker, tasks: list[list[RunResult]], workers: int) ->
     while queue:
         pool = ProcessPoolExecutor(
             max_workers=min(workers, len(queue)),
-            mp_context=mp.get_context("spawn"),
+            mp_context=worker_context(),
             initializer=_worker_init,
-            initargs=(os.getpid(),),
+            initargs=(os.getpid(), dict(os.environ)),
         )
         broken = False
         inflight: dict[Any, list[RunResult]] = {}
