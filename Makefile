@@ -22,9 +22,14 @@ test: install
 	$(BIN)/pytest
 
 # the learning checks (tests/learning/), each test to the worker free first: the BeTrans
-# module's three seeds are most of their time
-test-learning: install
+# module's three seeds are most of their time; Ray (the grid's ray backend, checked there)
+# only for them
+test-learning: install $(BIN)/ray
 	$(BIN)/pytest -m "learning and not slow" --dist load
+
+$(BIN)/ray: $(BIN)/betrans
+	$(BIN)/pip install -q 'ray>=2.40'
+	touch $(BIN)/ray
 
 lint: install
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .

@@ -643,7 +643,7 @@ def test_load_runs_leaves_out_inconsistent_runs_with_the_reason(tmp_path):
         why = runs.problems[bad[name]]
         assert words in why, (name, why)
         assert str(bad[name]) in why, (name, why)  # the file is named
-    report = build_report(root, tmp_path / "report", reps=50).read_text()
+    report = build_report(root, tmp_path / "report", reps=50, figures=False).read_text()
     assert f"{len(CORRUPTIONS)} incomplete" in report
     assert f"`{bad['hit-rate-1.4'].relative_to(root)}`: ValueError:" in report
 
@@ -667,7 +667,7 @@ def test_copies_of_a_run_are_one_seed(tmp_path):
     for d in (copy, other_root):
         assert runs.problems[d] == f"duplicate of {a.relative_to(root)} (the same train config)"
     assert lone in [r.path for r in runs.runs]  # another config (N=3): its own run
-    report = build_report(root, tmp_path / "report", reps=50).read_text()
+    report = build_report(root, tmp_path / "report", reps=50, figures=False).read_text()
     assert "duplicate of" in report
 
 

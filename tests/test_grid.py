@@ -94,7 +94,7 @@ def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
 
     # the report, once the analysis package exists
     analysis = pytest.importorskip("betrans.analysis")
-    report = analysis.build_report(tmp_path, tmp_path / "report")
+    report = analysis.build_report(tmp_path, tmp_path / "report", figures=False)
     assert report.exists()
 
 

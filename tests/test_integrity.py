@@ -77,7 +77,20 @@ def test_an_edited_run_is_left_out_of_the_analysis_with_the_reason(run, edit):
 def test_the_report_prints_and_lists_an_edited_run(run, capsys):
     root, d = run
     _edit_json(d / CONFIG, lambda doc: doc["train"].update(method="sac"))
-    assert main(["report", str(root), "--out", str(root / "report"), "--max-probes", "0"]) == 0
+    assert (
+        main(
+            [
+                "report",
+                str(root),
+                "--out",
+                str(root / "report"),
+                "--max-probes",
+                "0",
+                "--no-figures",
+            ]
+        )
+        == 0
+    )
     err = capsys.readouterr().err
     assert f"betrans report: left out {d}: RunFolderError: {d / CONFIG} differs" in err
     text = (root / "report" / "report.md").read_text()
@@ -154,7 +167,7 @@ def test_a_deeply_nested_config_is_one_line_in_every_command(finished, run, caps
     runs = load_runs(root)
     assert runs.runs == [] and said in runs.problems[d]
     for argv in (
-        ["report", str(root), "--out", str(root / "report"), "--max-probes", "0"],
+        ["report", str(root), "--out", str(root / "report"), "--max-probes", "0", "--no-figures"],
         ["evaluate", "--robot", str(d)],
         [*ARGV, "--out", str(root)],
         ["export", str(d), "--out", str(root / "exported")],

@@ -346,7 +346,7 @@ def test_report_shows_the_probe(oracle_run, tmp_path):
     assert (root / oracle_run.name / PROBE).exists()
     # a cap of 0 new probes leaves an unprobed run out, with a note
     (root / oracle_run.name / PROBE).unlink()
-    text = build_report(root, tmp_path / "out2", reps=50, max_probes=0).read_text()
+    text = build_report(root, tmp_path / "out2", reps=50, max_probes=0, figures=False).read_text()
     assert "cap of 0 new probes" in text and "No probed runs" in text
 
 
@@ -361,14 +361,14 @@ def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, 
     shutil.copytree(oracle_run, root / oracle_run.name)
     (root / "unfinished").mkdir()  # an incomplete run is not exported
     (root / "unfinished" / "config.json").write_text("{}")
-    text = build_report(tmp_path / "runs", tmp_path / "r1", reps=50).read_text()
+    text = build_report(tmp_path / "runs", tmp_path / "r1", reps=50, figures=False).read_text()
     assert main(["export-results", str(tmp_path / "runs"), "--out", str(tmp_path / "kept")]) == 0
     kept = tmp_path / "kept" / "changing" / "default" / oracle_run.name
     assert (kept / DONE).exists() and (kept / PROBE).exists()
     assert not (kept / CHECKPOINT).exists() and not (kept.parent / "unfinished").exists()
     size = sum(f.stat().st_size for f in kept.iterdir())
     assert size < 100_000  # the results, not the checkpoint
-    again = build_report(tmp_path / "kept", tmp_path / "r2", reps=50).read_text()
+    again = build_report(tmp_path / "kept", tmp_path / "r2", reps=50, figures=False).read_text()
 
     def tables(t: str) -> str:  # the report's measured part (its header names the folder)
         return t[t.index("## Claims") : t.index("## Figures")]
@@ -381,7 +381,7 @@ def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, 
     assert probe.read_probe(kept) is None
     done = {k: v for k, v in json.loads((kept / DONE).read_text()).items() if k != DIGEST}
     write_done(kept, done)  # an edit DONE vouches for: the run is read, its probe stale
-    stale = build_report(tmp_path / "kept", tmp_path / "r3", reps=50).read_text()
+    stale = build_report(tmp_path / "kept", tmp_path / "r3", reps=50, figures=False).read_text()
     assert "1 run without a checkpoint" in stale and "No probed runs" in stale
     inside = ["export-results", str(tmp_path / "runs"), "--out", str(tmp_path / "runs" / "x")]
     assert main(inside) == 2  # one line naming the folder, not a copy into itself

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from betrans import methods as registry
-from betrans.analysis import figures, probe, stats, summary
+from betrans.analysis import figures as plots
+from betrans.analysis import probe, stats, summary
 from betrans.analysis.claims import MIN_SEEDS, Claim, evaluate_claims
 from betrans.analysis.measures import (
     LATE,
@@ -181,9 +182,11 @@ def write_report(
     runs: RunSet,
     m: Measures,
     out_dir: Path,
-    figs: dict[str, list[Path]],
+    figs: dict[str, list[Path]] | None,
     probe_lines: list[str] | None = None,
 ) -> Path:
+    """Write report.md (and the summary) from the measures; ``figs``: the figures written,
+    by name, or None where they were left out."""
     claims = evaluate_claims(m)
     lines = _header(runs)
     lines += ["", "## Definitions", "", DEFINITIONS]
@@ -201,7 +204,9 @@ def write_report(
         lines += ["", "## What each latent knows (probes of the next target)", ""]
         lines += probe_lines
     lines += ["", "## Figures", ""]
-    for name, paths in figs.items():
+    if figs is None:
+        lines += ["Left out (`betrans report --no-figures`)."]
+    for name, paths in (figs or {}).items():
         png, svg = (p.name for p in paths)
         lines += [f"### {name}", "", f"![{name}]({png}) ([svg]({svg}))", ""]
     path = out_dir / "report.md"
@@ -210,8 +215,11 @@ def write_report(
     return path
 
 
-def _probe_section(runs: RunSet, out_dir: Path, max_probes: int | None) -> tuple:
-    """The probe table's lines (with how to read it) and the probe figure's paths."""
+def _probe_section(
+    runs: RunSet, out_dir: Path, max_probes: int | None, figure: bool = True
+) -> tuple:
+    """The probe table's lines (with how to read it) and the probe figure's paths (none
+    without ``figure``)."""
     results, notes = probe.probe_runs(runs, max_new=max_probes)
     lines = [PROBE_TEXT, ""] + probe.probe_table(runs, results)
     lead = probe.lead_table(runs, results)
@@ -219,7 +227,7 @@ def _probe_section(runs: RunSet, out_dir: Path, max_probes: int | None) -> tuple
         lines += ["", LEAD_TEXT, "", *lead]
     if notes:
         lines += ["", "Runs not probed:", ""] + [f"- {n}" for n in notes]
-    return lines, probe.probe_figure(runs, results, out_dir)
+    return lines, probe.probe_figure(runs, results, out_dir) if figure else []
 
 
 LEAD_TEXT = """\
@@ -259,6 +267,7 @@ def build_report(
     reps: int = stats.REPS,
     seed: int = 0,
     max_probes: int | None = None,
+    figures: bool = True,
 ) -> Path:
     """Load the complete runs below ``runs_root``; write the figures (PNG + SVG) and
     ``report.md`` into ``out_dir``; return the report's path.
@@ -266,6 +275,8 @@ def build_report(
     ``reps`` bootstrap resamples (seeded by ``seed``) back every interval. Every complete
     run of a latent method with a checkpoint is probed (``betrans.analysis.probe``; its
     probe.json reused while fresh); ``max_probes`` caps the runs probed anew (0: none).
+    ``figures=False``: the tables and verdicts only (no figure drawn, no robot played for
+    the snapshots; seconds sooner).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -273,10 +284,12 @@ def build_report(
     for path, why in runs.problems.items():  # the report lists them too
         print(f"betrans report: left out {path}: {why}", file=sys.stderr)
     m = Measures(runs, reps=reps, seed=seed)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        figs = figures.all_figures(runs, m, out_dir)
-    figs.update(robot_figures(runs, out_dir))
-    probe_lines, probe_paths = _probe_section(runs, out_dir, max_probes)
-    if probe_paths:
+    figs = None
+    if figures:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            figs = plots.all_figures(runs, m, out_dir)
+        figs.update(robot_figures(runs, out_dir))
+    probe_lines, probe_paths = _probe_section(runs, out_dir, max_probes, figure=figures)
+    if probe_paths and figs is not None:
         figs["probe"] = probe_paths
     return write_report(runs, m, out_dir, figs, probe_lines)
