@@ -42,8 +42,7 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--no-figures",
-        dest="figures",
-        action="store_false",
+        action="store_true",
         help="the tables and verdicts only: no figure drawn, no robot played (seconds sooner)",
     )
     add_trust_option(p)
@@ -57,7 +56,7 @@ def _report(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else root / "report"
     if args.max_probes is not None and args.max_probes < 0:
         raise ValueError(f"--max-probes must be an integer >= 0, got {args.max_probes}")
-    report = build_report(root, out, max_probes=args.max_probes, figures=args.figures)
+    report = build_report(root, out, max_probes=args.max_probes, figures=not args.no_figures)
     print(f"report: {report}")
     if args.readme is not None:
         changed = write_readme(args.readme, (out / SUMMARY).read_text())
