@@ -46,11 +46,39 @@ class CrashingLatent(LatentSource):
 CRASH = Method("crash", f"{__name__}:CrashingLatent", summary="crashes (test)", colour="red")
 
 
+class DyingLatent(LatentSource):
+    """A toy method whose update ends its process: a worker killed in the middle of a run."""
+
+    name = "dies"
+    update_every = 4
+
+    def update(self, buffer, rng):
+        os._exit(3)
+
+
+DIES = Method("dies", f"{__name__}:DyingLatent", summary="its worker dies (test)", colour="red")
+
+
 @pytest.fixture
 def crash_method():
     methods.register(CRASH)  # at runtime only; pickled configs carry it to the workers
     yield CRASH
     methods.unregister("crash")
+
+
+def test_a_run_whose_worker_dies_twice_is_failed_and_the_others_finish(tmp_path):
+    """A worker that dies (killed, out of memory) breaks the pool, which cannot tell whose
+    task did it: every task in flight gets one more try in a fresh pool; a run that kills
+    its worker again is failed with the reason, and the other runs finish."""
+    methods.register(DIES)
+    try:
+        runs = [(cell("dies", 0), tmp_path / "tiny" / "bad"), *tiny_grid(tmp_path)[:1]]
+        res = run_grid(runs, backend="local", workers=1, progress=False)
+    finally:
+        methods.unregister("dies")
+    assert [r.status for r in res.runs] == ["failed", "done"]
+    assert "worker process died" in res.runs[0].error
+    assert "worker process died" in (res.runs[0].run_dir / ERROR).read_text()
 
 
 def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):

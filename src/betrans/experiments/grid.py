@@ -587,8 +587,8 @@ def _run_local(tracker: _Tracker, tasks: list[list[RunResult]], workers: int) ->
                     inflight[fut] = task
                     for r in task:
                         tracker.set(r, "running")
-                finished, _ = wait(inflight, return_when=FIRST_COMPLETED)
-                for fut in finished:
+                ready, _ = wait(inflight, return_when=FIRST_COMPLETED)
+                for fut in ready:
                     task = inflight.pop(fut)
                     try:
                         outcomes = fut.result()
