@@ -8,6 +8,7 @@ $(BIN)/betrans: pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/python -m compileall -q src  # pip compiles what it installs, not the editable source
 	touch $(BIN)/betrans
 
 .PHONY: install run test test-learning lint bench
