@@ -83,10 +83,14 @@ class LatentReader:
         self.cfg = cfg
         self.n_actions = n_actions
         self.P = cfg.tokens_per_step
-        self.device = torch.device("cpu")
         self.version = 0  # moved on by the source after each update of the transformer
         self._record_buffer: SequenceBuffer | None = None
         self.store: LatentStore | None = None
+
+    @property
+    def device(self) -> torch.device:
+        """Where the transformer the latents are read from is."""
+        return self.model.gpt.embed.position.weight.device
 
     # ------------------------------------------------------------------ contexts
     def new_context(self, buffer: SequenceBuffer) -> BeTransContext:

@@ -115,11 +115,6 @@ class BeTransLatent(LatentSource):
     def networks(self) -> list[torch.nn.Module]:
         return [self.model, self.dn] + ([] if self.reader is self.model else [self.reader])
 
-    def to(self, device: torch.device | str) -> BeTransLatent:
-        super().to(device)
-        self.reading.device = self.device
-        return self
-
     @property
     def reader(self) -> BehaviourTransformer:
         """The transformer SAC's latents are read from (``latent_tau`` 1: the fine-tuned one)."""
