@@ -17,7 +17,7 @@ import pytest
 from betrans import methods, testing
 from betrans.cli import main
 from betrans.experiments import run_grid
-from betrans.experiments.grid import ERROR, SUMMARY, _worker_init, worker_context
+from betrans.experiments.grid import ERROR, SUMMARY, worker_context, worker_pool
 from betrans.latents.base import LatentSource
 from betrans.methods import Method
 from betrans.testing import tiny_grid
@@ -283,22 +283,12 @@ def test_workers_fork_from_a_server_and_get_the_callers_environment_of_now(monke
     """The workers come from a forkserver (started once, torch imported there), yet each pool
     hands its workers the caller's environment as it is when the pool starts, as "spawn"
     would: a variable set after the server started is seen."""
-    from concurrent.futures import ProcessPoolExecutor
-
-    ctx = worker_context()
-    assert ctx.get_start_method() == "forkserver"
-
-    def pool() -> ProcessPoolExecutor:
-        env = dict(os.environ)
-        return ProcessPoolExecutor(
-            1, mp_context=ctx, initializer=_worker_init, initargs=(None, env)
-        )
-
-    with pool() as p:
+    assert worker_context().get_start_method() == "forkserver"
+    with worker_pool(1) as p:
         server = p.submit(os.getppid).result()  # the server runs from here on
     monkeypatch.setenv("BETRANS_GRID_ENV_CHECK", "set after the server started")
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    with pool() as p:
+    with worker_pool(1) as p:
         assert (
             p.submit(os.getenv, "BETRANS_GRID_ENV_CHECK").result() == "set after the server started"
         )

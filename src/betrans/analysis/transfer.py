@@ -19,7 +19,6 @@ score is reused while its robot's checkpoint and the evaluation settings are unc
 from __future__ import annotations
 
 import json
-import os
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -269,16 +268,11 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
         for run_dir, keys, todo in tasks:
             done(run_dir, keys, todo, _score_robot(str(run_dir), partners, todo, *args))
     else:
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import as_completed
 
-        from betrans.experiments.grid import _worker_init, worker_context
+        from betrans.experiments.grid import worker_pool
 
-        with ProcessPoolExecutor(
-            max_workers=min(workers, len(tasks)),
-            mp_context=worker_context(),
-            initializer=_worker_init,
-            initargs=(None, dict(os.environ)),
-        ) as pool:
+        with worker_pool(min(workers, len(tasks))) as pool:
             futures = {
                 pool.submit(_score_robot, str(r), partners, todo, *args): (r, keys, todo)
                 for r, keys, todo in tasks

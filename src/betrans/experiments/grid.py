@@ -263,6 +263,20 @@ def worker_context() -> Any:
     return ctx
 
 
+def worker_pool(max_workers: int, watch_parent: bool = False) -> Any:
+    """A ``ProcessPoolExecutor`` of ``max_workers`` workers from ``worker_context()``, each
+    with one torch thread and this process's environment as it is now; ``watch_parent``:
+    each worker ends when this process dies (``_exit_with_parent``)."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(
+        max_workers=max_workers,
+        mp_context=worker_context(),
+        initializer=_worker_init,
+        initargs=(os.getpid() if watch_parent else None, dict(os.environ)),
+    )
+
+
 def _worker_init(parent_pid: int | None = None, environ: dict[str, str] | None = None) -> None:
     if environ is not None:  # the caller's environment now, not the server's at its start
         os.environ.clear()
@@ -564,18 +578,13 @@ def run_grid(
 
 
 def _run_local(tracker: _Tracker, tasks: list[list[RunResult]], workers: int) -> None:
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
     from concurrent.futures.process import BrokenProcessPool
 
     queue = list(tasks)
     retried: set[str] = set()
     while queue:
-        pool = ProcessPoolExecutor(
-            max_workers=min(workers, len(queue)),
-            mp_context=worker_context(),
-            initializer=_worker_init,
-            initargs=(os.getpid(), dict(os.environ)),
-        )
+        pool = worker_pool(min(workers, len(queue)), watch_parent=True)
         broken = False
         inflight: dict[Any, list[RunResult]] = {}
         try:
