@@ -327,7 +327,6 @@ def settings(spec: str, options: dict[str, Any], defaults: dict[str, Any]) -> di
 def build(cfg: Any) -> Any:
     """The ``VectorPartner`` that ``cfg`` (a ``CoPassConfig``) names, with its options; a
     ``Partner`` class runs one instance per environment (``PerEnvPartners``)."""
-
     kind = get(cfg.partner)
     cls = resolve_class(kind)
     kw = settings(cfg.partner, cfg.partner_options, {"lf_episodes": cfg.lf_episodes})

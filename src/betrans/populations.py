@@ -64,7 +64,6 @@ MAX_MEMBERS = 1024
 def parse_seeds(text: str, name: str = "--seeds", most: int | None = None) -> list[int]:
     """Seeds from "0-9", "0,3,5", "2" or a mix ("0-4,7"); ValueError naming ``name``, also
     when there are more than ``most`` (checked before a long range is spelled out)."""
-
     seeds: list[int] = []
     for part in str(text).replace(" ", "").split(","):
         m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)

@@ -91,7 +91,6 @@ def hit_rate(
 ) -> float:
     """Share of passes a scripted robot intercepts over ``episodes`` episodes per env, against
     the configured simulated human or ``partner`` (see ``betrans.humans.partner``)."""
-
     env = CoPassVectorEnv(num_envs, config=config, partner=partner)
     bot = ROBOTS[robot](config, seed)
     obs, info = env.reset(seed=seed)
@@ -113,7 +112,6 @@ def targets_played(
     robot: ``targets`` (episodes, episode_steps - 1, num_envs), the target in force after
     steps 1 .. T-1 of each episode (the last step's info is the next episode's reset), and
     the humans' ``weights`` (num_envs, 3). ``episodes`` defaults to ``session_episodes``."""
-
     episodes = config.session_episodes if episodes is None else episodes
     env = CoPassVectorEnv(num_envs, config=config)
     bot = ROBOTS[robot](config, seed)

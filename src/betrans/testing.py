@@ -100,7 +100,6 @@ BETRANS_TINY: dict[str, Any] = dict(
 
 def tiny_betrans(seed: int = 0, env: CoPassConfig = BETRANS_ENV, **options: Any) -> Any:
     """A tiny BeTrans latent source on ``env``; ``options`` over BETRANS_TINY."""
-
     return BeTransLatent(OBS_DIM, N_ACTIONS, env, seed=seed, **(BETRANS_TINY | options))
 
 

@@ -39,8 +39,8 @@ class SACConfig:
     gamma: float = 0.99
     """discount factor"""
     tau: float = 0.005
-    """soft target update coefficient, applied after every update: targ <- (1-tau) targ + tau online
-    """
+    """soft target update coefficient, applied after every update:
+    targ <- (1-tau) targ + tau online"""
     policy_lr: float = 3e-4
     """learning rate of the actor (paper value)"""
     q_lr: float = 3e-4
@@ -59,8 +59,8 @@ class SACConfig:
     """rewards are multiplied by this inside update; with reward 1 the entropy bonus swamped the
     action-value gaps in a measured prototype"""
     grad_clip: float | None = None
-    """max global grad norm for the critic and for the actor, clipped separately; None = no clipping
-    """
+    """max global grad norm for the critic and for the actor, clipped separately; None = no
+    clipping"""
     adam_eps: float = 1e-4
     """Adam epsilon for all optimizers (CleanRL sac_atari uses 1e-4)"""
     bf16: bool = False
@@ -74,7 +74,6 @@ class SACConfig:
 
     def validate(self) -> None:
         """Raise ValueError naming the first field of the wrong type or outside its range."""
-
         check_fields(self)
 
         def bad(name: str, valid: str) -> ValueError:
@@ -280,8 +279,8 @@ class SACCore(nn.Module):
     alpha_optimizer: torch.optim.Optimizer | None
 
     def _init_optimizers(self) -> None:
-        """The parameter lists and Adam optimizers (CleanRL: the temperature uses the
-        critic's learning rate)."""
+        """The Adam optimizers of ``_q_params``, ``_actor_params`` and ``log_alpha`` (CleanRL:
+        the temperature uses the critic's learning rate)."""
         cfg = self.cfg
         self.q_optimizer = _adam(self._q_params, cfg.q_lr, cfg.adam_eps)
         self.actor_optimizer = _adam(self._actor_params, cfg.policy_lr, cfg.adam_eps)

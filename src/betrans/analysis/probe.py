@@ -221,7 +221,6 @@ def collect_play(env_cfg: Any, sources: list[Any], act: Any, humans: int = HUMAN
     ``seed``); two latent sources (trained, untrained) see the identical history, each in a
     buffer of its own. Also the offline probe of ``benchmarks/bench_latent_budget.py``,
     where a scripted robot plays."""
-
     n, steps = env_cfg.travel_steps, env_cfg.episode_steps
     env = CoPassVectorEnv(humans, config=env_cfg)
     obs, info = env.reset(seed=seed)
@@ -810,7 +809,6 @@ def probe_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     """Markdown lines: one row per experiment x variant x method, means over seeds of the
     per-phase gains over the state and of the clock's decoding ('-' where the probe.json
     files lack them)."""
-
     rows = _rows(runs, results)
     if not rows:
         return ["No probed runs (no complete run of a latent method with a checkpoint)."]
@@ -841,7 +839,6 @@ def lead_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     rate with the trained gain, with its 95% bootstrap interval (the seeds' pairs
     resampled; ``stats.rank_correlation_ci``). A lead is a hit rate less a constant, so the
     correlation is the lead's too. [] when no group has enough probed seeds."""
-
     lines = []
     for g in runs.groups:
         probed = [(r, results[r.path]) for r in g.runs if r.path in results]

@@ -72,7 +72,6 @@ SUMMARY = "summary.md"
 def _partner_of(train: dict) -> str:
     """How the report names a run's partner: ``biased`` (the paper's simulated human) or
     the partner's name, with its options."""
-
     options = train.get("partner_options") or {}
     options = {k: v for k, v in options.items() if not isinstance(v, dict | list)}
     return describe(str(train.get("partner", "biased")), options)

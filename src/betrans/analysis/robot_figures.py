@@ -57,7 +57,6 @@ def typical(runs: list[Run]) -> Run:
 def describe_pick(run: Run, runs: RunSet | None = None) -> str:
     """Which run the figures show and why: its experiment, preset, N and K, seed, and its
     final hit rate against its group's."""
-
     same = [
         r
         for r in (runs.runs if runs is not None else [run])

@@ -184,8 +184,7 @@ class CoPassConfig:
             changes = {**{k: None for k in derived}, **changes}
         options = changes.get("partner_options", self.partner_options)
         changes, options = move_human_settings(changes, options)
-        if options != self.partner_options:
-            changes["partner_options"] = options
+        changes["partner_options"] = options
         # (dataclasses.replace would pass the properties' values as the InitVar arguments)
         return replace(self, **changes, **dict.fromkeys(HUMAN_KEYS))
 

@@ -61,7 +61,6 @@ def live_specs(
     """The runs of the live part: the quick profile's ``PRESET`` cell for ``METHODS``
     (``seeds`` seeds), or with ``quick_grid`` every experiment of the quick profile;
     ``overrides``: TrainConfig fields set in every run (``presets.expand``)."""
-
     if quick_grid:
         return expand(None, "quick", root=root, overrides=overrides)
     return expand(PRESET, "quick", seeds=seeds, root=root, methods=METHODS, overrides=overrides)
@@ -77,7 +76,6 @@ class Phase:
 
 def cpu_seconds() -> float:
     """CPU seconds (user + system) of this process and its ended children so far."""
-
     own = resource.getrusage(resource.RUSAGE_SELF)
     kids = resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
@@ -105,7 +103,6 @@ class MainJob:
         return value
 
     def run(self) -> int:
-
         start = time.perf_counter()
         workers = self.workers or os.cpu_count() or 1
         paper_dir = self.out / "paper-report"
@@ -151,7 +148,6 @@ def say(text: str) -> None:
 
 def estimate_live(specs: list, population: int) -> Any:
     """The estimate of the runs still to do (each from the step its checkpoint holds)."""
-
     starts = [steps_done(s.run_dir) for s in specs]
     return estimate([s.config for s in specs], population=population, starts=starts)
 
@@ -161,7 +157,6 @@ def report_seconds(specs: list, est: Any) -> float:
     ``2 x robot_figures.EPISODES`` episodes of one human (at most a measured evaluation
     episode's cost each); the figures and tables take a few seconds. The live runs are not
     probed (``betrans probe`` does it, ~15 s a BeTrans run here)."""
-
     robot = max((est.episode_cost(s.config) for s in specs), default=0.0)
     return FIGURES_S + 2 * EPISODES * robot
 
@@ -169,7 +164,6 @@ def report_seconds(specs: list, est: Any) -> float:
 def live_report(root: Path) -> Path:
     """The live runs' report (figures, report.md, robot figures; no probes) and a one-panel
     learning-curve figure of the live preset (``live_curves.png``)."""
-
     report = build_report(root, root / "report", max_probes=0)
     runs = load_runs(root)
     exps = [e for e in figures.TITLES if any(g.experiment == e for g in runs.groups)]
@@ -179,7 +173,6 @@ def live_report(root: Path) -> Path:
 
 def readme_check(readme: Path | None, report_dir: Path) -> str:
     """Whether the README's summary block is what the committed runs give."""
-
     if readme is None or not Path(readme).is_file():
         return "no README to check the summary against"
     shown = block_of(Path(readme).read_text())
@@ -205,7 +198,6 @@ def _results_of(report_dir: Path) -> Path:
 
 def _final_rows(root: Path) -> list[str]:
     """Markdown rows of the live runs: method, each seed's final hit rate, their mean."""
-
     runs = load_runs(root)
     rows = ["| method | seeds | final hit rate per seed | mean |", "|---|---|---|---|"]
     for g in runs.groups:
@@ -218,7 +210,6 @@ def write_overview(
     job: MainJob, paper_dir: Path, live: Path, check: str, left: float, total: float, grid: Any
 ) -> Path:
     """OUT/README.md: what the main job measured and where its figures are."""
-
     rel = lambda p: os.path.relpath(p, job.out)  # noqa: E731
     when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     phases = "; ".join(f"{p.name} {p.seconds:.0f} s ({p.cpu:.0f} CPU s)" for p in job.phases)

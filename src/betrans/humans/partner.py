@@ -199,7 +199,6 @@ class PerEnvPartners:
         if isinstance(v, dict) and _RNG in v:
             if v[_RNG] == "env":
                 return rng
-
             return generator_from_state(v[_RNG])
         if isinstance(v, dict):
             return {k: self._restore(x, rng) for k, x in v.items()}

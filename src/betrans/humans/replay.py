@@ -2,7 +2,7 @@
 
 ``RecordedHuman(sessions, name)`` is a ``VectorPartner`` that plays given sessions back. Each
 environment plays one session: the first reset gives environment i session i, later resets
-the next sessions (after the last, the first again). At each choice moment the target is the
+the following ones (after the last, the first again). At each choice moment the target is the
 one the session holds for that moment (episode of the session, and pass in the "pass" mode);
 a moment the session does not have is a ValueError saying so. It does not react to the robot.
 
