@@ -3,12 +3,18 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+TORCH := $(shell grep -o 'torch==[0-9.]*' pyproject.toml)
 
+# uv resolves and installs the dependencies in seconds; torch comes first, by pip, because
+# pip finds the CPU build where a machine keeps wheels on disk (its find-links) and uv does
+# not look there. Nothing is byte-compiled on the way: one parallel compileall does it all.
 $(BIN)/betrans: pyproject.toml
 	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
-	$(BIN)/python -m compileall -q src  # pip compiles what it installs, not the editable source
+	$(BIN)/pip install -q 'uv>=0.9,<1'
+	$(BIN)/pip install -q --no-compile $(TORCH)
+	$(BIN)/uv pip install -q --python $(BIN)/python -e '.[dev]'
+	$(BIN)/python -m compileall -qq -j 0 $(VENV)/lib || true  # a file of newer syntax stays source, as pip leaves it
+	$(BIN)/python -m compileall -q -j 0 src
 	touch $(BIN)/betrans
 
 .PHONY: install run test test-learning lint bench
@@ -29,7 +35,7 @@ test-learning: install $(BIN)/ray
 	$(BIN)/pytest -m "learning and not slow" --dist load
 
 $(BIN)/ray: $(BIN)/betrans
-	$(BIN)/pip install -q 'ray>=2.40'
+	$(BIN)/uv pip install -q --python $(BIN)/python 'ray>=2.40'
 	touch $(BIN)/ray
 
 lint: install
