@@ -120,9 +120,9 @@ def test_local_grid_skip_resume_and_crash(tmp_path, crash_method):
     assert [r.status for r in res4.runs] == ["done"]
     assert json.loads((res4.runs[0].run_dir / DONE).read_text())["env_step"] == 600
 
-    # the report, once the analysis package exists
+    # the report reads the grid (its probes are tests/test_probe.py's)
     analysis = pytest.importorskip("betrans.analysis")
-    report = analysis.build_report(tmp_path, tmp_path / "report", figures=False)
+    report = analysis.build_report(tmp_path, tmp_path / "report", max_probes=0, figures=False)
     assert report.exists()
 
 
@@ -226,7 +226,7 @@ def test_killed_grid_leaves_no_orphan_workers_and_resumes(tmp_path):
     root marks the dead grid's runs interrupted; the rerun resumes them and ends done."""
     argv = [sys.executable, "-m", "betrans.cli", "sweep", "--param", "eval_every=500"]
     argv += ["--param", "eval_envs=2", "--param", "eval_episodes=1"]
-    argv += ["--method", "sac", "--seeds", "2", "--quick", "--steps", "1500", "--workers", "2"]
+    argv += ["--method", "sac", "--seeds", "2", "--quick", "--steps", "1000", "--workers", "2"]
     argv += ["--no-progress", "--out", str(tmp_path), "--name", "killed"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     variant = "eval_every=500,eval_envs=2,eval_episodes=1"
@@ -235,7 +235,7 @@ def test_killed_grid_leaves_no_orphan_workers_and_resumes(tmp_path):
     workers: list[int] = []
     try:
         deadline = time.monotonic() + 180
-        # both runs training and checkpointed once (at 500 of 1500 steps)
+        # both runs training and checkpointed once (at 500 of 1000 steps)
         while not all((d / "checkpoint.pt").exists() for d in runs):
             assert parent.poll() is None, parent.stderr.read().decode()
             assert time.monotonic() < deadline, "the runs did not start"

@@ -110,7 +110,7 @@ def test_toy_method_sweep_in_spawned_workers_and_report(const, tmp_path, capsys)
     assert done == ["toy/latent.value=0.5/fixed-const-s0", "toy/latent.value=2/fixed-const-s0"]
     cfg = json.loads((tmp_path / done[0] / "config.json").read_text())["train"]
     assert cfg["method"] == "const" and cfg["latent"] == {"value": 0.5}
-    assert main(["report", str(tmp_path), "--no-figures"]) == 0
+    assert main(["report", str(tmp_path), "--no-figures", "--max-probes", "0"]) == 0
     report = (tmp_path / "report" / "report.md").read_text()
     assert "Left out (`betrans report --no-figures`)" in report
     assert not list((tmp_path / "report").glob("*.png"))

@@ -1,7 +1,8 @@
 """The reproduction's figures, each saved as PNG and SVG.
 
 Drawn on ``matplotlib.figure.Figure`` objects (the Agg canvas, no pyplot state), so importing
-this module never changes the caller's matplotlib backend.
+this module never changes the caller's matplotlib backend; matplotlib itself is imported when a
+figure is drawn (as in ``betrans.envs.render``), so the tables and verdicts never load it.
 
 - ``learning_curves``: the paper's four panels (fixed, noisy, changing, long-history): mean
   held-out hit rate over seeds with a standard-error ribbon, Oracle dashed;
@@ -20,8 +21,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.ticker import FormatStrFormatter
 
 from betrans import methods as registry
 from betrans.analysis import stats
@@ -63,6 +62,13 @@ def _title(method: str) -> str:
 def _style(g: Group) -> dict:
     m = registry.find(g.method)
     return {"color": colour(g.method), "linestyle": m.linestyle if m is not None else "-"}
+
+
+def _figure(**kwargs):
+    """A new ``matplotlib.figure.Figure`` (matplotlib imported here, at the first figure)."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)
 
 
 def _save(fig, out_dir: Path, name: str) -> list[Path]:
@@ -119,7 +125,7 @@ def learning_curves(
     """A panel per experiment (the paper's four by default): mean held-out hit rate over
     seeds of each method, standard-error ribbons."""
     experiments = list(experiments) or list(MAIN_EXPERIMENTS)
-    fig = Figure(figsize=(max(6.5, 4 * len(experiments)), 4.2))
+    fig = _figure(figsize=(max(6.5, 4 * len(experiments)), 4.2))
     # not sharey: an empty first panel would hide the labels
     axes = fig.subplots(1, len(experiments), squeeze=False)[0]
     for ax, exp in zip(axes, experiments, strict=True):
@@ -154,7 +160,7 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
     series = _sweep_series(runs, experiment)
     xlabel = {"travel_steps": "travel steps N", "n_targets": "targets K"}[key]
     if not series:
-        fig = Figure(figsize=(11, 4.2))
+        fig = _figure(figsize=(11, 4.2))
         for ax, what in zip(
             fig.subplots(1, 2), ("time to converge", "final hit rate"), strict=True
         ):
@@ -167,10 +173,10 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
     times = {id(g): m.time(g) for g in groups}
     any_reached = any(np.isfinite(t.point) for t in times.values())
     if any_reached:
-        fig = Figure(figsize=(11, 4.2))
+        fig = _figure(figsize=(11, 4.2))
         ax_t, ax_f = fig.subplots(1, 2)
     else:
-        fig = Figure(figsize=(6.5, 4.4))
+        fig = _figure(figsize=(6.5, 4.4))
         ax_t, ax_f = None, fig.subplots(1, 1)
     xs = sorted({g.params[key] for g in groups})
     span = max(xs) - min(xs) + 1
@@ -254,6 +260,8 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
         else:
             top = ax.secondary_xaxis("top", functions=(lambda n, c=c: c / n, lambda d, c=c: c / d))
             top.set_ticks([c / x for x in xs])
+        from matplotlib.ticker import FormatStrFormatter
+
         top.xaxis.set_major_formatter(FormatStrFormatter("%.3g"))
         top.set_xlabel("difficulty K/N", fontsize=8)
         top.tick_params(labelsize=7)
@@ -279,7 +287,7 @@ def latent(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
     # the labels the method names colours for first (discrete, continuous), then the others
     known = list(registry.get("betrans").label_colours)
     kinds = known + sorted({g.variant_label for g in groups} - set(known), key=str)
-    fig = Figure(figsize=(5 * len(variants), 3.8))
+    fig = _figure(figsize=(5 * len(variants), 3.8))
     axes = fig.subplots(1, len(variants), squeeze=False)
     for ax, v in zip(axes[0], variants, strict=True):
         ax.set_title(
@@ -316,7 +324,7 @@ def latent(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
 
 
 def aggregate_iqm(runs: RunSet, m: Measures, out_dir: Path) -> list[Path]:
-    fig = Figure(figsize=(11, 3.6))
+    fig = _figure(figsize=(11, 3.6))
     ax_a, ax_e = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1, 2]})
     methods = [k for k in runs.methods if any(runs.group(e, k) for e in MAIN_EXPERIMENTS)]
     if not methods:
