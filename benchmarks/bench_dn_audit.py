@@ -16,7 +16,7 @@ LILI's decoder (which reads (s, a, z) of every step of the current episode, one 
 gets the same test, with and without the episode clock (``decoder_clock``).
 
 Run: python benchmarks/bench_dn_audit.py [--presets fixed changing] [--updates 1500]
-     [--steps 20000] [--eps 0.3] [--seed 0]
+     [--steps 20000] [--eps 0.3] [--seed 0] [--inputs clock ...] [--forecasts state ball]
 """
 
 import argparse
@@ -30,7 +30,7 @@ from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
 from betrans.envs.core import N_ACTIONS, OBS_DIM
 from betrans.latents.betrans import BeTransLatent
-from betrans.latents.betrans.config import DN_INPUTS
+from betrans.latents.betrans.config import DN_FORECASTS, DN_INPUTS
 from betrans.latents.lili import LILILatent
 from betrans.robots import StayRobot
 from betrans.training import collect_robot
@@ -109,6 +109,10 @@ def main() -> None:
     ap.add_argument("--eps", type=float, default=0.3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--inputs", nargs="+", default=list(DN_INPUTS), choices=DN_INPUTS,
+                    help="the dn_inputs layouts to audit (default: all)")  # fmt: skip
+    ap.add_argument("--forecasts", nargs="+", default=list(DN_FORECASTS), choices=DN_FORECASTS,
+                    help="the dn_forecast scores to audit (default: all)")  # fmt: skip
     ap.add_argument("--lili", action=argparse.BooleanOptionalAction, default=True,
                     help="also audit LILI's decoder (default: on)")  # fmt: skip
     ap.add_argument("--dn", action=argparse.BooleanOptionalAction, default=True,
@@ -119,24 +123,26 @@ def main() -> None:
         f"DN audit: held-out J_sr (state part, reward part) after {args.updates} updates; "
         f"behaviour: stay robot, eps {args.eps}, {args.steps} steps; seed {args.seed}"
     )
-    print("| preset | dn_inputs | v = 0 | v = true target | v = episode clock | target gain |")
-    print("|---|---|---|---|---|---|")
+    print("| preset | dn_inputs | dn_forecast | v = 0 | v = true target | v = episode clock | "
+          "target gain |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     data = {}
     for preset in args.presets:
         cfg = CoPassConfig(preset=preset)
         train = behaviour_data(cfg, args.steps, args.eps, args.seed)
         held = behaviour_data(cfg.replace(humans="eval"), args.steps // 4, args.eps, args.seed + 9)
-        for dn_inputs in DN_INPUTS if args.dn else ():
+        layouts = [(i, f) for i in args.inputs for f in args.forecasts] if args.dn else []
+        for dn_inputs, dn_forecast in layouts:
             t0 = time.perf_counter()
             src = BeTransLatent(OBS_DIM, N_ACTIONS, cfg, seed=args.seed, dn_inputs=dn_inputs,
-                                latent_dim=cfg.episode_steps, n_layer=1, n_embd=16,
-                                n_head=1)  # fmt: skip
+                                dn_forecast=dn_forecast, latent_dim=cfg.episode_steps,
+                                n_layer=1, n_embd=16, n_head=1)  # fmt: skip
             res = {k: audit(src, train, held, k, args.updates, args.seed)
                    for k in ("none", "target", "clock")}  # fmt: skip
             cells = [f"{r['sr']:.4f} ({r['s']:.4f}, {r['r']:.4f})" for r in res.values()]
             gain = 1 - res["target"]["sr"] / res["none"]["sr"]
-            print(f"| {preset} | {dn_inputs} | " + " | ".join(cells) + f" | {gain:+.1%} |"
-                  f"  ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
+            print(f"| {preset} | {dn_inputs} | {dn_forecast} | " + " | ".join(cells) +
+                  f" | {gain:+.1%} |  ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
         data[preset] = (cfg, train, held)
     if args.lili:
         print("\nLILI's decoder: held-out reconstruction error (r and s' summed)")

@@ -12,7 +12,7 @@ from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
-from betrans.envs.core import N_ACTIONS, OBS_DIM
+from betrans.envs.core import BALL, N_ACTIONS, OBS_DIM
 from betrans.latents import make_source
 from betrans.latents.betrans import BeTransLatent, losses
 from betrans.latents.betrans.store import next_is_successor
@@ -103,6 +103,33 @@ def test_dn_layouts_read_what_they_say():
         tiny(dn_inputs="future")
     with pytest.raises(ValueError, match="log_std_init"):
         tiny(log_std_init=5.0)
+
+
+def test_a_ball_forecast_scores_the_ball_and_not_the_robots_row():
+    """dn_forecast="ball": J_sr's state part is the ball's four entries of s' alone, so the
+    robot's own row (which its later actions set) cannot move it; "state" scores all five."""
+    s_hat, s_next = torch.zeros(2, 3, 4, OBS_DIM), torch.zeros(2, 3, 4, OBS_DIM)
+    r, mask = torch.zeros(2, 3, 4), torch.ones(2, 3, 4, dtype=torch.bool)
+    row, ball = s_next.clone(), s_next.clone()
+    row[..., 4], ball[..., 1] = 1.0, 1.0  # the robot's row, the ball's row forecast wrong
+    entries = {"state": slice(None), "ball": BALL}  # as the source's FORECAST_ENTRIES
+    score = {
+        (f, what): losses.forecast_losses(s_hat, r, target, r, mask, entries[f])["s"].item()
+        for f in entries
+        for what, target in (("row", row), ("ball", ball))
+    }
+    assert score == {
+        ("state", "row"): pytest.approx(1 / 5),
+        ("state", "ball"): pytest.approx(1 / 5),
+        ("ball", "row"): 0.0,
+        ("ball", "ball"): pytest.approx(1 / 4),
+    }
+    buf, _, _ = play(tiny(), 2, 80, seed=3)
+    src = tiny(dn_forecast="ball")
+    tw = src.sample_windows(buf, np.random.default_rng(0), 4)
+    assert torch.isfinite(src.dn_losses(tw)["total"])
+    with pytest.raises(ValueError, match="dn_forecast"):
+        tiny(dn_forecast="paddle")
 
 
 def test_latent_starts_with_little_noise_and_pretraining_shapes_it():

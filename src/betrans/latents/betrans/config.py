@@ -9,6 +9,8 @@ from betrans.latents.gpt import LATENT_KINDS, LAYOUTS, TOKENS_PER_STEP
 
 #: what the dynamics network reads besides s_t and v_t (``BeTransConfig.dn_inputs``)
 DN_INPUTS = ("clock", "first", "actions")
+#: which entries of the next states the dynamics network's J_sr scores (``dn_forecast``)
+DN_FORECASTS = ("state", "ball")
 
 #: the chunk nearest the paper's 25-step window (block 125): a look-back of 12..23 steps;
 #: used where the game gives no history
@@ -86,6 +88,12 @@ class BeTransConfig:
     future actions, so that DN reaches the same J_sr with or without the target, while the
     episode clock (which the observation lacks) halves J_sr, and v learns the clock
     (docs/betrans.md, "What the DN needs")."""
+    dn_forecast: str = "state"
+    """Which entries of s_{t+1..t+H} J_sr scores (the DN forecasts the whole state either
+    way). "state" (default): all five. "ball": the ball's four (column, row, velocity),
+    which the human's choice of target decides, and not the robot's own row, which after
+    a_t depends on the robot's later actions that the DN does not read: v is then asked
+    about the human rather than about the robot's own policy."""
     pretrain_dn: bool = True
     """Also train v and the DN with J_DN during pre-training (on the random-action data),
     so that fine-tuning starts from a latent already shaped by the forecast. False: the
@@ -176,6 +184,8 @@ class BeTransConfig:
                 bad(name, "a finite number > 0")
         if self.dn_inputs not in DN_INPUTS:
             bad("dn_inputs", " or ".join(repr(k) for k in DN_INPUTS))
+        if self.dn_forecast not in DN_FORECASTS:
+            bad("dn_forecast", " or ".join(repr(k) for k in DN_FORECASTS))
         if not isinstance(self.pretrain_dn, bool):
             bad("pretrain_dn", "true or false")
         if self.log_std_init is not None and not (

@@ -45,17 +45,22 @@ def prediction_losses(
 
 
 def forecast_losses(
-    s_hat: Tensor, r_hat: Tensor, s_next: Tensor, r_next: Tensor, mask: Tensor
+    s_hat: Tensor,
+    r_hat: Tensor,
+    s_next: Tensor,
+    r_next: Tensor,
+    mask: Tensor,
+    entries: slice = slice(None),
 ) -> dict[str, Tensor]:
     """J_sr = E[(s - s^)^2 + (r - r^)^2] of the dynamics network's forecasts.
 
     ``s_hat``, ``s_next`` (..., H, obs_dim) and ``r_hat``, ``r_next`` (..., H): forecasts and
     targets of the H steps after each latent; ``mask`` (..., H) bool. "s": squared error of
-    s' (mean over the state's entries), "r": of r, each averaged over valid forecast steps;
-    "sr" = "s" + "r"."""
+    s' (mean over the state's ``entries``, all by default), "r": of r, each averaged over
+    valid forecast steps; "sr" = "s" + "r"."""
     fm = mask.float()
     denom = fm.sum().clamp(min=1)
-    s_err = ((s_hat - s_next) ** 2).mean(-1)
+    s_err = ((s_hat[..., entries] - s_next[..., entries]) ** 2).mean(-1)
     j_s = (s_err * fm).sum() / denom
     j_r = (((r_hat - r_next) ** 2) * fm).sum() / denom
     return {"sr": j_s + j_r, "s": j_s, "r": j_r}

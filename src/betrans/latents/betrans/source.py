@@ -21,6 +21,7 @@ from torch import Tensor
 from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.devices import to
+from betrans.envs.core import BALL
 from betrans.latents.base import LatentSource, PretrainData
 from betrans.latents.betrans import losses
 from betrans.latents.betrans.config import BeTransConfig
@@ -37,6 +38,9 @@ from betrans.latents.betrans.store import LatentStore
 from betrans.latents.betrans.windows import TrainingWindows, as_step_tokens, sample_windows, tokens
 from betrans.latents.gpt import BehaviourTransformer, GPTConfig
 from betrans.options import coerce_all, option_table
+
+#: the entries of the next states J_sr scores, by ``BeTransConfig.dn_forecast``
+FORECAST_ENTRIES = {"state": slice(None), "ball": BALL}
 
 
 class BeTransLatent(LatentSource):
@@ -206,7 +210,9 @@ class BeTransLatent(LatentSource):
             else:
                 v = gumbel_straight_through(params["logits"], c.gumbel_tau, self.gen)
         s_hat, r_hat = self.dn(f.s, v, f.actions, f.clock)
-        forecast = losses.forecast_losses(s_hat, r_hat, f.s_next, f.r_next, f.mask)
+        forecast = losses.forecast_losses(
+            s_hat, r_hat, f.s_next, f.r_next, f.mask, FORECAST_ENTRIES[c.dn_forecast]
+        )
         return losses.dn_losses(forecast, kl, c.kl_weight)
 
     def pretrain_data(self) -> PretrainData | None:
