@@ -15,6 +15,7 @@ from betrans.envs.copass import CoPassVectorEnv
 from betrans.envs.core import BALL, N_ACTIONS, OBS_DIM
 from betrans.latents import make_source
 from betrans.latents.betrans import BeTransLatent, losses
+from betrans.latents.betrans.dynamics import forecasts
 from betrans.latents.betrans.store import next_is_successor
 from betrans.latents.betrans.windows import window_start
 from betrans.latents.gaussian import gaussian_kl
@@ -130,6 +131,33 @@ def test_a_ball_forecast_scores_the_ball_and_not_the_robots_row():
     assert torch.isfinite(src.dn_losses(tw)["total"])
     with pytest.raises(ValueError, match="dn_forecast"):
         tiny(dn_forecast="paddle")
+
+
+def test_an_arrival_forecast_reads_the_row_the_human_chose():
+    """dn_forecast="arrival": each block step's forecast target is the ball's row at its next
+    arrival at the robot's side, found from the episode clock alone: one value per target
+    the human chose there (the game is noise-free here), rising with the target's row; J_DN
+    adds its squared error to J_sr."""
+    src = tiny(dn_forecast="arrival")
+    buf, _, _ = play(tiny(), 2, 120, seed=3)
+    tw = src.sample_windows(buf, np.random.default_rng(0), 8)
+    f = forecasts(tw, src.cfg.chunk, src.cfg.horizon, N_ACTIONS, arrival=src.dn_arrival)
+    n, rows = ENV.travel_steps, np.arange(len(tw.first))[:, None]
+    idx = f.idx.numpy()
+    c = tw.w.clock[rows, idx]
+    ahead = np.where(c + 1 < 2 * n + 1, 2 * n - c, (-(c + 1 - 2 * n - 1)) % (2 * n))
+    chosen = tw.w.target[rows, np.minimum(idx + ahead, tw.w.clock.shape[1] - 1)]
+    known = f.arrival_mask.numpy()
+    assert known.mean() > 0.8 and not known[~f.valid.numpy()].any()
+    seen = {
+        t: np.unique(f.arrival.numpy()[known & (chosen == t)]) for t in np.unique(chosen[known])
+    }
+    assert len(seen) > 2 and all(len(v) == 1 for v in seen.values())
+    assert np.all(np.diff([seen[t][0] for t in sorted(seen)]) > 0)
+    out = src.dn_losses(tw)
+    want = out["sr"] + out["arrival"] + src.cfg.kl_weight * out["kl"]
+    assert out["arrival"] > 0 and torch.isclose(out["total"], want)
+    assert "arrival" not in tiny().dn_losses(tw)
 
 
 def test_latent_starts_with_little_noise_and_pretraining_shapes_it():

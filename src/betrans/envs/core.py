@@ -44,6 +44,7 @@ from betrans.plain import generator_from_state, generator_state
 
 OBS_DIM = 5  # ball column, ball row, ball vx, ball vy, robot row
 BALL = slice(0, 4)  # the observation's ball entries (what the human's hit decides)
+BALL_ROW = 1  # the ball's row: on the ball's arrival at the robot's side, the human's target
 N_ACTIONS = 3  # 0: down one row, 1: stay, 2: up one row
 STREAMS = {"train": 0, "eval": 1}
 #: CoPassCore attributes that change as it plays (its checkpoint state besides the streams)

@@ -10,7 +10,7 @@ from betrans.latents.gpt import LATENT_KINDS, LAYOUTS, TOKENS_PER_STEP
 #: what the dynamics network reads besides s_t and v_t (``BeTransConfig.dn_inputs``)
 DN_INPUTS = ("clock", "first", "actions")
 #: which entries of the next states the dynamics network's J_sr scores (``dn_forecast``)
-DN_FORECASTS = ("state", "ball")
+DN_FORECASTS = ("state", "ball", "arrival")
 
 #: the chunk nearest the paper's 25-step window (block 125): a look-back of 12..23 steps;
 #: used where the game gives no history
@@ -93,7 +93,10 @@ class BeTransConfig:
     way). "state" (default): all five. "ball": the ball's four (column, row, velocity),
     which the human's choice of target decides, and not the robot's own row, which after
     a_t depends on the robot's later actions that the DN does not read: v is then asked
-    about the human rather than about the robot's own policy."""
+    about the human rather than about the robot's own policy. "arrival": all five, and
+    besides them the ball's row at its next arrival at the robot's side (the target the
+    human chose, seen then; its time follows from the episode clock, since every pass takes
+    2N steps), forecast by one more head of the DN, whatever the horizon."""
     pretrain_dn: bool = True
     """Also train v and the DN with J_DN during pre-training (on the random-action data),
     so that fine-tuning starts from a latent already shaped by the forecast. False: the

@@ -52,6 +52,7 @@ class DynamicsNetwork(nn.Module):
         hidden: int,
         action_steps: int | None = None,
         clock: int = 0,
+        arrival: bool = False,
     ):
         super().__init__()
         self.obs_dim, self.horizon = obs_dim, horizon
@@ -63,13 +64,15 @@ class DynamicsNetwork(nn.Module):
         )
         self.state_head = nn.Linear(hidden, horizon * obs_dim)
         self.reward_head = nn.Linear(hidden, horizon)
+        # the ball's row at its next arrival at the robot's side (dn_forecast "arrival")
+        self.arrival_head = nn.Linear(hidden, 1) if arrival else None
 
     def forward(
         self, s: Tensor, v: Tensor, actions: Tensor, clock: Tensor | None = None
-    ) -> tuple[Tensor, Tensor]:
+    ) -> tuple[Tensor, ...]:
         """s (..., obs_dim), v (..., latent), actions (..., action_steps, n_actions) one-hot
         (0 if masked), clock (..., clock) one-hot or None; returns s' (..., H, obs_dim) and
-        r (..., H)."""
+        r (..., H), and with the arrival head the ball's row at its next arrival (...)."""
         parts = [s, v, actions.flatten(-2)]
         if self.clock:
             if clock is None:
@@ -77,7 +80,9 @@ class DynamicsNetwork(nn.Module):
             parts.append(clock)
         h = self.trunk(torch.cat(parts, dim=-1))
         s_next = self.state_head(h).unflatten(-1, (self.horizon, self.obs_dim))
-        return s_next, self.reward_head(h)
+        if self.arrival_head is None:
+            return s_next, self.reward_head(h)
+        return s_next, self.reward_head(h), self.arrival_head(h).squeeze(-1)
 
 
 @dataclass
@@ -102,6 +107,11 @@ class Forecasts:
     """(n, C, H, obs_dim) the targets s_{t+1..t+H}."""
     r_next: Tensor
     """(n, C, H) the targets r_{t+1..t+H}."""
+    arrival: Tensor | None = None
+    """(n, C) the ball's row observed at the next arrival at the robot's side after s_t,
+    or None where not asked for."""
+    arrival_mask: Tensor | None = None
+    """(n, C) that arrival lies in the window, in t's session and episode, and t is valid."""
 
 
 def forecasts(
@@ -112,10 +122,13 @@ def forecasts(
     device: Any = "cpu",
     action_steps: int | None = None,
     clock: int = 0,
+    arrival: tuple[int, int] | None = None,
 ) -> Forecasts:
     """The DN's inputs and targets for the C block steps of every training window, on
     ``device`` (gathered on the CPU, where the windows are): ``action_steps`` actions (None:
-    H) and a clock one-hot ``clock`` wide (0: none)."""
+    H) and a clock one-hot ``clock`` wide (0: none). ``arrival`` = (travel steps N, the
+    ball-row entry of the state): also the ball's row at each step's next arrival, which
+    ends the step from t to t + 1 where t + 1 = 2N + 1 + 2Nj in episode time (j >= 0)."""
     a_steps = horizon if action_steps is None else action_steps
     w = tw.w
     n = len(tw.first)
@@ -141,7 +154,27 @@ def forecasts(
         s_next=torch.from_numpy(w.next_obs)[rows[..., None], fidx],
         r_next=torch.from_numpy(w.reward)[rows[..., None], fidx],
     )
+    if arrival is not None:
+        f.arrival, f.arrival_mask = _next_arrival(w, idx, valid, *arrival)
     return Forecasts(**{k: None if v is None else v.to(device) for k, v in vars(f).items()})
+
+
+def _next_arrival(w: Any, idx: Tensor, valid: Tensor, n: int, row: int) -> tuple[Tensor, Tensor]:
+    """The ball's row (entry ``row`` of s') at the next arrival after each block step ``idx``
+    of windows ``w`` (N = ``n``), and where it is known: in the window, in the same session
+    and episode (the clock runs on unbroken to it) and at a valid step."""
+    clock = torch.from_numpy(w.clock)
+    mask_all = torch.from_numpy(w.mask)
+    rows = torch.arange(len(idx))[:, None]
+    c = clock[rows, idx]
+    a = c + 1 - (2 * n + 1)  # steps past the first arrival's
+    ahead = torch.where(a < 0, -a, torch.remainder(-a, 2 * n))  # steps to the next arrival
+    j = idx + ahead
+    inside = j < clock.shape[1]
+    j = j.clamp(max=clock.shape[1] - 1)
+    known = valid & inside & mask_all[rows, j] & (clock[rows, j] == c + ahead)
+    landed = torch.from_numpy(w.next_obs)[rows, j, row]
+    return torch.where(known, landed, torch.zeros_like(landed)), known
 
 
 def gaussian_sample(mean: Tensor, log_std: Tensor, gen: torch.Generator) -> Tensor:

@@ -66,6 +66,13 @@ def forecast_losses(
     return {"sr": j_s + j_r, "s": j_s, "r": j_r}
 
 
+def arrival_loss(pred: Tensor, target: Tensor, mask: Tensor) -> Tensor:
+    """Squared error of the forecast ball row at the next arrival, over the steps ``mask``
+    (bool) where that arrival is known."""
+    m = mask.float()
+    return (((pred - target) ** 2) * m).sum() / m.sum().clamp(min=1)
+
+
 def latent_kl(mean: Tensor, log_std: Tensor, valid: Tensor) -> Tensor:
     """J_KL: KL(q(v_t | h_t) || N(0, I)) of the continuous latent, summed over its dims and
     averaged over the valid latents (``valid`` bool, the shape of ``mean`` less its last)."""
@@ -76,11 +83,11 @@ def dn_losses(
     forecast: dict[str, Tensor], kl: Tensor | None, kl_weight: float
 ) -> dict[str, Tensor]:
     """J_DN = J_sr + kl_weight * J_KL (continuous latent), J_DN = J_sr (discrete: no KL);
-    the forecast losses, "kl" when given, and J_DN as "total"."""
+    with an "arrival" forecast loss among ``forecast`` (dn_forecast "arrival") it is added to
+    J_sr. The forecast losses, "kl" when given, and J_DN as "total"."""
     losses = dict(forecast)
-    if kl is None:
-        losses["total"] = losses["sr"]
-    else:
+    losses["total"] = losses["sr"] + losses.get("arrival", 0.0)
+    if kl is not None:
         losses["kl"] = kl
-        losses["total"] = losses["sr"] + kl_weight * kl
+        losses["total"] = losses["total"] + kl_weight * kl
     return losses

@@ -21,7 +21,7 @@ from torch import Tensor
 from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.devices import to
-from betrans.envs.core import BALL
+from betrans.envs.core import BALL, BALL_ROW
 from betrans.latents.base import LatentSource, PretrainData
 from betrans.latents.betrans import losses
 from betrans.latents.betrans.config import BeTransConfig
@@ -40,7 +40,7 @@ from betrans.latents.gpt import BehaviourTransformer, GPTConfig
 from betrans.options import coerce_all, option_table
 
 #: the entries of the next states J_sr scores, by ``BeTransConfig.dn_forecast``
-FORECAST_ENTRIES = {"state": slice(None), "ball": BALL}
+FORECAST_ENTRIES = {"state": slice(None), "ball": BALL, "arrival": slice(None)}
 
 
 class BeTransLatent(LatentSource):
@@ -96,7 +96,10 @@ class BeTransLatent(LatentSource):
             c.dn_hidden,
             action_steps=self.dn_action_steps,
             clock=self.dn_clock,
+            arrival=c.dn_forecast == "arrival",
         )
+        # the next arrival's (N, ball-row entry) for the arrival forecast, else None
+        self.dn_arrival = (env_cfg.travel_steps, BALL_ROW) if c.dn_forecast == "arrival" else None
         self._fine_params = [
             p
             for n, p in self.model.named_parameters()
@@ -193,6 +196,7 @@ class BeTransLatent(LatentSource):
             self.device,
             action_steps=self.dn_action_steps,
             clock=self.dn_clock,
+            arrival=self.dn_arrival,
         )
         kl = torch.zeros((), device=self.device) if c.kind == "continuous" else None
         if v_override is not None:
@@ -209,10 +213,12 @@ class BeTransLatent(LatentSource):
                 kl = losses.latent_kl(params["mean"], params["log_std"], f.valid)
             else:
                 v = gumbel_straight_through(params["logits"], c.gumbel_tau, self.gen)
-        s_hat, r_hat = self.dn(f.s, v, f.actions, f.clock)
+        s_hat, r_hat, *arrival = self.dn(f.s, v, f.actions, f.clock)
         forecast = losses.forecast_losses(
             s_hat, r_hat, f.s_next, f.r_next, f.mask, FORECAST_ENTRIES[c.dn_forecast]
         )
+        if arrival:
+            forecast["arrival"] = losses.arrival_loss(arrival[0], f.arrival, f.arrival_mask)
         return losses.dn_losses(forecast, kl, c.kl_weight)
 
     def pretrain_data(self) -> PretrainData | None:
