@@ -64,7 +64,7 @@ def audit(src: BeTransLatent, train, held, kind: str, updates: int, seed: int) -
     rng = np.random.default_rng(seed)
     for _ in range(updates):
         tw = src.sample_windows(train, rng, src.cfg.batch_size)
-        loss = src.dn_losses(tw, v_of(src, tw, kind))["sr"]
+        loss = src.dn_losses(tw, v_of(src, tw, kind))["total"]  # J_sr (+ the arrival's)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -72,7 +72,7 @@ def audit(src: BeTransLatent, train, held, kind: str, updates: int, seed: int) -
     with torch.no_grad():
         parts = [src.dn_losses(tw, v_of(src, tw, kind)) for tw in
                  (src.sample_windows(held, rng, 256) for _ in range(8))]  # fmt: skip
-    return {k: float(np.mean([p[k].item() for p in parts])) for k in ("sr", "s", "r")}
+    return {k: float(np.mean([p[k].item() for p in parts])) for k in parts[0] if k != "kl"}
 
 
 def audit_lili(cfg, train, held, clock: bool, kind: str, updates: int, seed: int) -> dict:
@@ -120,7 +120,8 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(
-        f"DN audit: held-out J_sr (state part, reward part) after {args.updates} updates; "
+        f"DN audit: held-out J_DN less its KL (state part, reward part[, arrival part]) after "
+        f"{args.updates} updates; "
         f"behaviour: stay robot, eps {args.eps}, {args.steps} steps; seed {args.seed}"
     )
     print("| preset | dn_inputs | dn_forecast | v = 0 | v = true target | v = episode clock | "
@@ -139,8 +140,10 @@ def main() -> None:
                                 n_layer=1, n_embd=16, n_head=1)  # fmt: skip
             res = {k: audit(src, train, held, k, args.updates, args.seed)
                    for k in ("none", "target", "clock")}  # fmt: skip
-            cells = [f"{r['sr']:.4f} ({r['s']:.4f}, {r['r']:.4f})" for r in res.values()]
-            gain = 1 - res["target"]["sr"] / res["none"]["sr"]
+            cells = [f"{r['total']:.4f} ({r['s']:.4f}, {r['r']:.4f}"
+                     + (f", {r['arrival']:.4f})" if "arrival" in r else ")")
+                     for r in res.values()]  # fmt: skip
+            gain = 1 - res["target"]["total"] / res["none"]["total"]
             print(f"| {preset} | {dn_inputs} | {dn_forecast} | " + " | ".join(cells) +
                   f" | {gain:+.1%} |  ({time.perf_counter() - t0:.0f} s)", flush=True)  # fmt: skip
         data[preset] = (cfg, train, held)
