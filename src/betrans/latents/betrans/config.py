@@ -96,7 +96,8 @@ class BeTransConfig:
     about the human rather than about the robot's own policy. "arrival": all five, and
     besides them the ball's row at its next arrival at the robot's side (the target the
     human chose, seen then; its time follows from the episode clock, since every pass takes
-    2N steps), forecast by one more head of the DN, whatever the horizon."""
+    2N steps), forecast by one more head of the DN, whatever the horizon. Measured in
+    docs/betrans.md ("What the DN is asked to forecast")."""
     pretrain_dn: bool = True
     """Also train v and the DN with J_DN during pre-training (on the random-action data),
     so that fine-tuning starts from a latent already shaped by the forecast. False: the
