@@ -86,7 +86,7 @@ def dn_losses(
     with an "arrival" forecast loss among ``forecast`` (dn_forecast "arrival") it is added to
     J_sr. The forecast losses, "kl" when given, and J_DN as "total"."""
     losses = dict(forecast)
-    losses["total"] = losses["sr"] + losses.get("arrival", 0.0)
+    losses["total"] = losses["sr"] + losses["arrival"] if "arrival" in losses else losses["sr"]
     if kl is not None:
         losses["kl"] = kl
         losses["total"] = losses["total"] + kl_weight * kl
