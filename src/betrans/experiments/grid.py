@@ -243,8 +243,15 @@ def tasks_of(results: Sequence[RunResult], population: int) -> list[list[RunResu
     return in_tasks(results, cell, population)
 
 
-#: what a worker needs imported, once, in the server process workers are forked from
-WORKER_PRELOAD = ("betrans.training", "betrans.populations", "betrans.analysis.transfer")
+#: what a worker needs imported, once, in the server process workers are forked from;
+#: torch._dynamo (and sympy with it) because torch imports it when the first optimizer of a
+#: process is made, a second or more that every worker would pay
+WORKER_PRELOAD = (
+    "betrans.training",
+    "betrans.populations",
+    "betrans.analysis.transfer",
+    "torch._dynamo",
+)
 
 
 def worker_context() -> Any:
