@@ -5,15 +5,15 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 TORCH := $(shell grep -o 'torch==[0-9.]*' pyproject.toml)
 
-# uv resolves and installs the dependencies in seconds; torch comes first, by pip, because
-# pip finds the CPU build where a machine keeps wheels on disk (its find-links) and uv does
-# not look there. Nothing is byte-compiled on the way: one compileall on every core does it
-# all (a file of a newer Python's syntax, in torch's tests, stays source, as pip leaves it).
+# uv resolves and installs the dependencies in seconds; torch comes first, by $(PY)'s own pip
+# (into the bare venv: no pip of its own to bootstrap), because pip finds the CPU build where a
+# machine keeps wheels on disk (its find-links) and uv does not look there. Nothing is
+# byte-compiled on the way: one compileall on every core does it all (a file of a newer
+# Python's syntax, in torch's tests, stays source, as pip leaves it).
 $(BIN)/betrans: pyproject.toml
-	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q 'uv>=0.9,<1'
-	$(BIN)/pip install -q --no-compile $(TORCH)
-	$(BIN)/uv pip install -q --python $(BIN)/python -e '.[dev]'
+	$(PY) -m venv --without-pip $(VENV)
+	$(PY) -m pip --python $(BIN)/python install -q --no-compile 'uv>=0.9,<1' $(TORCH)
+	$(BIN)/uv pip install -q --python $(BIN)/python pip -e '.[dev]'
 	$(BIN)/python -m compileall -qq -j 0 $(VENV)/lib || true
 	$(BIN)/python -m compileall -q -j 0 src
 	touch $(BIN)/betrans
