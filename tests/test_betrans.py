@@ -12,7 +12,7 @@ from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.envs.config import CoPassConfig
 from betrans.envs.copass import CoPassVectorEnv
-from betrans.envs.core import BALL, N_ACTIONS, OBS_DIM
+from betrans.envs.core import BALL, N_ACTIONS, OBS_DIM, steps_to_arrival
 from betrans.latents import make_source
 from betrans.latents.betrans import BeTransLatent, losses
 from betrans.latents.betrans.dynamics import forecasts
@@ -142,10 +142,8 @@ def test_an_arrival_forecast_reads_the_row_the_human_chose():
     buf, _, _ = play(tiny(), 2, 120, seed=3)
     tw = src.sample_windows(buf, np.random.default_rng(0), 8)
     f = forecasts(tw, src.cfg.chunk, src.cfg.horizon, N_ACTIONS, arrival=src.dn_arrival)
-    n, rows = ENV.travel_steps, np.arange(len(tw.first))[:, None]
-    idx = f.idx.numpy()
-    c = tw.w.clock[rows, idx]
-    ahead = np.where(c + 1 < 2 * n + 1, 2 * n - c, (-(c + 1 - 2 * n - 1)) % (2 * n))
+    rows, idx = np.arange(len(tw.first))[:, None], f.idx.numpy()
+    ahead = steps_to_arrival(tw.w.clock[rows, idx], ENV.travel_steps)
     chosen = tw.w.target[rows, np.minimum(idx + ahead, tw.w.clock.shape[1] - 1)]
     known = f.arrival_mask.numpy()
     assert known.mean() > 0.8 and not known[~f.valid.numpy()].any()

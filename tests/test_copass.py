@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 import betrans  # noqa: F401  (registers betrans/CoPass-v0)
 from betrans.envs import ENV_ID, PRESETS, CoPassConfig, CoPassEnv, CoPassVectorEnv
+from betrans.envs.core import steps_to_arrival
 from betrans.envs.pettingzoo import CoPassParallelEnv, parallel_env
 from betrans.humans.population import HumanPopulation
 from betrans.robots import OracleRobot, hit_rate
@@ -178,6 +179,8 @@ def test_game_invariants(kw, seed, p_oracle):
             intercept = t in arrivals and col == 0 and robot == round(row)
             assert r == (1.0 if intercept else 0.0)
             assert (col == 0) == (t in arrivals)
+            # the timeline's helper: from t - 1, the steps until the next arrival's step
+            assert t + steps_to_arrival(t - 1, n) == min(a for a in arrivals if a >= t)
             assert isinstance(r, float)
             # never terminated, truncated exactly at the last step
             assert term is False and trunc is (t == T)

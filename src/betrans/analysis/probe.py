@@ -96,7 +96,7 @@ from betrans.analysis.measures import describe_variant
 from betrans.analysis.stats import paired_cluster_ci, rank_correlation_ci
 from betrans.buffers import SequenceBuffer
 from betrans.envs.copass import CoPassVectorEnv
-from betrans.envs.core import OBS_DIM
+from betrans.envs.core import OBS_DIM, steps_to_arrival
 from betrans.rundir import (
     CHECKPOINT,
     CONFIG,
@@ -165,8 +165,7 @@ def phases(t: np.ndarray, last_hit: np.ndarray, n: int) -> np.ndarray:
 
 def is_arrival(t: np.ndarray, n: int) -> np.ndarray:
     """Whether the step from time ``t`` to t + 1 ends at an arrival (t + 1 = 2N + 1 + 2Nj)."""
-    a = np.asarray(t) + 1 - (2 * n + 1)
-    return (a >= 0) & (a % (2 * n) == 0)
+    return steps_to_arrival(t, n) == 0
 
 
 def next_targets(target: np.ndarray, arrival: np.ndarray) -> np.ndarray:

@@ -46,6 +46,16 @@ OBS_DIM = 5  # ball column, ball row, ball vx, ball vy, robot row
 BALL = slice(0, 4)  # the observation's ball entries (what the human's hit decides)
 BALL_ROW = 1  # the ball's row: on the ball's arrival at the robot's side, the human's target
 N_ACTIONS = 3  # 0: down one row, 1: stay, 2: up one row
+
+
+def steps_to_arrival(t: Any, n: int) -> np.ndarray:
+    """Steps from episode time ``t`` (any array of them) to the step that ends at the ball's
+    next arrival at the robot's side, at A_j = 2N + 1 + 2Nj (the timeline above, N = ``n``):
+    0 where the step from t to t + 1 ends at one."""
+    a = np.asarray(t) + 1 - (2 * n + 1)  # steps past the first arrival
+    return np.where(a < 0, -a, (-a) % (2 * n))
+
+
 STREAMS = {"train": 0, "eval": 1}
 #: CoPassCore attributes that change as it plays (its checkpoint state besides the streams)
 _DYNAMIC = (

@@ -24,6 +24,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch import Tensor
 
+from betrans.envs.core import steps_to_arrival
 from betrans.latents.betrans.windows import TrainingWindows
 
 
@@ -167,8 +168,7 @@ def _next_arrival(w: Any, idx: Tensor, valid: Tensor, n: int, row: int) -> tuple
     mask_all = torch.from_numpy(w.mask)
     rows = torch.arange(len(idx))[:, None]
     c = clock[rows, idx]
-    a = c + 1 - (2 * n + 1)  # steps past the first arrival's
-    ahead = torch.where(a < 0, -a, torch.remainder(-a, 2 * n))  # steps to the next arrival
+    ahead = torch.from_numpy(steps_to_arrival(c.numpy(), n))
     j = idx + ahead
     inside = j < clock.shape[1]
     j = j.clamp(max=clock.shape[1] - 1)

@@ -88,6 +88,8 @@ class BeTransLatent(LatentSource):
         self._copy_reader()
         self.dn_action_steps = dn_action_steps(c.dn_inputs, c.horizon)
         self.dn_clock = dn_clock_size(c.dn_inputs, env_cfg.episode_steps)
+        # the next arrival's (N, ball-row entry) for the arrival forecast, else None
+        self.dn_arrival = (env_cfg.travel_steps, BALL_ROW) if c.dn_forecast == "arrival" else None
         self.dn = DynamicsNetwork(
             obs_dim,
             n_actions,
@@ -96,10 +98,8 @@ class BeTransLatent(LatentSource):
             c.dn_hidden,
             action_steps=self.dn_action_steps,
             clock=self.dn_clock,
-            arrival=c.dn_forecast == "arrival",
+            arrival=self.dn_arrival is not None,
         )
-        # the next arrival's (N, ball-row entry) for the arrival forecast, else None
-        self.dn_arrival = (env_cfg.travel_steps, BALL_ROW) if c.dn_forecast == "arrival" else None
         self._fine_params = [
             p
             for n, p in self.model.named_parameters()
