@@ -35,11 +35,27 @@ settings.load_profile("betrans")
 
 LEARNING = Path(__file__).parent / "learning"
 
+# The modules that take longest, longest first: pytest-xdist hands a worker one module at a
+# time in collection order, so these go out first and the short ones fill in at the end (a
+# long module handed out last would keep one core busy while the other waits).
+LONGEST_FIRST = (
+    "test_probe.py",
+    "test_populations.py",
+    "test_grid.py",
+    "test_analysis.py",
+    "test_betrans.py",
+    "test_checkpoint.py",
+    "test_training.py",
+    "test_rundir.py",
+)
+
 
 def pytest_collection_modifyitems(items):
     for item in items:
         if LEARNING in Path(item.path).parents:
             item.add_marker(pytest.mark.learning)
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(Path(item.path).name, len(rank)))  # stable
 
 
 @pytest.fixture(scope="session")

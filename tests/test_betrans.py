@@ -241,9 +241,9 @@ def test_fine_tuning_losses_fall_and_kl_only_continuous(kind):
             return np.mean([src.dn_losses(w)["sr"].item() for w in fixed])
 
     before = j_sr()
-    for _ in range(6):
+    for _ in range(2):  # 50 updates: about a quarter of the start (a sixth after 150)
         last = src.update(buf, rng)
-    assert j_sr() < 0.7 * before, (before, j_sr())
+    assert j_sr() < 0.5 * before, (before, j_sr())
     assert ("bt_kl" in last) == (kind == "continuous")
     d = src.sample_windows(buf, rng, 8)
     losses = src.dn_losses(d)

@@ -332,7 +332,14 @@ def test_a_checkpoint_replaced_while_probing_writes_no_probe_json(oracle_run, mo
         os.utime(ckpt, ns=(st.st_atime_ns, st.st_mtime_ns))
 
 
-def test_report_shows_the_probe(oracle_run, tmp_path):
+@pytest.fixture
+def few_probe_humans(monkeypatch):
+    """The report's probes on 32 held-out humans x 2 episodes (of 128 x 5): seconds sooner."""
+    monkeypatch.setattr(probe, "HUMANS", 32)
+    monkeypatch.setattr(probe, "EPISODES", 2)
+
+
+def test_report_shows_the_probe(oracle_run, tmp_path, few_probe_humans):
     import shutil
 
     from betrans.analysis import build_report
@@ -350,7 +357,9 @@ def test_report_shows_the_probe(oracle_run, tmp_path):
     assert "cap of 0 new probes" in text and "No probed runs" in text
 
 
-def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, tmp_path):
+def test_exported_results_keep_their_probe_and_make_the_same_report(
+    oracle_run, tmp_path, few_probe_humans
+):
     import shutil
 
     from betrans.analysis import build_report
@@ -374,11 +383,11 @@ def test_exported_results_keep_their_probe_and_make_the_same_report(oracle_run, 
         return t[t.index("## Claims") : t.index("## Figures")]
 
     assert tables(again) == tables(text)  # the probe read back, not dropped
-    assert probe.read_probe(kept) is not None
+    assert probe.read_probe(kept, probe.HUMANS, probe.EPISODES) is not None
     cfg = json.loads((kept / "config.json").read_text())  # another config: stale
     cfg["train"]["steps"] += 1
     (kept / "config.json").write_text(json.dumps(cfg))
-    assert probe.read_probe(kept) is None
+    assert probe.read_probe(kept, probe.HUMANS, probe.EPISODES) is None
     done = {k: v for k, v in json.loads((kept / DONE).read_text()).items() if k != DIGEST}
     write_done(kept, done)  # an edit DONE vouches for: the run is read, its probe stale
     stale = build_report(tmp_path / "kept", tmp_path / "r3", reps=50, figures=False).read_text()

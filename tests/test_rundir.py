@@ -51,7 +51,9 @@ sys.exit(main(sys.argv[2:]))
 """
 
 
-def test_second_writer_of_a_run_folder_is_refused_with_the_holders_pid(tmp_path, tiny_argv):
+def test_second_writer_of_a_run_folder_is_refused_with_the_holders_pid(tmp_path, tiny_argv, capsys):
+    """Another process holds the folder; ``betrans train`` here (the CLI in this process)
+    is refused in one line naming that process."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     argv = [*tiny_argv, "--out", str(tmp_path)]
     gate = tmp_path / "gate"
@@ -69,16 +71,11 @@ def test_second_writer_of_a_run_folder_is_refused_with_the_holders_pid(tmp_path,
             assert first.poll() is None, first.communicate()
             assert time.monotonic() < deadline, "the first run never started"
             time.sleep(0.1)
-        second = subprocess.run(
-            [sys.executable, "-m", "betrans.cli", *argv],
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=300,
-        )
-        assert second.returncode == 2, second
-        err = second.stderr.strip().splitlines()
-        assert len(err) == 1 and err[0].startswith("betrans: error: "), second.stderr
+        capsys.readouterr()
+        assert main(list(argv)) == 2
+        second = capsys.readouterr().err
+        err = second.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("betrans: error: "), second
         assert f"pid {first.pid}" in err[0] and "being trained" in err[0]
         assert not (run / DONE).exists()
     finally:

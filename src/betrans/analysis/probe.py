@@ -727,13 +727,14 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
 def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict], list[str]]:
     """Probe results of the complete runs of latent methods that have a checkpoint (a
     ``RunSet``): fresh probe.json files are reused; at most ``max_new`` runs are probed anew
-    (None: all). Returns the results by run folder and notes on the runs left out."""
+    (None: all), each with the module's HUMANS and EPISODES as they are at the call.
+    Returns the results by run folder and notes on the runs left out."""
     results: dict[Path, dict] = {}
     notes: list[str] = []
     new = 0
     kept = 0  # runs with a probe.json of other settings or version and nothing to probe
     for run in runs.runs:
-        cached = read_probe(run.path)
+        cached = read_probe(run.path, HUMANS, EPISODES)
         if cached is not None:
             results[run.path] = cached
             continue
@@ -750,7 +751,7 @@ def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict],
             notes.append(f"`{run.path.name}`: not probed (cap of {max_new} new probes reached)")
             continue
         try:
-            results[run.path] = probe_run(run.path, force=True)
+            results[run.path] = probe_run(run.path, HUMANS, EPISODES, force=True)
             new += 1
         except Exception as err:  # an unreadable checkpoint: the rest of the report stands
             notes.append(f"`{run.path.name}`: probe failed ({type(err).__name__}: {err})")
