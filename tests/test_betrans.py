@@ -155,7 +155,7 @@ def test_an_arrival_forecast_reads_the_row_the_human_chose():
     out = src.dn_losses(tw)
     want = out["sr"] + out["arrival"] + src.cfg.kl_weight * out["kl"]
     assert out["arrival"] > 0 and torch.isclose(out["total"], want)
-    assert "arrival" not in tiny().dn_losses(tw)
+    assert "arrival" not in tiny(dn_forecast="state").dn_losses(tw)
 
 
 def test_latent_starts_with_little_noise_and_pretraining_shapes_it():
@@ -247,13 +247,14 @@ def test_fine_tuning_losses_fall_and_kl_only_continuous(kind):
     assert ("bt_kl" in last) == (kind == "continuous")
     d = src.sample_windows(buf, rng, 8)
     losses = src.dn_losses(d)
+    forecast = losses["sr"] + losses["arrival"]  # the default dn_forecast, "arrival"
     if kind == "continuous":
-        expect = losses["sr"] + src.cfg.kl_weight * losses["kl"]
+        expect = forecast + src.cfg.kl_weight * losses["kl"]
         torch.testing.assert_close(losses["total"], expect)
         assert losses["kl"].item() > 0
     else:
         assert "kl" not in losses
-        torch.testing.assert_close(losses["total"], losses["sr"])
+        torch.testing.assert_close(losses["total"], forecast)
 
 
 @pytest.mark.parametrize("tau", [0.0, 0.5, 1.0])

@@ -410,27 +410,35 @@ def test_configs_of_older_versions_keep_the_human_they_ran(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "method, added",
+    "method, added, added_0_8",
     [
-        ("betrans", {"dn_inputs": "actions", "pretrain_dn": False, "log_std_init": None}),
-        ("lili", {"decoder_clock": False}),
-        ("rnn-lili", {"decoder_clock": False}),
-        ("sac", {}),
+        (
+            "betrans",
+            {"dn_inputs": "actions", "pretrain_dn": False, "log_std_init": None},
+            {"dn_forecast": "state"},
+        ),
+        ("lili", {"decoder_clock": False}, {}),
+        ("rnn-lili", {"decoder_clock": False}, {}),
+        ("sac", {}, {}),
     ],
 )
-def test_a_config_of_before_0_6_keeps_the_latent_it_ran(method, added):
+def test_a_config_of_an_older_version_keeps_the_latent_it_ran(method, added, added_0_8):
     """Before 0.6.0 BeTrans's DN read the future actions and no clock, pre-training left the
-    latent alone and the log-std head had PyTorch's init; LILI's decoder read no clock. Such
-    a config reads back with those settings (the options it set itself win); a config of
-    0.6.0 is read as it is."""
+    latent alone and the log-std head had PyTorch's init; LILI's decoder read no clock;
+    before 0.8.0 BeTrans's J_sr scored the next states alone. Such a config reads back with
+    the settings of its version (the options it set itself win); a config of 0.8.0 is read
+    as it is."""
     from betrans.rundir import upgrade_config
 
     old = TrainConfig(method=method, latent={"n_embd": 24} if method == "betrans" else {})
     doc = {"betrans_version": "0.5.0", "train": old.to_dict()}
     latent = upgrade_config(doc)["train"]["latent"]
-    assert latent == {**added, **old.latent}
+    assert latent == {**added, **added_0_8, **old.latent}
     if method == "betrans":
-        doc["train"]["latent"] = {"dn_inputs": "first"}
-        assert upgrade_config(doc)["train"]["latent"]["dn_inputs"] == "first"
-    new = {"betrans_version": "0.6.0", "train": old.to_dict()}
+        doc["train"]["latent"] = {"dn_inputs": "first", "dn_forecast": "ball"}
+        latent = upgrade_config(doc)["train"]["latent"]
+        assert latent["dn_inputs"] == "first" and latent["dn_forecast"] == "ball"
+    of_0_7 = {"betrans_version": "0.7.0", "train": old.to_dict()}
+    assert upgrade_config(of_0_7)["train"]["latent"] == {**added_0_8, **old.latent}
+    new = {"betrans_version": "0.8.0", "train": old.to_dict()}
     assert upgrade_config(new)["train"]["latent"] == old.latent

@@ -2,7 +2,7 @@
 
 from betrans.envs import ENV_ID, CoPassConfig, CoPassEnv, CoPassVectorEnv, register_envs
 
-__version__ = "0.7.0"
+__version__ = "0.8.0"
 
 register_envs()
 

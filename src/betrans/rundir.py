@@ -289,11 +289,19 @@ _ADDED_SAC_0_4 = {"bf16": False, "latent_init": "default"}
 #: TrainConfig fields added in 0.5.0 and what a config without them ran with
 _ADDED_0_5 = {"device": "cpu"}
 #: latent options added in 0.6.0, by method, and what a config without them ran with
-_ADDED_LATENT_0_6 = {
-    "betrans": {"dn_inputs": "actions", "pretrain_dn": False, "log_std_init": None},
-    "lili": {"decoder_clock": False},
-    "rnn-lili": {"decoder_clock": False},
-}
+#: the latent options whose default changed, with what each method's runs of before that
+#: version ran with (and their config.json leaves out when it was the default)
+_ADDED_LATENT = (
+    (
+        (0, 6, 0),
+        {
+            "betrans": {"dn_inputs": "actions", "pretrain_dn": False, "log_std_init": None},
+            "lili": {"decoder_clock": False},
+            "rnn-lili": {"decoder_clock": False},
+        },
+    ),
+    ((0, 8, 0), {"betrans": {"dn_forecast": "state"}}),
+)
 
 
 def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
@@ -306,14 +314,16 @@ def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
     "default"); before 0.5.0 every run computed on the CPU (``device`` "cpu"); before 0.6.0
     BeTrans's dynamics network read the future actions and no clock, pre-training did not
     train the latent and its log-std head had PyTorch's init, and LILI's decoder read no
-    clock (``_ADDED_LATENT_0_6``)."""
+    clock; before 0.8.0 BeTrans's J_sr scored the next states alone (``dn_forecast``
+    "state"): ``_ADDED_LATENT``."""
     train = doc["train"]
-    added_latent = _ADDED_LATENT_0_6.get(train.get("method"), {})
-    latent = train.get("latent", {})
-    if added_latent and _version(doc.get("betrans_version")) < (0, 6, 0):
-        if isinstance(latent, dict) and any(k not in latent for k in added_latent):
-            train = {**train, "latent": {**added_latent, **latent}}
-            doc = {**doc, "train": train}
+    for version, by_method in _ADDED_LATENT:
+        added_latent = by_method.get(train.get("method"), {})
+        latent = train.get("latent", {})
+        if added_latent and _version(doc.get("betrans_version")) < version:
+            if isinstance(latent, dict) and any(k not in latent for k in added_latent):
+                train = {**train, "latent": {**added_latent, **latent}}
+                doc = {**doc, "train": train}
     if "device" not in train:
         train = {**train, **_ADDED_0_5}
         doc = {**doc, "train": train}

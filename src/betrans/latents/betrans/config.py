@@ -88,16 +88,17 @@ class BeTransConfig:
     future actions, so that DN reaches the same J_sr with or without the target, while the
     episode clock (which the observation lacks) halves J_sr, and v learns the clock
     (docs/betrans.md, "What the DN needs")."""
-    dn_forecast: str = "state"
-    """Which entries of s_{t+1..t+H} J_sr scores (the DN forecasts the whole state either
-    way). "state" (default): all five. "ball": the ball's four (column, row, velocity),
-    which the human's choice of target decides, and not the robot's own row, which after
-    a_t depends on the robot's later actions that the DN does not read: v is then asked
-    about the human rather than about the robot's own policy. "arrival": all five, and
-    besides them the ball's row at its next arrival at the robot's side (the target the
-    human chose, seen then; its time follows from the episode clock, since every pass takes
-    2N steps), forecast by one more head of the DN, whatever the horizon. Measured in
-    docs/betrans.md ("What the DN is asked to forecast")."""
+    dn_forecast: str = "arrival"
+    """What the DN forecasts and J_DN scores. "arrival" (default): all five entries of
+    s_{t+1..t+H}, and besides them the ball's row at its next arrival at the robot's side
+    (the target the human chose, seen then; its time follows from the episode clock, since
+    every pass takes 2N steps), forecast by one more head of the DN, whatever the horizon:
+    a DN given the true target as v halves this J_DN, against 12-16% for "state". "state"
+    (the paper's; the default before 0.8.0): all five entries of the next states alone.
+    "ball": the ball's four (column, row, velocity), which the human's choice of target
+    decides, and not the robot's own row, which after a_t depends on the robot's later
+    actions that the DN does not read. Measured in docs/betrans.md ("What the DN is asked
+    to forecast")."""
     pretrain_dn: bool = True
     """Also train v and the DN with J_DN during pre-training (on the random-action data),
     so that fine-tuning starts from a latent already shaped by the forecast. False: the
