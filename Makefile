@@ -6,15 +6,15 @@ BIN := $(VENV)/bin
 TORCH := $(shell grep -o 'torch==[0-9.]*' pyproject.toml)
 
 # What the install leaves uncompiled: the packages' own tests and the parts of the dependencies
-# that betrans and its tests never import (they compile when first imported, as anywhere).
+# that betrans and its tests never import (they compile when first imported, as anywhere), and
+# Hypothesis, whose bytecode pytest never reads (it rewrites a plugin's whole package).
 NO_COMPILE := /(tests|_tests|benchmarks|testing/_internal)/|site-packages/(networkx|pip|setuptools|hypothesis|pydantic|rich|werkzeug|grpc|jinja2|typer|sympy/(physics|combinatorics|stats)|scipy/(signal|io)|torch/_inductor/(codegen|fx_passes|kernel)|torch/distributed/(checkpoint|elastic|pipelining)|fontTools/(ttLib|varLib))/
 
 # uv resolves and installs the dependencies in seconds; torch comes first, by $(PY)'s own pip
 # (into the bare venv: no pip of its own to bootstrap), because pip finds the CPU build where a
 # machine keeps wheels on disk (its find-links) and uv does not look there. Nothing is
 # byte-compiled on the way: one compileall on every core does it (a file of a newer Python's
-# syntax, in torch's tests, stays source, as pip leaves it). Hypothesis is left out since pytest
-# rewrites a plugin's package and so never reads its bytecode.
+# syntax, in torch's tests, stays source, as pip leaves it).
 $(BIN)/betrans: pyproject.toml
 	$(PY) -m venv --without-pip $(VENV)
 	$(PY) -m pip --python $(BIN)/python install -q --no-compile 'uv>=0.9,<1' $(TORCH)

@@ -288,7 +288,6 @@ _ADDED_0_3 = {"partner": "biased", "partner_options": {}, "pretrain_data": ""}
 _ADDED_SAC_0_4 = {"bf16": False, "latent_init": "default"}
 #: TrainConfig fields added in 0.5.0 and what a config without them ran with
 _ADDED_0_5 = {"device": "cpu"}
-#: latent options added in 0.6.0, by method, and what a config without them ran with
 #: the latent options whose default changed, with what each method's runs of before that
 #: version ran with (and their config.json leaves out when it was the default)
 _ADDED_LATENT = (
@@ -317,10 +316,11 @@ def upgrade_config(doc: dict[str, Any]) -> dict[str, Any]:
     clock; before 0.8.0 BeTrans's J_sr scored the next states alone (``dn_forecast``
     "state"): ``_ADDED_LATENT``."""
     train = doc["train"]
+    written_by = _version(doc.get("betrans_version"))
     for version, by_method in _ADDED_LATENT:
         added_latent = by_method.get(train.get("method"), {})
         latent = train.get("latent", {})
-        if added_latent and _version(doc.get("betrans_version")) < version:
+        if added_latent and written_by < version:
             if isinstance(latent, dict) and any(k not in latent for k in added_latent):
                 train = {**train, "latent": {**added_latent, **latent}}
                 doc = {**doc, "train": train}
