@@ -10,7 +10,8 @@ One run (``betrans.training.train``) writes one folder ``<out>/<preset>-<method>
                     tensors and plain values (loaded with ``weights_only=True``: loading
                     it runs no code from the file)
     DONE            written last: the run is complete and is never recomputed; it holds the
-                    final metrics row and the sha256 of config.json, metrics.csv and
+                    final metrics row, where, when and by what command the run was made
+                    (``made``: betrans.provenance) and the sha256 of config.json, metrics.csv and
                     returns.npz as they were when the run finished (``SEALED``): the
                     analysis leaves out a run whose files no longer match (``check_digest``)
     error.txt       the traceback of a grid run that failed (``betrans.experiments.grid``)
@@ -60,6 +61,7 @@ PROBE = "probe.json"  # the latent probe (betrans.analysis.probe), made at repor
 #: was; not probe.json, which ``betrans probe`` and the report write after the run finished
 SEALED = (CONFIG, METRICS, RETURNS)
 DIGEST = "sha256"  # DONE's key of the digests: {file name: hex sha256}
+MADE = "made"  # DONE's key of where, when and by what the run was made (betrans.provenance)
 
 _TEMP = re.compile(r"^\..+\.tmp\d+$")  # atomic_write_bytes's temporary files
 
@@ -366,10 +368,11 @@ def digest_of(run_dir: Path) -> dict[str, str]:
     return {name: file_sha256(run_dir / name) for name in SEALED}
 
 
-def write_done(run_dir: Path, final: dict[str, Any]) -> None:
-    """Mark a run finished (its last file): ``DONE`` holds its last evaluation ``final``
-    and the digest of its config and results as they are now."""
-    record = {**final, DIGEST: digest_of(run_dir)}
+def write_done(run_dir: Path, final: dict[str, Any], made: dict[str, Any] | None = None) -> None:
+    """Mark a run finished (its last file): ``DONE`` holds its last evaluation ``final``,
+    the ``made`` record (``betrans.provenance.made``: date, commit, command, machine) if
+    given, and the digest of its config and results as they are now."""
+    record = {**final, **({MADE: made} if made is not None else {}), DIGEST: digest_of(run_dir)}
     atomic_write_text(run_dir / DONE, json.dumps(record, indent=2))
 
 

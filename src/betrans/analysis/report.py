@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -115,6 +116,81 @@ def _header(runs: RunSet) -> list[str]:
     return lines
 
 
+def _span(values: list[str]) -> str:
+    """Distinct values in order, joined; the first and last of a sorted run of dates."""
+    seen = list(dict.fromkeys(values))
+    return ", ".join(seen) if len(seen) <= 3 else f"{seen[0]} ... {seen[-1]} ({len(seen)})"
+
+
+def _provenance_table(runs: RunSet) -> list[str]:
+    """Per group: the betrans version, the dates, commits and machines that trained its
+    runs (their DONE's ``made``; "not recorded" for runs that finished before betrans kept
+    it), the wall time per run, and the commands (listed below the table)."""
+    commands: list[str] = []
+    lines = [
+        "| experiment | variant | method | seeds | betrans | trained (UTC) | commit | machine "
+        "| load | wall per run (s, median) | command |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for g in runs.groups:
+        made = [r.made for r in g.runs if r.made]
+        versions = sorted({r.version or "?" for r in g.runs}, key=_version_key)
+        if made:
+            dates = sorted(str(x.get("finished", ""))[:10] for x in made)
+            commits = sorted({str(x.get("commit") or "no checkout")[:7] + _dirty(x) for x in made})
+            machines = sorted({_machine(x.get("machine")) for x in made})
+            loads = [v for x in made if (v := _load(x)) is not None]
+            load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "-"
+            used = []
+            for x in made:
+                if (c := x.get("command")) and c not in used:
+                    used.append(c)
+            refs = []
+            for c in used:
+                if c not in commands:
+                    commands.append(c)
+                refs.append(f"[{commands.index(c) + 1}]")
+            cmd = " ".join(refs) or "-"
+            if len(made) < len(g.runs):
+                dates.append(f"not recorded for {len(g.runs) - len(made)}")
+        else:
+            dates, commits, machines, load, cmd = ["not recorded"], ["-"], ["-"], "-", "-"
+        walls = [r.wall_s for r in g.runs if r.wall_s is not None]
+        wall = f"{float(np.median(walls)):.0f}" if walls else "-"
+        lines.append(
+            f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} | {len(g.runs)} "
+            f"| {', '.join(versions)} | {_span(dates)} | {', '.join(commits)} "
+            f"| {'; '.join(machines)} | {load} | {wall} | {cmd} |"
+        )
+    if commands:
+        lines += ["", "Commands:", ""]
+        lines += [f"{i}. `{c}`" for i, c in enumerate(commands, 1)]
+    return lines
+
+
+def _version_key(v: str) -> tuple:
+    parts = v.split(".")
+    return tuple(int(p) if p.isdigit() else -1 for p in parts)
+
+
+def _dirty(made: dict) -> str:
+    return "+dirty" if str(made.get("commit") or "").endswith("+dirty") else ""
+
+
+def _load(made: dict) -> float | None:
+    m = made.get("machine")
+    v = m.get("load_1min") if isinstance(m, dict) else None
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
+def _machine(m: Any) -> str:
+    if not isinstance(m, dict):
+        return "-"
+    isa = m.get("isa") or []
+    extra = f" ({', '.join(isa)})" if isa else ""
+    return f"{m.get('cpu', '?')}{extra}, {m.get('cores', '?')} cores"
+
+
 def _claim_section(c: Claim) -> list[str]:
     lines = [
         f"### Claim {c.number}: {c.title}",
@@ -199,6 +275,8 @@ def write_report(
     lines += _final_table(runs, m) if runs.groups else ["No complete runs."]
     lines += ["", "## Probability of improvement", ""]
     lines += _improvement_table(runs, m)
+    lines += ["", "## Provenance: what trained each group", ""]
+    lines += _provenance_table(runs) if runs.groups else ["No complete runs."]
     if probe_lines is not None:
         lines += ["", "## What each latent knows (probes of the next target)", ""]
         lines += probe_lines

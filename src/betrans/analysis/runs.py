@@ -25,6 +25,7 @@ from betrans.experiments.presets import MAIN_EXPERIMENTS  # noqa: F401 (the four
 from betrans.rundir import (
     CONFIG,
     DONE,
+    MADE,
     METRICS,
     RETURNS,
     check_digest,
@@ -53,6 +54,13 @@ class Run:
     returns: np.ndarray  # (E, episodes) held-out returns
     #: its config.json "train" dict (two runs with the same one are copies of one run)
     train: dict[str, Any] = field(default_factory=dict, repr=False)
+    #: the betrans version its config.json names (None in one that names none)
+    version: str | None = None
+    #: its DONE's ``made`` record: date, commit, command, machine (``betrans.provenance``;
+    #: None for a run that finished before betrans recorded it)
+    made: dict[str, Any] | None = field(default=None, repr=False)
+    #: its wall time in seconds as DONE records it (a population member: its share)
+    wall_s: float | None = None
 
     @property
     def hit_rate(self) -> np.ndarray:
@@ -293,7 +301,8 @@ def _check_train(path: Path, train: dict[str, Any]) -> None:
 def load_run(path: Path) -> Run:
     """Load one complete run folder (raises on a missing, malformed, edited or inconsistent
     file)."""
-    train = read_config(path, values_only=True)["train"]  # its partner is a name here
+    doc = read_config(path, values_only=True)
+    train = doc["train"]  # its partner is a name here
     done = read_done(path)
     check_digest(path, done)
     _check_train(path, train)
@@ -326,7 +335,14 @@ def load_run(path: Path) -> Run:
         env_step=env_step,
         returns=returns,
         train=train,
+        version=_text(doc.get("betrans_version")),
+        made=made if isinstance(made := done.get(MADE), dict) else None,
+        wall_s=float(w) if isinstance(w := done.get("wall_s"), int | float) else None,
     )
+
+
+def _text(value: Any) -> str | None:
+    return value if isinstance(value, str) else None
 
 
 def _rel(path: Path, root: Path) -> str:

@@ -13,7 +13,7 @@ import argparse
 import sys
 from typing import NoReturn
 
-from betrans import __version__
+from betrans import __version__, provenance
 from betrans.cli.common import trusted
 from betrans.cli.grids import add_main_job_parser, add_reproduce_parser, add_sweep_parser
 from betrans.cli.play import (
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with trusted(args):
+        with trusted(args), provenance.command(sys.argv[1:] if argv is None else argv):
             return args.func(args)
     except ValueError as err:
         print(f"betrans: error: {err}", file=sys.stderr)

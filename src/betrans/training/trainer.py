@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from betrans import datasets, devices, plain
+from betrans import datasets, devices, plain, provenance
 from betrans.agents.sac import Batch
 from betrans.buffers import SequenceBuffer
 from betrans.envs.copass import CoPassVectorEnv
@@ -481,5 +481,6 @@ def open_run(trainer: Trainer, restart: bool = False) -> Trainer | None:
 
 
 def finish_run(trainer: Trainer, final: dict[str, Any]) -> None:
-    """Mark the run finished: DONE holds its last evaluation and the digest of its files."""
-    write_done(trainer.run_dir, final)
+    """Mark the run finished: DONE holds its last evaluation, where, when and by what it was
+    made (``betrans.provenance``) and the digest of its files."""
+    write_done(trainer.run_dir, final, made=provenance.made())
