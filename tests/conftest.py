@@ -14,6 +14,25 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+# The tests' folders (tmp_path) in memory where the machine has room there: the suite's runs
+# write, fsync and rename a few thousand small files, ~7 ms each on a virtual disk and ~0.04 ms
+# on tmpfs. pyproject's tmp_path_retention_policy removes a passed test's folder at once, so
+# what stays in memory is what the tests in flight hold (and a failed test's, to inspect).
+# Set PYTEST_DEBUG_TEMPROOT (or --basetemp) to put them elsewhere.
+SHM, SHM_FREE = Path("/dev/shm"), 8 << 30
+
+
+def _room_in(path: Path) -> bool:
+    try:
+        st = os.statvfs(path)
+    except OSError:
+        return False
+    return os.access(path, os.W_OK) and st.f_bavail * st.f_frsize >= SHM_FREE
+
+
+if "PYTEST_DEBUG_TEMPROOT" not in os.environ and _room_in(SHM):
+    os.environ["PYTEST_DEBUG_TEMPROOT"] = str(SHM)
+
 import pytest  # noqa: E402
 import torch  # noqa: E402
 from hypothesis import HealthCheck, settings  # noqa: E402

@@ -291,7 +291,7 @@ def test_the_estimate_counts_lilis_encoding_late_in_a_run(monkeypatch, tmp_path)
     from betrans.latents.lili import LILILatent
     from betrans.training import build_robot
 
-    per_row = 2e-3
+    per_row = 1e-3
 
     def slow(self, x, valid):  # encoding costs per_row seconds per history
         time.sleep(per_row * len(x))
@@ -311,7 +311,7 @@ def test_the_estimate_counts_lilis_encoding_late_in_a_run(monkeypatch, tmp_path)
     tr = Trainer(cfg, tmp_path)
     for _ in range(128):
         tr.collect_step()
-    per_row = 1e-2  # slow() reads it at each call: a slower encoder from here on
+    per_row = 5e-3  # slow() reads it at each call: a slower encoder from here on
     assert _population_update(tr, 2) >= median_time(tr.sample_batch, 3)
     assert build_robot(TrainConfig(method="sac"))[0].late_sac_latents(256) is None
 
