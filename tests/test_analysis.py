@@ -354,6 +354,40 @@ def test_report_with_some_experiments_missing(tmp_path):
     assert (tmp_path / "out" / "learning_curves.png").exists()
 
 
+def test_a_report_sets_the_earlier_runs_of_its_cells_beside_its_own(tmp_path, capsys):
+    """``--before``: the verdicts then and now, each group both hold with its change, the
+    groups only the earlier runs hold, and the summary's line naming them."""
+    from betrans.cli import main
+
+    before, now = tmp_path / "before", tmp_path / "now"
+    for s in range(5):
+        for method in ("oracle", "sac", "lili", "rnn-lili", "betrans"):  # SAC at the optimum
+            make_run(before, "fixed", method, s, rise(3000, seed=s))
+        make_run(before, "changing", "oracle", s, rise(3000, seed=s))
+        make_run(now, "fixed", "oracle", s, rise(3000, top=0.9, seed=s))
+        make_run(now, "fixed", "betrans", s, rise(3000, seed=s))
+    out = tmp_path / "report"
+    argv = ["report", str(now), "--out", str(out), "--no-figures", "--max-probes", "0"]
+    assert main([*argv, "--before", str(before)]) == 0
+    text = (out / "report.md").read_text()
+    section = text[text.index("## Against the earlier runs") : text.index("## Provenance")]
+    assert f"`{before}/` (30 complete runs, trained by betrans 0.2.0 (30 runs))" in section
+    claim1 = "| 1. Fixed behaviour within episodes | does not hold | inconclusive (runs missing) |"
+    assert claim1 in section
+    (row,) = [
+        line for line in section.splitlines() if line.startswith("| fixed |") and "oracle" in line
+    ]
+    assert "| 5, 0.2.0 | 1.000" in row and row.endswith("| -0.100 |")
+    only = "- changing, changing, N=5, K=15 (K/N=3), passes=5, oracle: 5 seeds, betrans 0.2.0"
+    assert only in section
+    assert "- fixed, fixed, N=5, K=15 (K/N=3), passes=5, sac" in section  # measured before only
+    said = (out / "summary.md").read_text()
+    assert f"are kept in `{before}/`; their verdicts, claim by claim: 1 does not hold;" in said
+    capsys.readouterr()
+    assert main([*argv, "--before", str(tmp_path / "nowhere")]) == 2
+    assert "--before: no such folder" in capsys.readouterr().err
+
+
 def test_report_reports_claims_that_fail(tmp_path):
     """Verdicts follow the data: SAC at the optimum in fixed contradicts claim 1."""
     for s in range(5):

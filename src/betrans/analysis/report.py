@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ from betrans.analysis.measures import (
     describe_variant,
 )
 from betrans.analysis.robot_figures import robot_figures
-from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet, load_runs
+from betrans.analysis.runs import MAIN_EXPERIMENTS, Group, RunSet, load_runs
 from betrans.partners import describe
 from betrans.rundir import atomic_write_text
 
@@ -191,6 +192,72 @@ def _machine(m: Any) -> str:
     return f"{m.get('cpu', '?')}{extra}, {m.get('cores', '?')} cores"
 
 
+@dataclass
+class Earlier:
+    """Runs of the same cells measured before (``betrans report --before``): what the report
+    sets beside its own, claim by claim and group by group."""
+
+    runs: RunSet
+    measures: Measures
+    claims: list[Claim]
+
+
+def _group_key(g: Group) -> tuple:
+    return (g.experiment, g.variant, g.method, g.variant_label)
+
+
+def _earlier_section(runs: RunSet, m: Measures, claims: list[Claim], e: Earlier) -> list[str]:
+    """The verdicts then and now, and every group's final IQM then and now (groups both
+    hold); the groups only the earlier runs hold are named."""
+    root = summary.shown_root(e.runs.root)
+    then = {c.number: c.verdict for c in e.claims}
+    lines = [
+        f"The earlier runs of these cells are kept in `{root}/` ({len(e.runs.runs)} complete "
+        f"runs, trained by betrans {summary.versions(e.runs)}). The verdicts there and here, "
+        "by the same rules:",
+        "",
+        "| claim | earlier | now |",
+        "|---|---|---|",
+    ]
+    lines += [
+        f"| {c.number}. {c.title} | {then.get(c.number, '-')} | {c.verdict} |" for c in claims
+    ]
+    lines += [
+        "",
+        "Final held-out hit rate, IQM over seeds [95% CI], of every group both hold (the "
+        "change: now less earlier, in IQM):",
+        "",
+        "| experiment | variant | method | earlier: seeds, betrans | earlier | now: seeds, "
+        "betrans | now | change |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    before = {_group_key(g): g for g in e.runs.groups}
+    for g in runs.groups:
+        old = before.get(_group_key(g))
+        if old is None:
+            continue
+        a, b = e.measures.final(old), m.final(g)
+        lines.append(
+            f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} "
+            f"| {len(old.runs)}, {_versions(old)} | {a.fmt()} | {len(g.runs)}, {_versions(g)} "
+            f"| {b.fmt()} | {b.point - a.point:+.3f} |"
+        )
+    now = {_group_key(g) for g in runs.groups}
+    only = [g for g in e.runs.groups if _group_key(g) not in now]
+    if only:
+        lines += ["", f"Groups only the earlier runs hold ({len(only)}, not measured here):", ""]
+        lines += [
+            f"- {g.experiment}, {describe_variant(g.variant)}, {g.label}: {len(g.runs)} seeds, "
+            f"betrans {_versions(g)}"
+            for g in only
+        ]
+    return lines
+
+
+def _versions(g: Group) -> str:
+    return ", ".join(sorted({r.version or "?" for r in g.runs}, key=_version_key))
+
+
 def _claim_section(c: Claim) -> list[str]:
     lines = [
         f"### Claim {c.number}: {c.title}",
@@ -259,9 +326,11 @@ def write_report(
     out_dir: Path,
     figs: dict[str, list[Path]] | None,
     probe_lines: list[str] | None = None,
+    earlier: Earlier | None = None,
 ) -> Path:
     """Write report.md (and the summary) from the measures; ``figs``: the figures written,
-    by name, or None where they were left out."""
+    by name, or None where they were left out; ``earlier``: runs of the same cells measured
+    before, set beside these."""
     claims = evaluate_claims(m)
     lines = _header(runs)
     lines += ["", "## Definitions", "", DEFINITIONS]
@@ -275,6 +344,9 @@ def write_report(
     lines += _final_table(runs, m) if runs.groups else ["No complete runs."]
     lines += ["", "## Probability of improvement", ""]
     lines += _improvement_table(runs, m)
+    if earlier is not None:
+        lines += ["", "## Against the earlier runs", ""]
+        lines += _earlier_section(runs, m, claims, earlier)
     lines += ["", "## Provenance: what trained each group", ""]
     lines += _provenance_table(runs) if runs.groups else ["No complete runs."]
     if probe_lines is not None:
@@ -288,7 +360,10 @@ def write_report(
         lines += [f"### {name}", "", f"![{name}]({png}) ([svg]({svg}))", ""]
     path = out_dir / "report.md"
     atomic_write_text(path, "\n".join(lines).rstrip() + "\n")
-    atomic_write_text(out_dir / SUMMARY, "\n".join(summary.summary_lines(runs, m, claims)) + "\n")
+    block = summary.summary_lines(runs, m, claims)
+    if earlier is not None:
+        block += ["", summary.earlier_line(earlier.runs, earlier.claims)]
+    atomic_write_text(out_dir / SUMMARY, "\n".join(block) + "\n")
     return path
 
 
@@ -345,6 +420,7 @@ def build_report(
     seed: int = 0,
     max_probes: int | None = None,
     figures: bool = True,
+    before: Path | str | None = None,
 ) -> Path:
     """Load the complete runs below ``runs_root``; write the figures (PNG + SVG) and
     ``report.md`` into ``out_dir``; return the report's path.
@@ -353,7 +429,9 @@ def build_report(
     run of a latent method with a checkpoint is probed (``betrans.analysis.probe``; its
     probe.json reused while fresh); ``max_probes`` caps the runs probed anew (0: none).
     ``figures=False``: the tables and verdicts only (no figure drawn, no robot played for
-    the snapshots; seconds sooner).
+    the snapshots; seconds sooner). ``before``: the root of earlier runs of the same cells
+    (say, those of an older version), whose verdicts and final scores the report sets beside
+    these (nothing of them is probed or drawn).
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -369,4 +447,11 @@ def build_report(
     probe_lines, probe_paths = _probe_section(runs, out_dir, max_probes, figure=figures)
     if probe_paths and figs is not None:
         figs["probe"] = probe_paths
-    return write_report(runs, m, out_dir, figs, probe_lines)
+    earlier = None
+    if before is not None:
+        old = load_runs(before)
+        for path, why in old.problems.items():
+            print(f"betrans report: left out {path}: {why}", file=sys.stderr)
+        old_m = Measures(old, reps=reps, seed=seed)
+        earlier = Earlier(old, old_m, evaluate_claims(old_m))
+    return write_report(runs, m, out_dir, figs, probe_lines, earlier)

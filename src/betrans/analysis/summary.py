@@ -124,6 +124,17 @@ def summary_lines(runs: RunSet, m: Measures, claims: list[Claim]) -> list[str]:
     ]
 
 
+def earlier_line(runs: RunSet, claims: list[Claim]) -> str:
+    """The summary's line on the earlier runs of the same cells (``betrans report
+    --before``): where they are, which versions trained them, their verdicts."""
+    said = "; ".join(f"{c.number} {c.verdict}" for c in claims)
+    return (
+        f"Earlier runs of these cells, trained by betrans {versions(runs)}, are kept in "
+        f"`{shown_root(runs.root)}/`; their verdicts, claim by claim: {said} (`report.md`, "
+        '"Against the earlier runs").'
+    )
+
+
 def splice(text: str, block: str) -> str:
     """``text`` with what lies between its ``BEGIN`` and ``END`` lines replaced by
     ``block`` (ValueError when the markers are missing or out of order)."""

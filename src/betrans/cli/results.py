@@ -41,6 +41,13 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:
         "summary.md) between the summary markers of this file, e.g. README.md",
     )
     p.add_argument(
+        "--before",
+        default=None,
+        metavar="DIR",
+        help="root of earlier runs of the same cells (e.g. an older version's results): "
+        "the report sets their verdicts and final scores beside these",
+    )
+    p.add_argument(
         "--no-figures",
         action="store_true",
         help="the tables and verdicts only: no figure drawn, no robot played (seconds sooner)",
@@ -56,7 +63,11 @@ def _report(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else root / "report"
     if args.max_probes is not None and args.max_probes < 0:
         raise ValueError(f"--max-probes must be an integer >= 0, got {args.max_probes}")
-    report = build_report(root, out, max_probes=args.max_probes, figures=not args.no_figures)
+    if args.before is not None and not Path(args.before).is_dir():
+        raise ValueError(f"--before: no such folder: {args.before}")
+    report = build_report(
+        root, out, max_probes=args.max_probes, figures=not args.no_figures, before=args.before
+    )
     print(f"report: {report}")
     if args.readme is not None:
         changed = write_readme(args.readme, (out / SUMMARY).read_text())
