@@ -289,7 +289,10 @@ def test_oracle_latent_probes_perfectly_and_probe_json_is_reused(oracle_run, mon
         assert {"trained_gain", "untrained_gain", "previous_gain", "state"} <= set(s[phase])
     clock = result["clock"]  # the one-hot target is no clock
     assert clock["trained"] < 0.5 and set(clock) >= {"untrained", "trained_linear", "chance"}
-    on_disk = json.loads((oracle_run / PROBE).read_text())
+    # 32 humans, not the default 128: the probe sits beside where the report's would
+    assert probe.probe_path(oracle_run, 32).name == "probe-32.json"
+    assert not (oracle_run / PROBE).exists()
+    on_disk = json.loads(probe.probe_path(oracle_run, 32).read_text())
     assert on_disk == result
 
     def fail(*a, **k):
@@ -306,7 +309,7 @@ def test_oracle_latent_probes_perfectly_and_probe_json_is_reused(oracle_run, mon
     os.utime(ckpt, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert probe.read_probe(oracle_run, humans=32, episodes=2) == result
     stale = {**result, "key": "another config"}
-    (oracle_run / PROBE).write_text(json.dumps(stale))
+    probe.probe_path(oracle_run, 32).write_text(json.dumps(stale))
     assert probe.read_probe(oracle_run, humans=32, episodes=2) is None
 
 
@@ -323,11 +326,11 @@ def test_a_checkpoint_replaced_while_probing_writes_no_probe_json(oracle_run, mo
         return data
 
     monkeypatch.setattr(probe, "collect", collect_while_a_grid_writes)
-    (oracle_run / PROBE).unlink(missing_ok=True)
+    probe.probe_path(oracle_run, 4).unlink(missing_ok=True)
     try:
         with pytest.raises(ValueError, match="checkpoint changed while it was probed"):
             probe.probe_run(oracle_run, humans=4, episodes=1, force=True)
-        assert not (oracle_run / PROBE).exists()
+        assert not probe.probe_path(oracle_run, 4).exists()
     finally:
         os.utime(ckpt, ns=(st.st_atime_ns, st.st_mtime_ns))
 
@@ -371,9 +374,16 @@ def test_exported_results_keep_their_probe_and_make_the_same_report(
     (root / "unfinished").mkdir()  # an incomplete run is not exported
     (root / "unfinished" / "config.json").write_text("{}")
     text = build_report(tmp_path / "runs", tmp_path / "r1", reps=50, figures=False).read_text()
+    # a probe on other humans than the report's sits beside its probe.json
+    assert main(["probe", str(root / oracle_run.name), "--humans", "8", "--episodes", "2"]) == 0
+    assert (root / oracle_run.name / "probe-8.json").exists()
     assert main(["export-results", str(tmp_path / "runs"), "--out", str(tmp_path / "kept")]) == 0
     kept = tmp_path / "kept" / "changing" / "default" / oracle_run.name
-    assert (kept / DONE).exists() and (kept / PROBE).exists()
+    assert (kept / DONE).exists() and (kept / PROBE).exists() and (kept / "probe-8.json").exists()
+    by8 = build_report(tmp_path / "kept", tmp_path / "r8", reps=50, figures=False, probe_humans=8)
+    assert "On held-out humans (8 humans x\n2 episodes" in by8.read_text()
+    assert probe.read_probe(kept, 8, 2)["humans"] == 8
+    assert "No probed runs" not in by8.read_text()
     assert not (kept / CHECKPOINT).exists() and not (kept.parent / "unfinished").exists()
     size = sum(f.stat().st_size for f in kept.iterdir())
     assert size < 100_000  # the results, not the checkpoint

@@ -56,6 +56,8 @@ DONE = "DONE"
 ERROR = "error.txt"
 LOCK = ".lock"
 PROBE = "probe.json"  # the latent probe (betrans.analysis.probe), made at report time
+#: a probe on another number of held-out humans than the default: probe-<humans>.json
+PROBE_OTHER = re.compile(r"probe-[0-9]+\.json")
 
 #: the files whose sha256 DONE records (``DIGEST``): what the run's numbers are and what it
 #: was; not probe.json, which ``betrans probe`` and the report write after the run finished
@@ -134,7 +136,15 @@ def write_metrics_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 
 #: what ``export_results`` keeps of a complete run: all the analysis reads, no checkpoint
+#: (and every probe of other settings, ``probe_files``)
 RESULTS = (CONFIG, METRICS, RETURNS, PROBE)
+
+
+def probe_files(run_dir: Path) -> list[Path]:
+    """The run's probe files: probe.json and each probe-<humans>.json (``PROBE_OTHER``)."""
+    if not run_dir.is_dir():
+        return []
+    return sorted(p for p in run_dir.iterdir() if p.name == PROBE or PROBE_OTHER.fullmatch(p.name))
 
 
 def export_results(src: Path | str, dest: Path | str) -> list[Path]:
@@ -157,7 +167,7 @@ def export_results(src: Path | str, dest: Path | str) -> list[Path]:
         out.mkdir(parents=True, exist_ok=True)
         remove_dead_temps(out)  # an export killed mid-way left them
         (out / DONE).unlink(missing_ok=True)  # complete again only once every file is in
-        for name in RESULTS:
+        for name in dict.fromkeys([*RESULTS, *(p.name for p in probe_files(run))]):
             if (run / name).is_file():
                 atomic_write_bytes(out / name, (run / name).read_bytes())
         atomic_write_bytes(out / DONE, done.read_bytes())
@@ -216,8 +226,8 @@ def set_aside_checkpoint(run_dir: Path) -> Path:
         n += 1
         aside = run_dir / f"{CHECKPOINT}.corrupt-{stamp}-{n}"
     os.replace(run_dir / CHECKPOINT, aside)
-    for name in (METRICS, RETURNS, PROBE):
-        (run_dir / name).unlink(missing_ok=True)
+    for path in [run_dir / METRICS, run_dir / RETURNS, *probe_files(run_dir)]:
+        path.unlink(missing_ok=True)
     shutil.rmtree(run_dir / TB, ignore_errors=True)
     return aside
 
@@ -229,7 +239,9 @@ def discard_unstarted(run_dir: Path, made: bool) -> None:
     the folder too (its lock last)."""
     import shutil
 
-    for name in (DONE, METRICS, RETURNS, PROBE, CONFIG):
+    for path in probe_files(run_dir):
+        path.unlink(missing_ok=True)
+    for name in (DONE, METRICS, RETURNS, CONFIG):
         (run_dir / name).unlink(missing_ok=True)
     shutil.rmtree(run_dir / TB, ignore_errors=True)
     remove_stale_temps(run_dir)

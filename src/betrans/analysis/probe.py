@@ -585,14 +585,25 @@ def latent_dim(run_dir: Path | str) -> int:
     return build_robot(cfg)[0].dim
 
 
-def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
+def probe_path(run_dir: Path | str, humans: int | None = None) -> Path:
+    """Where the probe on ``humans`` held-out humans lives: probe.json at the module's
+    ``HUMANS`` (as it is at the call), probe-<humans>.json at any other number, so that a
+    probe on more humans sits beside the report's."""
+    humans = HUMANS if humans is None else humans
+    return Path(run_dir) / (PROBE if humans == HUMANS else f"probe-{humans}.json")
+
+
+def read_probe(run_dir: Path | str, humans: int | None = None, episodes: int | None = None,
                seed: int = SEED) -> dict[str, Any] | None:  # fmt: skip
-    """The run's probe.json if it is there, readable and up to date, else None. In a folder
-    without its checkpoint (results exported by ``rundir.export_results``) it is up to date
-    when it was made from the same config and probe settings, with the checkpoint it names."""
+    """The run's probe file on ``humans`` humans (``probe_path``; default ``HUMANS``) if it
+    is there, readable and up to date, else None. In a folder without its checkpoint
+    (results exported by ``rundir.export_results``) it is up to date when it was made from
+    the same config and probe settings, with the checkpoint it names."""
     run_dir = Path(run_dir)
+    humans = HUMANS if humans is None else humans
+    episodes = EPISODES if episodes is None else episodes
     try:
-        result = read_json(run_dir / PROBE)
+        result = read_json(probe_path(run_dir, humans))
         train = read_config(run_dir)["train"]
     except (OSError, ValueError, KeyError):
         return None
@@ -612,12 +623,16 @@ def read_probe(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISOD
     return result if result.get("key") in keys else None
 
 
-def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODES,
+def probe_run(run_dir: Path | str, humans: int | None = None, episodes: int | None = None,
               seed: int = SEED, force: bool = False) -> dict[str, Any]:  # fmt: skip
-    """Probe a complete run (see the module docstring); write and return its probe.json.
-    A fresh probe.json (same config, same probe settings) is returned as it is unless
-    ``force``. ``ValueError`` for a method without a latent."""
+    """Probe a complete run (see the module docstring) on ``humans`` held-out humans x
+    ``episodes`` (default ``HUMANS`` x ``EPISODES``); write and return its probe file
+    (``probe_path``: probe.json at the default number of humans). A fresh one (same config,
+    same probe settings) is returned as it is unless ``force``. ``ValueError`` for a method
+    without a latent."""
     run_dir = Path(run_dir)
+    humans = HUMANS if humans is None else humans
+    episodes = EPISODES if episodes is None else episodes
     if not force and (cached := read_probe(run_dir, humans, episodes, seed)) is not None:
         return cached
     train = read_config(run_dir)["train"]
@@ -650,7 +665,7 @@ def probe_run(run_dir: Path | str, humans: int = HUMANS, episodes: int = EPISODE
         "clock": score_clock(data),
     }
     result["seconds"] = round(time.perf_counter() - t0, 3)
-    atomic_write_text(run_dir / PROBE, json.dumps(result, indent=2))
+    atomic_write_text(probe_path(run_dir, humans), json.dumps(result, indent=2))
     return result
 
 
@@ -724,22 +739,26 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
 
 
 # ---------------------------------------------------------------------------- the report
-def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict], list[str]]:
+def probe_runs(
+    runs: Any, max_new: int | None = None, humans: int | None = None
+) -> tuple[dict[Path, dict], list[str]]:
     """Probe results of the complete runs of latent methods that have a checkpoint (a
-    ``RunSet``): fresh probe.json files are reused; at most ``max_new`` runs are probed anew
-    (None: all), each with the module's HUMANS and EPISODES as they are at the call.
-    Returns the results by run folder and notes on the runs left out."""
+    ``RunSet``): fresh probe files are reused; at most ``max_new`` runs are probed anew
+    (None: all), each on ``humans`` held-out humans (default: the module's HUMANS as it is
+    at the call) x EPISODES. Returns the results by run folder and notes on the runs left
+    out."""
+    humans = HUMANS if humans is None else humans
     results: dict[Path, dict] = {}
     notes: list[str] = []
     new = 0
     kept = 0  # runs with a probe.json of other settings or version and nothing to probe
     for run in runs.runs:
-        cached = read_probe(run.path, HUMANS, EPISODES)
+        cached = read_probe(run.path, humans, EPISODES)
         if cached is not None:
             results[run.path] = cached
             continue
         if not (run.path / CHECKPOINT).exists():
-            kept += (run.path / PROBE).exists()
+            kept += probe_path(run.path, humans).exists()
             continue
         try:
             if latent_dim(run.path) == 0:
@@ -751,7 +770,7 @@ def probe_runs(runs: Any, max_new: int | None = None) -> tuple[dict[Path, dict],
             notes.append(f"`{run.path.name}`: not probed (cap of {max_new} new probes reached)")
             continue
         try:
-            results[run.path] = probe_run(run.path, HUMANS, EPISODES, force=True)
+            results[run.path] = probe_run(run.path, humans, EPISODES, force=True)
             new += 1
         except Exception as err:  # an unreadable checkpoint: the rest of the report stands
             notes.append(f"`{run.path.name}`: probe failed ({type(err).__name__}: {err})")

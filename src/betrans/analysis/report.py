@@ -368,12 +368,19 @@ def write_report(
 
 
 def _probe_section(
-    runs: RunSet, out_dir: Path, max_probes: int | None, figure: bool = True
+    runs: RunSet,
+    out_dir: Path,
+    max_probes: int | None,
+    figure: bool = True,
+    humans: int | None = None,
 ) -> tuple:
     """The probe table's lines (with how to read it) and the probe figure's paths (none
-    without ``figure``)."""
-    results, notes = probe.probe_runs(runs, max_new=max_probes)
-    lines = [PROBE_TEXT, ""] + probe.probe_table(runs, results)
+    without ``figure``), from the probes on ``humans`` held-out humans (default
+    ``probe.HUMANS``)."""
+    humans = probe.HUMANS if humans is None else humans
+    results, notes = probe.probe_runs(runs, max_new=max_probes, humans=humans)
+    text = PROBE_TEXT.format(humans=humans, episodes=probe.EPISODES)
+    lines = [text, ""] + probe.probe_table(runs, results)
     lead = probe.lead_table(runs, results)
     if lead:
         lines += ["", LEAD_TEXT, "", *lead]
@@ -391,8 +398,8 @@ seeds whose latent knows more of the human hit more."""
 
 PROBE_TEXT = f"""\
 Does the latent add knowledge of the human's next target (the target of the next arrival
-still ahead) beyond what the state shows? On held-out humans ({probe.HUMANS} humans x
-{probe.EPISODES} episodes, played by the trained greedy robot), per phase, one MLP probe
+still ahead) beyond what the state shows? On held-out humans ({{humans}} humans x
+{{episodes}} episodes, played by the trained greedy robot), per phase, one MLP probe
 ({probe.HIDDEN} ReLU units, whitened inputs) is fit on half of the sessions and scored on the
 other half for each input: the observation s alone (**[s]**, its accuracy shown), s with the
 trained latent v, s with the same method's encoder as initialised from the run's seed (fed
@@ -421,6 +428,7 @@ def build_report(
     max_probes: int | None = None,
     figures: bool = True,
     before: Path | str | None = None,
+    probe_humans: int | None = None,
 ) -> Path:
     """Load the complete runs below ``runs_root``; write the figures (PNG + SVG) and
     ``report.md`` into ``out_dir``; return the report's path.
@@ -431,7 +439,9 @@ def build_report(
     ``figures=False``: the tables and verdicts only (no figure drawn, no robot played for
     the snapshots; seconds sooner). ``before``: the root of earlier runs of the same cells
     (say, those of an older version), whose verdicts and final scores the report sets beside
-    these (nothing of them is probed or drawn).
+    these (nothing of them is probed or drawn). ``probe_humans``: the probes on that many
+    held-out humans (``probe.probe_path``; default ``probe.HUMANS``), e.g. 512 where 128
+    resolve a gain too coarsely.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -444,7 +454,9 @@ def build_report(
         with np.errstate(divide="ignore", invalid="ignore"):
             figs = plots.all_figures(runs, m, out_dir)
         figs.update(robot_figures(runs, out_dir))
-    probe_lines, probe_paths = _probe_section(runs, out_dir, max_probes, figure=figures)
+    probe_lines, probe_paths = _probe_section(
+        runs, out_dir, max_probes, figure=figures, humans=probe_humans
+    )
     if probe_paths and figs is not None:
         figs["probe"] = probe_paths
     earlier = None

@@ -41,6 +41,14 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:
         "summary.md) between the summary markers of this file, e.g. README.md",
     )
     p.add_argument(
+        "--probe-humans",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the probes on N held-out humans (probe-N.json; made where missing, from the "
+        f"run's checkpoint; default {probe.HUMANS}: probe.json)",
+    )
+    p.add_argument(
         "--before",
         default=None,
         metavar="DIR",
@@ -63,10 +71,17 @@ def _report(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else root / "report"
     if args.max_probes is not None and args.max_probes < 0:
         raise ValueError(f"--max-probes must be an integer >= 0, got {args.max_probes}")
+    if args.probe_humans is not None and args.probe_humans < 2:
+        raise ValueError(f"--probe-humans must be an integer >= 2, got {args.probe_humans}")
     if args.before is not None and not Path(args.before).is_dir():
         raise ValueError(f"--before: no such folder: {args.before}")
     report = build_report(
-        root, out, max_probes=args.max_probes, figures=not args.no_figures, before=args.before
+        root,
+        out,
+        max_probes=args.max_probes,
+        figures=not args.no_figures,
+        before=args.before,
+        probe_humans=args.probe_humans,
     )
     print(f"report: {report}")
     if args.readme is not None:
@@ -90,7 +105,13 @@ def add_probe_parser(sub: argparse._SubParsersAction) -> None:
         ),
     )
     p.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folder(s)")
-    p.add_argument("--humans", type=int, default=None, help="held-out humans (default 128)")
+    p.add_argument(
+        "--humans",
+        type=int,
+        default=None,
+        help=f"held-out humans (default {probe.HUMANS}, written to probe.json; another "
+        "number N to probe-N.json, beside it)",
+    )
     p.add_argument("--episodes", type=int, default=None, help="episodes per human (default 5)")
     p.add_argument("--force", action="store_true", help="recompute a fresh probe.json too")
     add_trust_option(p)
