@@ -152,6 +152,25 @@ def test_the_command_prints_the_table_and_names_a_bad_flag(tmp_path, capsys):
         assert needle in capsys.readouterr().err
 
 
+def test_defaults_stands_for_the_default_columns_beside_the_partners_given(tmp_path, monkeypatch):
+    from betrans.cli import play as cli
+
+    seen = {}
+
+    def record(robots, partners, *args, **kw):
+        seen["labels"] = [p.label for p in partners]
+        raise SystemExit(0)  # the columns are what is asked here, not the scores
+
+    monkeypatch.setattr(cli, "benchmark", record)
+    argv = ["benchmark", SAC, "--partner", "defaults", "--partner", "alternator per=pass"]
+    with pytest.raises(SystemExit):
+        main([*argv, "--partner", "own", "--out", str(tmp_path), "--no-progress"])
+    assert seen["labels"] == list(transfer.PARTNERS)  # 'alternator per=pass', 'own' once each
+    with pytest.raises(SystemExit):
+        main(["benchmark", SAC, "--partner", "miss-seeker", "--partner", "defaults"])
+    assert seen["labels"] == ["miss-seeker", *(p for p in transfer.PARTNERS if p != "miss-seeker")]
+
+
 def test_robots_scored_in_worker_processes_score_the_same(tmp_path):
     partners = [parse_partner("lagged-follower")]
     robots = find_robots([SAC, ORACLE])

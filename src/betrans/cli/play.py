@@ -414,6 +414,14 @@ def _play(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``--partner defaults``: the default columns, beside the partners given with it
+DEFAULTS = "defaults"
+
+
+def _expand(spec: str) -> tuple[str, ...]:
+    return PARTNERS if spec.strip() == DEFAULTS else (spec,)
+
+
 def add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "benchmark",
@@ -435,7 +443,9 @@ def add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--partner", dest="partner_specs", action="append", default=None, metavar="'NAME K=V'",
         help="a partner to play against, its name and options (values JSON where they parse), "
-        "e.g. 'alternator per=pass'; 'own': the one the robot was trained with; repeatable "
+        "e.g. 'alternator per=pass'; 'own': the one the robot was trained with; "
+        f"'{DEFAULTS}': the default columns, so that --partner {DEFAULTS} --partner 'replay "
+        "dataset=NAME' adds one; repeatable, a partner given twice counted once "
         f"(default: {'; '.join(PARTNERS)})",
     )  # fmt: skip
     p.add_argument(
@@ -466,7 +476,8 @@ def _benchmark(args: argparse.Namespace) -> int:
         positive(f"--{flag}", getattr(args, flag))
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
         raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
-    specs = [parse_partner(t) for t in (args.partner_specs or PARTNERS)]
+    texts = [t for given in (args.partner_specs or [DEFAULTS]) for t in _expand(given)]
+    specs = [parse_partner(t) for t in dict.fromkeys(texts)]
     robots = find_robots(args.robots)
     named = tuple(s.name for s in specs if s.name and partners.imports_code(s.name))
     trusted = named + (("*",) if args.trust_partner else ())
