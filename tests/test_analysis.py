@@ -388,6 +388,29 @@ def test_a_report_sets_the_earlier_runs_of_its_cells_beside_its_own(tmp_path, ca
     assert "--before: no such folder" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "oracle_top, betrans, limit",
+    [
+        (1.0, "flat", "betrans does not reach the optimum: the method (flat below"),
+        (1.0, "rising", "betrans does not reach the optimum: the budget (still rising"),
+        (0.8, "flat", "betrans does not reach the optimum: the budget (the Oracle is below"),
+    ],
+)
+def test_a_claim_that_fails_says_what_limits_it(tmp_path, oracle_top, betrans, limit):
+    """The budget (the Oracle short too, or a curve still rising), else the method."""
+    for s in range(5):
+        make_run(tmp_path, "changing", "oracle", s, rise(2000, top=oracle_top, seed=s))
+        curve = rise(2000, top=0.8, seed=s) if betrans == "flat" else np.linspace(0, 0.8, 10)
+        make_run(tmp_path, "changing", "betrans", s, curve)
+    claims = evaluate_claims(Measures(load_runs(tmp_path), reps=200))
+    (c3,) = [c for c in claims if c.number == 3]
+    assert c3.verdict != "holds" and any(x.startswith(limit) for x in c3.limits), c3.limits
+    text = build_report(tmp_path, tmp_path / "report", reps=200, figures=False).read_text()
+    section = text[text.index("### Claim 3") : text.index("### Claim 4")]
+    assert "What limits it" in section and f"- {limit}" in section
+    assert "What limits it" not in text[text.index("### Claim 6") : text.index("### Claim 7")]
+
+
 def test_report_reports_claims_that_fail(tmp_path):
     """Verdicts follow the data: SAC at the optimum in fixed contradicts claim 1."""
     for s in range(5):

@@ -55,6 +55,13 @@ class Claim:
     parts: list[str] = field(default_factory=list)
     #: seeds of every group a part used
     seeds: list[int] = field(default_factory=list)
+    #: for each part that does not hold or is undecided: what limits it (``limit_of``)
+    limits: list[str] = field(default_factory=list)
+
+    def limited(self, line: str) -> None:
+        """Record what limits a part (once)."""
+        if line not in self.limits:
+            self.limits.append(line)
 
     def uses(self, *groups: Group | None) -> None:
         """Record the groups a part is measured on (their seed counts bound the verdict)."""
@@ -84,6 +91,27 @@ class Claim:
         return "holds"
 
 
+#: the three limits a part that does not hold can have (plus the seeds, when undecided)
+BUDGET, METHOD, SEEDS = "the budget", "the method", "the seeds"
+SLOWDOWN = "BeTrans's slow-down from N=5 to N=10"
+
+
+def limit_of(m: Measures, g: Group) -> str:
+    """What keeps ``g`` below the optimum band: the budget where the Oracle is below it too
+    (the runs are too short to show it reachable) or where ``g`` still rises at the end,
+    the seeds where its interval straddles the band, else the method (it has flattened
+    below the band: more of the same would not get there)."""
+    if not m.optimum_shown_reachable(g):
+        return f"{BUDGET} (the Oracle is below the optimum band too)"
+    if m.still_rising(g):
+        return (
+            f"{BUDGET} (still rising at the end: {m.late_gain(g).fmt()} over the last {LATE:.0%})"
+        )
+    if m.reaches(g) == "unclear":
+        return f"{SEEDS} (its interval straddles the optimum band)"
+    return f"{METHOD} (flat below the optimum band at the end)"
+
+
 def _expect_reach(m: Measures, claim: Claim, g: Group | None, name: str, want: bool) -> None:
     """A part: ``name`` reaches the optimum (want=True) or does not (want=False)."""
     if g is None:
@@ -104,6 +132,12 @@ def _expect_reach(m: Measures, claim: Claim, g: Group | None, name: str, want: b
         claim.add(UNCLEAR, line)
     else:
         claim.add(HOLDS if (r == "yes") == want else FAILS, line)
+    if want and r != "yes":
+        claim.limited(f"{name} does not reach the optimum: {limit_of(m, g)}")
+    elif not want and r == "yes":
+        claim.limited(f"{name} reaches the optimum, which the paper says it does not")
+    elif not want and r == "unclear":
+        claim.limited(f"{name}: {limit_of(m, g)}")
 
 
 def _rising(m: Measures, g: Group) -> str:
@@ -129,10 +163,22 @@ def _faster(m: Measures, claim: Claim, a: Group, b: Group | None, a_name: str, b
     a_level = (1 + stats.CONFIDENCE) / 2
     if p_less >= a_level:
         claim.add(HOLDS, line)
-    elif p_more >= a_level:
+        return
+    if p_more >= a_level:
         claim.add(FAILS, line)
+        claim.limited(f"{b_name} converges sooner than {a_name}: {METHOD}")
+        return
+    claim.add(UNCLEAR, line)
+    late = [x for x, g in ((a_name, a), (b_name, b)) if np.isinf(m.time(g).point)]
+    rising = [x for x, g in ((a_name, a), (b_name, b)) if m.still_rising(g)]
+    if rising:
+        claim.limited(
+            f"{a_name} vs {b_name} undecided: {BUDGET} ({', '.join(rising)} still rising)"
+        )
+    elif len(late) == 2:
+        claim.limited(f"{a_name} vs {b_name} undecided: {BUDGET} (neither converges within it)")
     else:
-        claim.add(UNCLEAR, line)
+        claim.limited(f"{a_name} vs {b_name} undecided: {SEEDS} (their times overlap)")
 
 
 def _ratio_interval(
@@ -170,14 +216,16 @@ def _ratio_part(
     ratio: tuple[float, float, float, float],
     band: tuple[float, float],
     text: str,
+    what: str = "the ratio",
 ) -> None:
     """A part on ``ratio`` (``_ratio_interval`` of T(num), T(den)) against ``band``, worded
-    ``text``."""
+    ``text``; ``what`` names the ratio where the part's limit is said."""
     if 0 in (m.time(num).point, m.time(den).point):
         claim.add(UNCLEAR, f"{text}: a time of 0 (in the band from the first evaluation) "
                   "leaves the ratio undefined")  # fmt: skip
+        claim.limited(f"{what}: {BUDGET} (evaluations too sparse to time it)")
         return
-    _in_band_part(claim, *ratio, band, text)
+    _in_band_part(claim, *ratio, band, text, what)
 
 
 def _in_band_part(
@@ -188,25 +236,31 @@ def _in_band_part(
     excluded: float,
     band: tuple[float, float],
     line: str,
+    what: str = "the ratio",
 ) -> None:
     """holds: the point estimate inside ``band`` and the interval excluding 0; fails: the
     interval misses ``band``; else unclear (an interval that merely overlaps the band). Either
     decision needs at most 2.5% of the resamples ``excluded`` (neither time reached there)."""
     if not np.isfinite(point):
         claim.add(FAILS, f"{line}: a convergence time is 'not reached'")
+        claim.limited(f"{what}: {METHOD} (a convergence time is not reached, the curve flat)")
         return
     if np.isnan(lo) or np.isnan(hi):
         claim.add(UNCLEAR, line)
+        claim.limited(f"{what}: {BUDGET} (no resample has both times reached)")
         return
     line = f"{line}; {excluded:.0%} of resamples had neither time reached (left out)"
     if excluded > (1 - stats.CONFIDENCE) / 2:
         claim.add(UNCLEAR, line)
+        claim.limited(f"{what}: {BUDGET} (neither time is reached in {excluded:.0%} of resamples)")
     elif hi < band[0] or lo > band[1]:
         claim.add(FAILS, line)
+        claim.limited(f"{what}: {METHOD} (its interval misses the stated band)")
     elif band[0] <= point <= band[1] and lo > 0:
         claim.add(HOLDS, line)
     else:
         claim.add(UNCLEAR, line)
+        claim.limited(f"{what}: {SEEDS} (its interval overlaps the stated band)")
 
 
 # ------------------------------------------------------------------------------ the claims
@@ -262,10 +316,16 @@ def claim2(m: Measures) -> Claim:
     )
     if lo >= 1 - TOL:
         c.add(HOLDS, line)
-    elif hi < 1 - TOL:
-        c.add(FAILS, line)
     else:
-        c.add(UNCLEAR, line)
+        c.add(FAILS if hi < 1 - TOL else UNCLEAR, line)
+        cause = (
+            f"{BUDGET} (betrans still rising in noisy)"
+            if m.still_rising(noisy)
+            else f"{METHOD} (noise costs betrans more than {TOL:.0%})"
+            if hi < 1 - TOL
+            else f"{SEEDS} (the ratio's interval straddles {1 - TOL:.2f})"
+        )
+        c.limited(f"betrans's noisy/fixed ratio: {cause}")
     # robust means good under noise, not only as good as without: the optimum band too
     _expect_reach(m, c, noisy, "betrans (noisy)", want=True)
     return c
@@ -331,7 +391,13 @@ def claim4(m: Measures) -> Claim:
 
 def _sign_part(claim: Claim, line: str, lo: float, hi: float) -> None:
     """A part: holds when the interval [lo, hi] is wholly > 0, fails when wholly <= 0."""
-    claim.add(HOLDS if lo > 0 else FAILS if hi <= 0 else UNCLEAR, line)
+    part = HOLDS if lo > 0 else FAILS if hi <= 0 else UNCLEAR
+    claim.add(part, line)
+    what = line.split(" [")[0].rsplit(" ", 1)[0]  # "gap in long-history +0.12 [..]" -> name
+    if part == FAILS:
+        claim.limited(f"{what}: {METHOD} (its interval is wholly <= 0)")
+    elif part == UNCLEAR:
+        claim.limited(f"{what}: {SEEDS} (its interval spans 0)")
 
 
 def _pair(groups: list[Group], key: str, a, b) -> tuple[Group, Group] | None:
@@ -385,18 +451,22 @@ def claim5(m: Measures) -> Claim:
     ]  # fmt: skip
     if stalled:
         c.add(FAILS, f"{times}: BeTrans does not converge at {', '.join(stalled)}")
+        c.limited(f"{SLOWDOWN}: {METHOD} (BeTrans flat short of the optimum at "
+                  f"{', '.join(stalled)})")  # fmt: skip
         return c
     if unknown := [n for n in never if n in short]:
         c.add(UNCLEAR, f"{times}: the Oracle is below the optimum band at {', '.join(unknown)}")
+        c.limited(f"{SLOWDOWN}: {BUDGET} (the Oracle is below the optimum band too)")
         return c
     if never:
         rising = "; ".join(f"{n}: {_rising(m, g)}" for n, g in ((a, g5), (b, g10)) if n in never)
         c.add(UNCLEAR, f"{times}: BeTrans does not converge at {', '.join(never)} but is "
               f"still rising ({rising})")  # fmt: skip
+        c.limited(f"{SLOWDOWN}: {BUDGET} (BeTrans still rising at {', '.join(never)})")
         return c
     ratio = _ratio_interval(m, g10, g5, lambda a, b: a / b - 1)
     text = f"{times} env steps; increase {_fmt_ratio(*ratio[:3])} (paper 0.31)"
-    _ratio_part(m, c, g10, g5, ratio, ABOUT_31, text)
+    _ratio_part(m, c, g10, g5, ratio, ABOUT_31, text, SLOWDOWN)
     return c
 
 
@@ -463,17 +533,21 @@ def claim7(m: Measures) -> Claim:
         )
         ratio = _ratio_interval(m, d, k, _speed_up)
         line = f"{head} {_fmt_ratio(*ratio[:3])}"
+        what = f"the discrete latent's speed-up ({describe_variant(v)})"
         if np.isfinite(m.time(d).point) and not np.isfinite(m.time(k).point):
             c.add(UNCLEAR, f"{line}: continuous never converged, the speed-up is unmeasured")
+            c.limited(f"{what}: {BUDGET} (the continuous latent never converges within it)")
             continue
         if not np.isfinite(m.time(d).point) and not m.optimum_shown_reachable(d):
             c.add(UNCLEAR, f"{line}: the Oracle is below the optimum band: runs too short")
+            c.limited(f"{what}: {BUDGET} (the Oracle is below the optimum band too)")
             continue
         if not np.isfinite(m.time(d).point) and m.still_rising(d):
             why = _rising(m, d)
             c.add(UNCLEAR, f"{line}: discrete never converged but is still rising ({why})")
+            c.limited(f"{what}: {BUDGET} (the discrete latent still rising)")
             continue
-        _ratio_part(m, c, d, k, ratio, FASTER_24_46, line)
+        _ratio_part(m, c, d, k, ratio, FASTER_24_46, line, what)
     return c
 
 

@@ -269,6 +269,14 @@ def _claim_section(c: Claim) -> list[str]:
     ]
     lines += [f"- {m}" for m in c.measured] or ["- nothing measurable"]
     lines += ["", f"**Verdict (claim {c.number}): {c.verdict}**", ""]
+    if c.limits and c.verdict != "holds":
+        lines += [
+            "What limits it (the budget: the Oracle is below the optimum too, or the curve "
+            "still rises; the method: it has flattened short of what the claim says; the "
+            "seeds: an interval that 10 seeds leave undecided):",
+            "",
+        ]
+        lines += [f"- {x}" for x in c.limits] + [""]
     return lines
 
 
