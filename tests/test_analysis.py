@@ -324,10 +324,21 @@ def _verdicts(report_text):
 def test_build_report_paper_shaped_grid(tmp_path):
     paper_grid(tmp_path / "runs")
     make_run(tmp_path / "runs", "fixed", "sac", 9, np.zeros(10), done=False)
-    out = tmp_path / "report"
-    path = build_report(tmp_path / "runs", out, reps=300)
+    out, doc = tmp_path / "report", tmp_path / "docs" / "results.md"
+    path = build_report(tmp_path / "runs", out, reps=300, doc=doc)
     assert path == out / "report.md"
     text = path.read_text()
+    # the same report as a document elsewhere, its figures' PNGs beside it
+    import re
+
+    link = re.compile(r"!\[(\w+)\]\((\w+)\.png\) \(\[svg\]\(\w+\.svg\)\)")
+    assert doc.read_text() == link.sub(r"![\1](figures/results-\2.png)", text)
+    shown = doc.read_text()
+    assert "![learning_curves](figures/results-learning_curves.png)" in shown
+    assert (doc.parent / "figures" / "results-learning_curves.png").read_bytes() == (
+        out / "learning_curves.png"
+    ).read_bytes()
+    assert "[svg]" not in shown and "\nBuilt " in text
     for name in ("learning_curves", "sweep_travel_steps", "sweep_targets", "latent"):
         assert (out / f"{name}.png").stat().st_size > 1000
         assert (out / f"{name}.svg").exists()

@@ -26,7 +26,7 @@ from betrans.analysis.measures import (
 from betrans.analysis.robot_figures import robot_figures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, Group, RunSet, load_runs
 from betrans.partners import describe
-from betrans.rundir import atomic_write_text
+from betrans.rundir import atomic_write_bytes, atomic_write_text
 
 DEFINITIONS = f"""\
 - **Score**: held-out hit rate = return / passes (1 = every pass intercepted), per
@@ -83,10 +83,19 @@ def _header(runs: RunSet) -> list[str]:
     n_runs = len(runs.runs)
     seeds = [len(g.runs) for g in runs.groups]
     budgets = sorted({r.steps for r in runs.runs})
+    from datetime import UTC, datetime
+
+    from betrans import __version__, provenance
+
+    built = datetime.now(UTC).strftime("%Y-%m-%d %H:%M")
+    commit = provenance.source_commit()
     lines = [
         "# BeTrans reproduction report",
         "",
         f"Runs root: `{runs.root}`",
+        "",
+        f"Built {built} UTC by betrans {__version__} ({_commit_text(commit)}); what trained "
+        'each group, when and where: "Provenance" below.',
         "",
         f"- run folders found: {n_runs + len(runs.incomplete)} "
         f"({n_runs} complete, {len(runs.incomplete)} incomplete, invalid or duplicate and not "
@@ -115,6 +124,10 @@ def _header(runs: RunSet) -> list[str]:
         if len(runs.incomplete) > len(shown):
             lines.append(f"- ... and {len(runs.incomplete) - len(shown)} more")
     return lines
+
+
+def _commit_text(commit: str | None) -> str:
+    return f"commit `{commit[:7]}{commit[40:]}`" if commit else "not a git checkout"
 
 
 def _span(values: list[str]) -> str:
@@ -437,6 +450,7 @@ def build_report(
     figures: bool = True,
     before: Path | str | None = None,
     probe_humans: int | None = None,
+    doc: Path | str | None = None,
 ) -> Path:
     """Load the complete runs below ``runs_root``; write the figures (PNG + SVG) and
     ``report.md`` into ``out_dir``; return the report's path.
@@ -449,7 +463,8 @@ def build_report(
     (say, those of an older version), whose verdicts and final scores the report sets beside
     these (nothing of them is probed or drawn). ``probe_humans``: the probes on that many
     held-out humans (``probe.probe_path``; default ``probe.HUMANS``), e.g. 512 where 128
-    resolve a gain too coarsely.
+    resolve a gain too coarsely. ``doc``: also write the report there, its figures' PNGs
+    beside it (``write_doc``), e.g. ``docs/results.md``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -474,4 +489,26 @@ def build_report(
             print(f"betrans report: left out {path}: {why}", file=sys.stderr)
         old_m = Measures(old, reps=reps, seed=seed)
         earlier = Earlier(old, old_m, evaluate_claims(old_m))
-    return write_report(runs, m, out_dir, figs, probe_lines, earlier)
+    path = write_report(runs, m, out_dir, figs, probe_lines, earlier)
+    if doc is not None:
+        write_doc(path, Path(doc), figs or {})
+    return path
+
+
+def write_doc(report: Path, doc: Path, figs: dict[str, list[Path]]) -> Path:
+    """The report as a document elsewhere (``doc``, e.g. docs/results.md): its text, with
+    each figure's PNG copied to ``<doc's folder>/figures/<doc's stem>-<name>.png`` and linked
+    from there (the SVGs stay beside report.md)."""
+    text = report.read_text()
+    folder = doc.parent / "figures"
+    for name, paths in figs.items():
+        png, svg = paths
+        target = folder / f"{doc.stem}-{png.name}"
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(target, png.read_bytes())
+        text = text.replace(
+            f"![{name}]({png.name}) ([svg]({svg.name}))",
+            f"![{name}]({target.relative_to(doc.parent).as_posix()})",
+        )
+    atomic_write_text(doc, text)
+    return doc

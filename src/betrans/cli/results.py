@@ -49,6 +49,13 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:
         f"run's checkpoint; default {probe.HUMANS}: probe.json)",
     )
     p.add_argument(
+        "--doc",
+        default=None,
+        metavar="PATH",
+        help="also write report.md to PATH (e.g. docs/results.md), its figures as PNGs in "
+        "PATH's folder/figures/<PATH's stem>-<name>.png",
+    )
+    p.add_argument(
         "--before",
         default=None,
         metavar="DIR",
@@ -82,8 +89,9 @@ def _report(args: argparse.Namespace) -> int:
         figures=not args.no_figures,
         before=args.before,
         probe_humans=args.probe_humans,
+        doc=args.doc,
     )
-    print(f"report: {report}")
+    print(f"report: {report}" + (f" (and {args.doc})" if args.doc else ""))
     if args.readme is not None:
         changed = write_readme(args.readme, (out / SUMMARY).read_text())
         print(f"{args.readme}: summary {'rewritten' if changed else 'unchanged'}")
