@@ -272,7 +272,7 @@ def test_probe_takes_trust_partner(own_partner_run, capsys):
     assert run_cli(argv) == 2
     assert "--trust-partner" in capsys.readouterr().err and _imports() == 0
     assert run_cli([*argv, "--trust-partner"]) == 0, capsys.readouterr().err
-    assert (own_partner_run / "probe.json").exists() and _imports() == 1
+    assert (own_partner_run / "probe-4.json").exists() and _imports() == 1
 
 
 # ---------------------------------------------------------------------------- pre-training
