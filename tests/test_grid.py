@@ -4,6 +4,7 @@ and trains the seeds of a cell as one population (on Ray: tests/learning/test_ra
 import dataclasses
 import json
 import os
+import shlex
 import shutil
 import signal
 import subprocess
@@ -276,6 +277,9 @@ def test_killed_grid_leaves_no_orphan_workers_and_resumes(tmp_path):
     s = summary(tmp_path)
     assert "running" not in {e["status"] for e in s.values()}
     assert {s[k]["status"] for k in killed} == {"done"}
+    # a grid worker's run records the command that started the grid
+    made = json.loads((runs[0] / DONE).read_text())["made"]
+    assert made["command"] == shlex.join(["betrans", *argv[3:]])
 
 
 @pytest.mark.skipif(os.name != "posix", reason="forkserver is POSIX's")
