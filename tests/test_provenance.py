@@ -33,6 +33,7 @@ def test_a_run_of_the_cli_records_its_command_date_commit_and_machine(tmp_path, 
     assert before <= finished <= datetime.now(UTC) + timedelta(seconds=1)
     assert made["betrans"] == __version__
     assert made["commit"] is None or re.fullmatch(r"[0-9a-f]{40}(\+dirty)?", made["commit"])
+    assert made["commit"] == provenance.IMPORTED_COMMIT  # what this process runs, not HEAD now
     assert made["machine"]["cores"] == os.cpu_count()
     assert set(made["machine"]["isa"]) <= set(provenance.ISA.values())
     assert made["machine"]["cpu"] and made["torch"] and made["python"]

@@ -5,9 +5,11 @@ machine. ``made()`` gathers them when a run finishes (``rundir.write_done``):
 
     finished    UTC time, to the second
     betrans     the library's version
-    commit      the git commit of betrans's source, with ``+dirty`` when the package's files
-                differ from it; null outside a git checkout (an installed wheel: the version
-                says it then)
+    commit      the git commit of betrans's source as this process imported it (read when
+                this module is first imported, which training does before it starts: a
+                later commit does not change what a running grid's workers run), with
+                ``+dirty`` when the package's files differed from it; null outside a git
+                checkout (an installed wheel: the version says it then)
     command     the betrans command line that made it (``BETRANS_COMMAND``, set by the CLI
                 and inherited by grid workers); null when training was called from Python
     machine     the CPU's model name, its logical cores, the speed-setting instruction sets
@@ -108,6 +110,10 @@ def cpu_isa() -> list[str]:
     return [name for flag, name in ISA.items() if flag in flags]
 
 
+#: the commit of the source this process imported (``source_commit`` at import)
+IMPORTED_COMMIT = source_commit()
+
+
 def made() -> dict[str, Any]:
     """The ``made`` record of a run finishing now (see the module's text)."""
     from betrans import __version__
@@ -125,7 +131,7 @@ def made() -> dict[str, Any]:
     return {
         "finished": datetime.now(UTC).isoformat(timespec="seconds"),
         "betrans": __version__,
-        "commit": source_commit(),
+        "commit": IMPORTED_COMMIT,
         "command": os.environ.get(COMMAND_ENV),
         "machine": {
             "cpu": cpu_model(),
