@@ -15,8 +15,9 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 # The tests' folders (tmp_path) in memory where the machine has room there: the suite's runs
-# write, fsync and rename a few thousand small files, ~7 ms each on a virtual disk and ~0.04 ms
-# on tmpfs. pyproject's tmp_path_retention_policy removes a passed test's folder at once, so
+# write, fsync and rename a few thousand small files, ~7 ms each on a virtual disk that other
+# work keeps busy and ~0.04 ms on tmpfs (on an idle disk the suite takes as long either way).
+# pyproject's tmp_path_retention_policy removes a passed test's folder at once, so
 # what stays in memory is what the tests in flight hold (and a failed test's, to inspect).
 # Set PYTEST_DEBUG_TEMPROOT (or --basetemp) to put them elsewhere.
 SHM, SHM_FREE = Path("/dev/shm"), 8 << 30
