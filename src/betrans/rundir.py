@@ -136,8 +136,8 @@ def write_metrics_csv(path: Path, rows: list[dict[str, Any]]) -> None:
 
 
 #: what ``export_results`` keeps of a complete run: all the analysis reads, no checkpoint
-#: (and every probe of other settings, ``probe_files``)
-RESULTS = (CONFIG, METRICS, RETURNS, PROBE)
+#: (with every probe file, ``probe_files``)
+RESULTS = (CONFIG, METRICS, RETURNS)
 
 
 def probe_files(run_dir: Path) -> list[Path]:
@@ -167,9 +167,9 @@ def export_results(src: Path | str, dest: Path | str) -> list[Path]:
         out.mkdir(parents=True, exist_ok=True)
         remove_dead_temps(out)  # an export killed mid-way left them
         (out / DONE).unlink(missing_ok=True)  # complete again only once every file is in
-        for name in dict.fromkeys([*RESULTS, *(p.name for p in probe_files(run))]):
-            if (run / name).is_file():
-                atomic_write_bytes(out / name, (run / name).read_bytes())
+        for path in [*(run / name for name in RESULTS), *probe_files(run)]:
+            if path.is_file():
+                atomic_write_bytes(out / path.name, path.read_bytes())
         atomic_write_bytes(out / DONE, done.read_bytes())
         written.append(out)
     return written

@@ -382,18 +382,18 @@ def claim4(m: Measures) -> Claim:
             + f"; gap {g1 if e == 'fixed' else g4:+.3f}"
         )
     lo, hi = stats.percentile_interval(dist[:, 1] - dist[:, 0])
-    _sign_part(c, f"widening of the gap {Interval(g4 - g1, lo, hi).fmt()}", lo, hi)
+    _sign_part(c, "widening of the gap", Interval(g4 - g1, lo, hi))
     # a gap that widens from behind (-0.05 to -0.01) is not BeTrans pulling ahead: it must lead
     lo, hi = stats.percentile_interval(dist[:, 1])
-    _sign_part(c, f"gap in long-history {Interval(g4, lo, hi).fmt()}", lo, hi)
+    _sign_part(c, "gap in long-history", Interval(g4, lo, hi))
     return c
 
 
-def _sign_part(claim: Claim, line: str, lo: float, hi: float) -> None:
-    """A part: holds when the interval [lo, hi] is wholly > 0, fails when wholly <= 0."""
-    part = HOLDS if lo > 0 else FAILS if hi <= 0 else UNCLEAR
-    claim.add(part, line)
-    what = line.split(" [")[0].rsplit(" ", 1)[0]  # "gap in long-history +0.12 [..]" -> name
+def _sign_part(claim: Claim, what: str, x: Interval) -> None:
+    """A part on ``what``: holds when the interval of ``x`` is wholly > 0, fails when wholly
+    <= 0."""
+    part = HOLDS if x.lo > 0 else FAILS if x.hi <= 0 else UNCLEAR
+    claim.add(part, f"{what} {x.fmt()}")
     if part == FAILS:
         claim.limited(f"{what}: {METHOD} (its interval is wholly <= 0)")
     elif part == UNCLEAR:

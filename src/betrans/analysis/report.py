@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import sys
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from betrans import __version__, provenance
 from betrans import methods as registry
 from betrans.analysis import figures as plots
 from betrans.analysis import probe, stats, summary
@@ -83,12 +85,8 @@ def _header(runs: RunSet) -> list[str]:
     n_runs = len(runs.runs)
     seeds = [len(g.runs) for g in runs.groups]
     budgets = sorted({r.steps for r in runs.runs})
-    from datetime import UTC, datetime
-
-    from betrans import __version__, provenance
-
     built = datetime.now(UTC).strftime("%Y-%m-%d %H:%M")
-    commit = provenance.source_commit()
+    commit = provenance.IMPORTED_COMMIT  # the code building this report
     lines = [
         "# BeTrans reproduction report",
         "",
@@ -126,8 +124,13 @@ def _header(runs: RunSet) -> list[str]:
     return lines
 
 
+def _short(commit: str) -> str:
+    """A commit as the report shows it: 7 hex digits, ``+dirty`` kept."""
+    return commit[:7] + commit[40:]
+
+
 def _commit_text(commit: str | None) -> str:
-    return f"commit `{commit[:7]}{commit[40:]}`" if commit else "not a git checkout"
+    return f"commit `{_short(commit)}`" if commit else "not a git checkout"
 
 
 def _span(values: list[str]) -> str:
@@ -148,10 +151,9 @@ def _provenance_table(runs: RunSet) -> list[str]:
     ]
     for g in runs.groups:
         made = [r.made for r in g.runs if r.made]
-        versions = sorted({r.version or "?" for r in g.runs}, key=_version_key)
         if made:
             dates = sorted(str(x.get("finished", ""))[:10] for x in made)
-            commits = sorted({str(x.get("commit") or "no checkout")[:7] + _dirty(x) for x in made})
+            commits = sorted({_short(str(x.get("commit") or "no checkout")) for x in made})
             machines = sorted({_machine(x.get("machine")) for x in made})
             loads = [v for x in made if (v := _load(x)) is not None]
             load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "-"
@@ -173,7 +175,7 @@ def _provenance_table(runs: RunSet) -> list[str]:
         wall = f"{float(np.median(walls)):.0f}" if walls else "-"
         lines.append(
             f"| {g.experiment} | {describe_variant(g.variant)} | {g.label} | {len(g.runs)} "
-            f"| {', '.join(versions)} | {_span(dates)} | {', '.join(commits)} "
+            f"| {_versions(g)} | {_span(dates)} | {', '.join(commits)} "
             f"| {'; '.join(machines)} | {load} | {wall} | {cmd} |"
         )
     if commands:
@@ -185,10 +187,6 @@ def _provenance_table(runs: RunSet) -> list[str]:
 def _version_key(v: str) -> tuple:
     parts = v.split(".")
     return tuple(int(p) if p.isdigit() else -1 for p in parts)
-
-
-def _dirty(made: dict) -> str:
-    return "+dirty" if str(made.get("commit") or "").endswith("+dirty") else ""
 
 
 def _load(made: dict) -> float | None:
@@ -501,10 +499,11 @@ def write_doc(report: Path, doc: Path, figs: dict[str, list[Path]]) -> Path:
     from there (the SVGs stay beside report.md)."""
     text = report.read_text()
     folder = doc.parent / "figures"
+    if figs:
+        folder.mkdir(parents=True, exist_ok=True)
     for name, paths in figs.items():
         png, svg = paths
         target = folder / f"{doc.stem}-{png.name}"
-        folder.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(target, png.read_bytes())
         text = text.replace(
             f"![{name}]({png.name}) ([svg]({svg.name}))",

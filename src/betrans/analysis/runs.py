@@ -335,14 +335,10 @@ def load_run(path: Path) -> Run:
         env_step=env_step,
         returns=returns,
         train=train,
-        version=_text(doc.get("betrans_version")),
+        version=None if (v := doc.get("betrans_version")) is None else str(v),
         made=made if isinstance(made := done.get(MADE), dict) else None,
         wall_s=float(w) if isinstance(w := done.get("wall_s"), int | float) else None,
     )
-
-
-def _text(value: Any) -> str | None:
-    return value if isinstance(value, str) else None
 
 
 def _rel(path: Path, root: Path) -> str:

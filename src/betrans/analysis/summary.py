@@ -14,7 +14,6 @@ from betrans import methods as registry
 from betrans.analysis.claims import Claim
 from betrans.analysis.measures import Measures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, RunSet
-from betrans.rundir import CONFIG
 
 BEGIN = "<!-- begin: betrans report summary (generated; do not edit) -->"
 END = "<!-- end: betrans report summary -->"
@@ -93,16 +92,11 @@ def verdict_lines(claims: list[Claim]) -> list[str]:
 
 
 def versions(runs: RunSet) -> str:
-    """The betrans versions that trained the runs, as their config.json records them, with
-    how many runs each: ``0.4.0 (110 runs), 0.5.0 (280 runs)``."""
-    import json
-
+    """The betrans versions that trained the runs, as their config.json records them
+    (``Run.version``), with how many runs each: ``0.4.0 (110 runs), 0.5.0 (280 runs)``."""
     counts: dict[str, int] = {}
     for r in runs.runs:
-        try:
-            v = str(json.loads((r.path / CONFIG).read_text()).get("betrans_version", "unknown"))
-        except (OSError, ValueError):
-            v = "unknown"
+        v = r.version or "unknown"
         counts[v] = counts.get(v, 0) + 1
     return ", ".join(f"{v} ({n} runs)" for v, n in sorted(counts.items()))
 
