@@ -422,6 +422,107 @@ def test_a_claim_that_fails_says_what_limits_it(tmp_path, oracle_top, betrans, l
     assert "What limits it" not in text[text.index("### Claim 6") : text.index("### Claim 7")]
 
 
+def test_a_note_sits_under_its_claims_verdict_and_a_bad_notes_file_is_named(tmp_path, capsys):
+    """``--notes``: each '## Claim N' section set under claim N's verdict, the preface left
+    out; a heading that is not a claim, or one given twice, names the file and the heading."""
+    from betrans.analysis.report import read_notes
+    from betrans.cli import main
+
+    for s in range(5):
+        make_run(tmp_path / "runs", "fixed", "oracle", s, rise(3000, seed=s))
+    notes = tmp_path / "notes.md"
+    notes.write_text(
+        "# Notes\n\nA preface for the file's readers.\n\n## Claim 3\nThe latent now\n"
+        "knows the target.\n\n## Claim 1\n\nUnchanged.\n"
+    )
+    assert read_notes(notes) == {3: "The latent now knows the target.", 1: "Unchanged."}
+    out = tmp_path / "report"
+    argv = ["report", str(tmp_path / "runs"), "--out", str(out), "--no-figures"]
+    assert main([*argv, "--max-probes", "0", "--notes", str(notes)]) == 0
+    text = (out / "report.md").read_text()
+    claim3 = text[text.index("### Claim 3") : text.index("### Claim 4")]
+    verdict = claim3.index("**Verdict (claim 3)")
+    assert claim3.index("What changed, and why: The latent now knows the target.") > verdict
+    assert "What changed, and why: Unchanged." in text[: text.index("### Claim 2")]
+    assert "What changed" not in text[text.index("### Claim 4") :] and "preface" not in text
+    for body, needle in [
+        ("## Claim 8\nx\n", "'## Claim 8': not a claim"),
+        ("## Claim 2\nx\n## Claim 2\ny\n", "'## Claim 2': given twice"),
+        ("## Results\nx\n", "the heading '## Results' is not '## Claim N'"),
+    ]:
+        notes.write_text(body)
+        capsys.readouterr()
+        assert main([*argv, "--notes", str(notes)]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and str(notes) in err, err
+    assert main([*argv, "--notes", str(tmp_path / "none.md")]) == 2
+    assert "--notes: no such file" in capsys.readouterr().err
+
+
+def test_the_report_shows_each_transfer_table_with_what_scored_it(tmp_path, capsys):
+    """``--transfer``: every transfer.json below the folder as a table (its cells recomputed
+    from the scores), with the dates, commits, machines and commands of its scores."""
+    from betrans.analysis import transfer
+    from betrans.cli import main
+
+    for s in range(5):
+        make_run(tmp_path / "runs", "fixed", "oracle", s, rise(3000, seed=s))
+    made = {
+        "finished": "2026-03-0{}T10:00:00+00:00",
+        "commit": "abcdef0123456789abcdef0123456789abcdef01",
+        "command": "betrans benchmark runs/fixed",
+        "machine": {"cpu": "AMD EPYC", "isa": ["AVX2"], "cores": 2, "load_1min": 1.5},
+    }
+    hits = [0.2, 0.9, 0.5, 0.6, 0.55]
+    doc = {
+        "partners": ["own", "alternator"],
+        "robots": {
+            f"r{s}": {
+                "experiment": "fixed",
+                "preset": "fixed",
+                "variant": [["preset", "fixed"]],
+                "method": "sac",
+                "name": "SAC",
+                "seed": s,
+                "keys": [f"own{s}", f"alt{s}"],
+            }
+            for s in range(5)
+        },
+        "scores": {
+            f"own{s}": {"hit_rate": h, "made": made | {"finished": made["finished"].format(s + 1)}}
+            for s, h in enumerate(hits)
+        },
+    }
+    doc["scores"]["alt0"] = {"hit_rate": 0.1}
+    doc["scores"]["stale"] = {"hit_rate": 0.0, "made": made | {"commit": "0" * 40}}
+    (tmp_path / "transfer" / "fixed").mkdir(parents=True)
+    (tmp_path / "transfer" / "fixed" / transfer.TABLE_JSON).write_text(json.dumps(doc))
+    out = tmp_path / "report"
+    argv = ["report", str(tmp_path / "runs"), "--out", str(out), "--no-figures"]
+    assert main([*argv, "--max-probes", "0", "--transfer", str(tmp_path / "transfer")]) == 0
+    text = (out / "report.md").read_text()
+    section = text[text.index("## Zero-shot transfer") : text.index("## Figures")]
+    assert f"### `{tmp_path / 'transfer' / 'fixed'}/`" in section
+    line = (
+        "5 robots x 2 partners; scored 2026-03-01 ... 2026-03-05 (5) UTC by abcdef0 on AMD "
+        "EPYC (AVX2), 2 cores (load 1.5-1.5); 1 of 6 scores without a record; "
+        "`betrans benchmark runs/fixed`"
+    )
+    assert line in section  # the score of no robot of the table (stale) is not counted
+    point = trim_mean(hits, 0.25)
+    assert f"| fixed | fixed | SAC | 5 | {point:.3f} [" in section and "| 0.100 |" in section
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main([*argv, "--transfer", str(empty)]) == 0
+    assert f"No transfer.json below `{empty}`" in (out / "report.md").read_text()
+    (tmp_path / "transfer" / "fixed" / transfer.TABLE_JSON).write_text('{"robots": 1}')
+    capsys.readouterr()
+    assert main([*argv, "--transfer", str(tmp_path / "transfer")]) == 2
+    assert "is not a transfer table" in capsys.readouterr().err
+    assert main([*argv, "--transfer", str(tmp_path / "nowhere")]) == 2
+    assert "--transfer: no such folder" in capsys.readouterr().err
+
+
 def test_report_reports_claims_that_fail(tmp_path):
     """Verdicts follow the data: SAC at the optimum in fixed contradicts claim 1."""
     for s in range(5):

@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pytest
 
+from betrans import __version__
 from betrans.analysis import stats, transfer
 from betrans.analysis.transfer import PartnerSpec, benchmark, find_robots, parse_partner
 from betrans.cli import main
@@ -52,6 +53,8 @@ def test_each_score_is_the_evaluation_of_betrans_evaluate(tmp_path, capsys):
             assert main(argv) == 0
             expected = json.loads(capsys.readouterr().out)["hit_rate"]
             assert doc["scores"][key]["hit_rate"] == pytest.approx(expected, abs=1e-12)
+            made = doc["scores"][key]["made"]  # when, by what and where it was scored
+            assert made["betrans"] == __version__ and made["machine"]["cores"] >= 1
     rows = {row["name"]: row for row in doc["table"]}
     assert set(rows) == {"SAC", "Oracle"}
     assert all(r["cells"][0][3] == 1 for r in rows.values())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sys
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -13,8 +14,8 @@ import numpy as np
 from betrans import __version__, provenance
 from betrans import methods as registry
 from betrans.analysis import figures as plots
-from betrans.analysis import probe, stats, summary
-from betrans.analysis.claims import MIN_SEEDS, Claim, evaluate_claims
+from betrans.analysis import probe, stats, summary, transfer
+from betrans.analysis.claims import CLAIMS, MIN_SEEDS, Claim, evaluate_claims
 from betrans.analysis.measures import (
     LATE,
     OPTIMUM,
@@ -28,7 +29,7 @@ from betrans.analysis.measures import (
 from betrans.analysis.robot_figures import robot_figures
 from betrans.analysis.runs import MAIN_EXPERIMENTS, Group, RunSet, load_runs
 from betrans.partners import describe
-from betrans.rundir import atomic_write_bytes, atomic_write_text
+from betrans.rundir import RunFolderError, atomic_write_bytes, atomic_write_text, read_json
 
 DEFINITIONS = f"""\
 - **Score**: held-out hit rate = return / passes (1 = every pass intercepted), per
@@ -139,6 +140,30 @@ def _span(values: list[str]) -> str:
     return ", ".join(seen) if len(seen) <= 3 else f"{seen[0]} ... {seen[-1]} ({len(seen)})"
 
 
+@dataclass
+class MadeSummary:
+    """What a set of ``made`` records says, as the provenance tables show it."""
+
+    dates: list[str]  # the UTC dates, sorted
+    commits: list[str]
+    machines: list[str]
+    load: str  # the 1-min load's range, "-" where none was recorded
+    commands: list[str]  # in order of first appearance
+
+
+def summarise_made(made: list[dict]) -> MadeSummary:
+    """The dates, commits, machines, load and commands of ``made`` records (a run's DONE
+    ``made``, a transfer score's)."""
+    loads = [v for x in made if (v := _load(x)) is not None]
+    return MadeSummary(
+        dates=sorted(str(x.get("finished", ""))[:10] for x in made),
+        commits=sorted({_short(str(x.get("commit") or "no checkout")) for x in made}),
+        machines=sorted({_machine(x.get("machine")) for x in made}),
+        load=f"{min(loads):.1f}-{max(loads):.1f}" if loads else "-",
+        commands=list(dict.fromkeys(c for x in made if (c := x.get("command")))),
+    )
+
+
 def _provenance_table(runs: RunSet) -> list[str]:
     """Per group: the betrans version, the dates, commits and machines that trained its
     runs (their DONE's ``made``; "not recorded" for runs that finished before betrans kept
@@ -152,21 +177,12 @@ def _provenance_table(runs: RunSet) -> list[str]:
     for g in runs.groups:
         made = [r.made for r in g.runs if r.made]
         if made:
-            dates = sorted(str(x.get("finished", ""))[:10] for x in made)
-            commits = sorted({_short(str(x.get("commit") or "no checkout")) for x in made})
-            machines = sorted({_machine(x.get("machine")) for x in made})
-            loads = [v for x in made if (v := _load(x)) is not None]
-            load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "-"
-            used = []
-            for x in made:
-                if (c := x.get("command")) and c not in used:
-                    used.append(c)
-            refs = []
-            for c in used:
+            m = summarise_made(made)
+            dates, commits, machines, load = m.dates, m.commits, m.machines, m.load
+            for c in m.commands:
                 if c not in commands:
                     commands.append(c)
-                refs.append(f"[{commands.index(c) + 1}]")
-            cmd = " ".join(refs) or "-"
+            cmd = " ".join(f"[{commands.index(c) + 1}]" for c in m.commands) or "-"
             if len(made) < len(g.runs):
                 dates.append(f"not recorded for {len(g.runs) - len(made)}")
         else:
@@ -269,7 +285,41 @@ def _versions(g: Group) -> str:
     return ", ".join(sorted({r.version or "?" for r in g.runs}, key=_version_key))
 
 
-def _claim_section(c: Claim) -> list[str]:
+def read_notes(path: Path | str) -> dict[int, str]:
+    """The hand-written notes of ``betrans report --notes``: a markdown file whose
+    ``## Claim N`` sections each hold the note set under claim N's verdict (what changed
+    beside the earlier runs, and why). Text before the first such heading is the file's
+    own preface and is left out."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ValueError(f"--notes: cannot read {path} ({err.strerror or err})") from None
+    known = set(range(1, len(CLAIMS) + 1))  # the claims are numbered in their order
+    notes: dict[int, list[str]] = {}
+    current = None
+    for line in text.splitlines():
+        if line.startswith("## "):
+            head = NOTE_HEADING.fullmatch(line.strip())
+            if head is None:
+                raise ValueError(
+                    f"--notes: {path}: the heading {line.strip()!r} is not '## Claim N' "
+                    f"(N one of {sorted(known)})"
+                )
+            current = int(head.group(1))
+            if current not in known or current in notes:
+                why = "given twice" if current in notes else f"not a claim ({sorted(known)})"
+                raise ValueError(f"--notes: {path}: '## Claim {current}': {why}")
+            notes[current] = []
+        elif current is not None:
+            notes[current].append(line)
+    return {n: " ".join(" ".join(ls).split()) for n, ls in notes.items() if "".join(ls).strip()}
+
+
+NOTE_HEADING = re.compile(r"## Claim (\d+)")
+
+
+def _claim_section(c: Claim, note: str | None = None) -> list[str]:
     lines = [
         f"### Claim {c.number}: {c.title}",
         "",
@@ -280,6 +330,8 @@ def _claim_section(c: Claim) -> list[str]:
     ]
     lines += [f"- {m}" for m in c.measured] or ["- nothing measurable"]
     lines += ["", f"**Verdict (claim {c.number}): {c.verdict}**", ""]
+    if note:
+        lines += [f"What changed, and why: {note}", ""]
     if c.limits and c.verdict != "holds":
         lines += [
             "What limits it (the budget: the Oracle is below the optimum too, or the curve "
@@ -346,11 +398,15 @@ def write_report(
     figs: dict[str, list[Path]] | None,
     probe_lines: list[str] | None = None,
     earlier: Earlier | None = None,
+    notes: dict[int, str] | None = None,
+    transfer_lines: list[str] | None = None,
 ) -> Path:
     """Write report.md (and the summary) from the measures; ``figs``: the figures written,
     by name, or None where they were left out; ``earlier``: runs of the same cells measured
-    before, set beside these."""
+    before, set beside these; ``notes``: a hand-written note per claim number
+    (``read_notes``); ``transfer_lines``: the transfer section (``transfer_section``)."""
     claims = evaluate_claims(m)
+    notes = notes or {}
     lines = _header(runs)
     lines += ["", "## Definitions", "", DEFINITIONS]
     lines += ["## Claims of the paper's Analysis section", ""]
@@ -358,7 +414,7 @@ def write_report(
     lines += [f"| {c.number}. {c.title} | {c.verdict} |" for c in claims]
     lines.append("")
     for c in claims:
-        lines += _claim_section(c)
+        lines += _claim_section(c, notes.get(c.number))
     lines += ["## Final scores", ""]
     lines += _final_table(runs, m) if runs.groups else ["No complete runs."]
     lines += ["", "## Probability of improvement", ""]
@@ -371,6 +427,9 @@ def write_report(
     if probe_lines is not None:
         lines += ["", "## What each latent knows (probes of the next target)", ""]
         lines += probe_lines
+    if transfer_lines is not None:
+        lines += ["", "## Zero-shot transfer: the robots with partners they were not trained with"]
+        lines += ["", *transfer_lines]
     lines += ["", "## Figures", ""]
     if figs is None:
         lines += ["Left out (`betrans report --no-figures`)."]
@@ -439,6 +498,52 @@ probe of every run (linear and kNN probes of v alone included) in its run folder
 probe.json (docs/analysis.md)."""
 
 
+TRANSFER_TEXT = """\
+Every robot, trained with the partner of its run (the paper's human), plays held-out humans of
+each partner below without further training (`betrans benchmark`, the greedy policy exactly as
+`betrans evaluate --partner` plays it): a cell is the IQM over the seeds of the final held-out
+hit rate [95% bootstrap CI over seeds]. **own**: the partner it trained with; `biased
+KEY=VALUE`: the paper's human with that setting changed; `lagged-follower`, `alternator`,
+`miss-seeker`: scripted partners whose next target depends on the history in other ways;
+`replay dataset=NAME`: the actions of a recorded dataset played back (`betrans partners`
+describes each)."""
+
+
+def transfer_section(folder: Path | str) -> list[str]:
+    """The transfer tables below ``folder`` (each ``transfer.json`` that ``betrans
+    benchmark --out`` wrote), each with what scored it: the dates, commits, machines, load
+    and commands of its scores' ``made`` records."""
+    folder = Path(folder)
+    found = sorted(folder.rglob(transfer.TABLE_JSON))
+    if not found:
+        return [f"No {transfer.TABLE_JSON} below `{folder}` (`betrans benchmark ... --out DIR`)."]
+    lines = [TRANSFER_TEXT]
+    for path in found:
+        doc = read_json(path)
+        if not isinstance(doc.get("robots"), dict) or not isinstance(doc.get("scores"), dict):
+            raise RunFolderError(f"{path} is not a transfer table of `betrans benchmark`")
+        doc["table"] = transfer.table(doc)
+        scores = doc["scores"]
+        used = [scores[k] for r in doc["robots"].values() for k in r["keys"] if k in scores]
+        made = [x["made"] for x in used if isinstance(x, dict) and isinstance(x.get("made"), dict)]
+        shown = summary.shown_root(path.parent)
+        size = f"{len(doc['robots'])} robots x {len(doc['partners'])} partners"
+        lines += ["", f"### `{shown}/`", ""]
+        if made:
+            w = summarise_made(made)
+            unrecorded = len(used) - len(made)
+            lines.append(
+                f"{size}; scored {_span(w.dates)} UTC by {', '.join(w.commits)} on "
+                f"{'; '.join(w.machines)} (load {w.load})"
+                + (f"; {unrecorded} of {len(used)} scores without a record" if unrecorded else "")
+                + "".join(f"; `{c}`" for c in w.commands)
+            )
+        else:
+            lines.append(f"{size}; when and where they were scored is not recorded")
+        lines += ["", transfer.format_table(doc)]
+    return lines
+
+
 def build_report(
     runs_root: Path | str,
     out_dir: Path | str,
@@ -449,6 +554,8 @@ def build_report(
     before: Path | str | None = None,
     probe_humans: int | None = None,
     doc: Path | str | None = None,
+    notes: Path | str | None = None,
+    transfer_root: Path | str | None = None,
 ) -> Path:
     """Load the complete runs below ``runs_root``; write the figures (PNG + SVG) and
     ``report.md`` into ``out_dir``; return the report's path.
@@ -462,8 +569,12 @@ def build_report(
     these (nothing of them is probed or drawn). ``probe_humans``: the probes on that many
     held-out humans (``probe.probe_path``; default ``probe.HUMANS``), e.g. 512 where 128
     resolve a gain too coarsely. ``doc``: also write the report there, its figures' PNGs
-    beside it (``write_doc``), e.g. ``docs/results.md``.
+    beside it (``write_doc``), e.g. ``docs/results.md``. ``notes``: a markdown file of a
+    hand-written note per claim (``read_notes``), set under its verdict. ``transfer_root``:
+    a folder holding transfer tables (``betrans benchmark --out``), shown as a section.
     """
+    claim_notes = read_notes(notes) if notes is not None else None
+    transfer_lines = transfer_section(transfer_root) if transfer_root is not None else None
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     runs = load_runs(runs_root)
@@ -487,7 +598,7 @@ def build_report(
             print(f"betrans report: left out {path}: {why}", file=sys.stderr)
         old_m = Measures(old, reps=reps, seed=seed)
         earlier = Earlier(old, old_m, evaluate_claims(old_m))
-    path = write_report(runs, m, out_dir, figs, probe_lines, earlier)
+    path = write_report(runs, m, out_dir, figs, probe_lines, earlier, claim_notes, transfer_lines)
     if doc is not None:
         write_doc(path, Path(doc), figs or {})
     return path

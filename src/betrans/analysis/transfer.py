@@ -11,9 +11,11 @@ partner's name and its options: ``"alternator per=pass"``, ``"biased drift=false
 The table has one row per group of seeds (experiment, game settings, method and its
 variant label, as ``analysis.runs`` groups them) and one column per partner; a cell is the
 IQM of the seeds' hit rates with its 95% percentile-bootstrap interval over seeds
-(``stats.iqm_ci``). Every robot x partner score is kept in ``OUT/transfer.json``, written
-atomically after each robot, so an interrupted benchmark goes on where it stopped, and a
-score is reused while its robot's checkpoint and the evaluation settings are unchanged.
+(``stats.iqm_ci``). Every robot x partner score is kept in ``OUT/transfer.json`` with the
+``made`` record of when, by which commit and on which machine it was scored (as a run's
+DONE keeps it, ``betrans.provenance``), written atomically after each robot, so an
+interrupted benchmark goes on where it stopped, and a score is reused while its robot's
+checkpoint and the evaluation settings are unchanged.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from betrans import __version__
+from betrans import __version__, provenance
 from betrans.analysis import stats
 from betrans.analysis.runs import Group, load_run
 from betrans.options import parse_value
@@ -257,8 +259,9 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
             on_robot(run_dir, 0)
 
     def done(run_dir: Path, keys: list[str], todo: list[int], results: list[dict]) -> None:
+        made = provenance.made()  # when, by what and where this robot's scores were made
         for i, result in zip(todo, results, strict=True):
-            kept[keys[i]] = {"partner": partners[i].label, **result}
+            kept[keys[i]] = {"partner": partners[i].label, **result, "made": made}
         _write(out, doc)
         if on_robot is not None:
             on_robot(run_dir, len(todo))

@@ -63,6 +63,20 @@ def add_report_parser(sub: argparse._SubParsersAction) -> None:
         "the report sets their verdicts and final scores beside these",
     )
     p.add_argument(
+        "--notes",
+        default=None,
+        metavar="PATH",
+        help="a markdown file of hand-written notes, one '## Claim N' section per claim "
+        "(what changed beside the earlier runs, and why): each set under its claim's verdict",
+    )
+    p.add_argument(
+        "--transfer",
+        default=None,
+        metavar="DIR",
+        help="a folder of transfer tables (each transfer.json that `betrans benchmark --out` "
+        "wrote below it): shown as the report's zero-shot transfer section",
+    )
+    p.add_argument(
         "--no-figures",
         action="store_true",
         help="the tables and verdicts only: no figure drawn, no robot played (seconds sooner)",
@@ -80,8 +94,11 @@ def _report(args: argparse.Namespace) -> int:
         raise ValueError(f"--max-probes must be an integer >= 0, got {args.max_probes}")
     if args.probe_humans is not None and args.probe_humans < 2:
         raise ValueError(f"--probe-humans must be an integer >= 2, got {args.probe_humans}")
-    if args.before is not None and not Path(args.before).is_dir():
-        raise ValueError(f"--before: no such folder: {args.before}")
+    for flag, value in (("--before", args.before), ("--transfer", args.transfer)):
+        if value is not None and not Path(value).is_dir():
+            raise ValueError(f"{flag}: no such folder: {value}")
+    if args.notes is not None and not Path(args.notes).is_file():
+        raise ValueError(f"--notes: no such file: {args.notes}")
     report = build_report(
         root,
         out,
@@ -90,6 +107,8 @@ def _report(args: argparse.Namespace) -> int:
         before=args.before,
         probe_humans=args.probe_humans,
         doc=args.doc,
+        notes=args.notes,
+        transfer_root=args.transfer,
     )
     print(f"report: {report}" + (f" (and {args.doc})" if args.doc else ""))
     if args.readme is not None:
