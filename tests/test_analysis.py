@@ -464,6 +464,7 @@ def test_the_report_shows_each_transfer_table_with_what_scored_it(tmp_path, caps
     from the scores), with the dates, commits, machines and commands of its scores."""
     from betrans.analysis import transfer
     from betrans.cli import main
+    from betrans.testing import transfer_doc
 
     for s in range(5):
         make_run(tmp_path / "runs", "fixed", "oracle", s, rise(3000, seed=s))
@@ -474,25 +475,9 @@ def test_the_report_shows_each_transfer_table_with_what_scored_it(tmp_path, caps
         "machine": {"cpu": "AMD EPYC", "isa": ["AVX2"], "cores": 2, "load_1min": 1.5},
     }
     hits = [0.2, 0.9, 0.5, 0.6, 0.55]
-    doc = {
-        "partners": ["own", "alternator"],
-        "robots": {
-            f"r{s}": {
-                "experiment": "fixed",
-                "preset": "fixed",
-                "variant": [["preset", "fixed"]],
-                "method": "sac",
-                "name": "SAC",
-                "seed": s,
-                "keys": [f"own{s}", f"alt{s}"],
-            }
-            for s in range(5)
-        },
-        "scores": {
-            f"own{s}": {"hit_rate": h, "made": made | {"finished": made["finished"].format(s + 1)}}
-            for s, h in enumerate(hits)
-        },
-    }
+    doc = transfer_doc(hits)
+    for s, score in enumerate(doc["scores"].values()):
+        score["made"] = made | {"finished": made["finished"].format(s + 1)}
     doc["scores"]["alt0"] = {"hit_rate": 0.1}
     doc["scores"]["stale"] = {"hit_rate": 0.0, "made": made | {"commit": "0" * 40}}
     (tmp_path / "transfer" / "fixed").mkdir(parents=True)

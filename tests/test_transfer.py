@@ -12,6 +12,7 @@ from betrans.analysis import stats, transfer
 from betrans.analysis.transfer import PartnerSpec, benchmark, find_robots, parse_partner
 from betrans.cli import main
 from betrans.play.robot import pretrained_root
+from betrans.testing import transfer_doc
 from betrans.training import RunPolicy
 
 SAC, ORACLE = "pretrained:sac-changing", "pretrained:oracle-changing"
@@ -92,22 +93,7 @@ def test_an_interrupted_benchmark_goes_on_where_it_stopped(tmp_path, monkeypatch
 
 def test_a_cell_is_the_iqm_of_the_seeds_with_its_interval():
     hits = [0.2, 0.9, 0.5, 0.6, 0.55]
-    doc = {
-        "partners": ["own", "alternator"],
-        "robots": {
-            f"r{s}": {
-                "experiment": "fixed",
-                "preset": "fixed",
-                "variant": [["preset", "fixed"]],
-                "method": "sac",
-                "name": "SAC",
-                "seed": s,
-                "keys": [f"own{s}", f"alt{s}"],
-            }
-            for s in range(5)
-        },
-        "scores": {f"own{s}": {"hit_rate": h} for s, h in enumerate(hits)},
-    }
+    doc = transfer_doc(hits)
     doc["scores"]["alt0"] = {"hit_rate": 0.1}
     (row,) = transfer.table(doc)
     assert row["seeds"] == [0, 1, 2, 3, 4]

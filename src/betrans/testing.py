@@ -189,3 +189,26 @@ def betrans_learning(
         sac={"batch_size": 128},
         latent={**BETRANS_LEARNING_LATENT, **latent} if method == "betrans" else {},
     )
+
+
+def transfer_doc(own_hits: list[float]) -> dict[str, Any]:
+    """A transfer table as ``betrans benchmark`` keeps it (``transfer.json``), crafted: one
+    SAC robot in ``fixed`` per hit rate (seeds 0, 1, ...), each with the score ``own<seed>``
+    on its own partner and the key ``alt<seed>`` of an unscored ``alternator`` column."""
+    seeds = range(len(own_hits))
+    return {
+        "partners": ["own", "alternator"],
+        "robots": {
+            f"r{s}": {
+                "experiment": "fixed",
+                "preset": "fixed",
+                "variant": [["preset", "fixed"]],
+                "method": "sac",
+                "name": "SAC",
+                "seed": s,
+                "keys": [f"own{s}", f"alt{s}"],
+            }
+            for s in seeds
+        },
+        "scores": {f"own{s}": {"hit_rate": h} for s, h in zip(seeds, own_hits, strict=True)},
+    }
