@@ -59,6 +59,13 @@ PROBE = "probe.json"  # the latent probe (betrans.analysis.probe), made at repor
 #: a probe on another number of held-out humans than the default: probe-<humans>.json
 PROBE_OTHER = re.compile(r"probe-[0-9]+\.json")
 
+
+def probe_other(humans: int) -> str:
+    """The file name of a probe on ``humans`` held-out humans beside probe.json (it matches
+    ``PROBE_OTHER``)."""
+    return f"probe-{int(humans)}.json"
+
+
 #: the files whose sha256 DONE records (``DIGEST``): what the run's numbers are and what it
 #: was; not probe.json, which ``betrans probe`` and the report write after the run finished
 SEALED = (CONFIG, METRICS, RETURNS)

@@ -103,6 +103,7 @@ from betrans.rundir import (
     PROBE,
     RunFolderError,
     atomic_write_text,
+    probe_other,
     read_config,
     read_json,
     short_digest,
@@ -590,7 +591,7 @@ def probe_path(run_dir: Path | str, humans: int | None = None) -> Path:
     ``HUMANS`` (as it is at the call), probe-<humans>.json at any other number, so that a
     probe on more humans sits beside the report's."""
     humans = HUMANS if humans is None else humans
-    return Path(run_dir) / (PROBE if humans == HUMANS else f"probe-{humans}.json")
+    return Path(run_dir) / (PROBE if humans == HUMANS else probe_other(humans))
 
 
 def read_probe(run_dir: Path | str, humans: int | None = None, episodes: int | None = None,
