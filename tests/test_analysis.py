@@ -489,8 +489,8 @@ def test_the_report_shows_each_transfer_table_with_what_scored_it(tmp_path, caps
     section = text[text.index("## Zero-shot transfer") : text.index("## Figures")]
     assert f"### `{tmp_path / 'transfer' / 'fixed'}/`" in section
     line = (
-        "5 robots x 2 partners; scored 2026-03-01 ... 2026-03-05 (5) UTC by abcdef0 on AMD "
-        "EPYC (AVX2), 2 cores (load 1.5-1.5); 1 of 6 scores without a record; "
+        "5 robots x 2 partners; scored 2026-03-01 ... 2026-03-05 (5) UTC by commit `abcdef0` "
+        "on AMD EPYC (AVX2), 2 cores (load 1.5-1.5); 1 of 6 scores without a record; "
         "`betrans benchmark runs/fixed`"
     )
     assert line in section  # the score of no robot of the table (stale) is not counted

@@ -533,7 +533,8 @@ def transfer_section(folder: Path | str) -> list[str]:
             w = summarise_made(made)
             unrecorded = len(used) - len(made)
             lines.append(
-                f"{size}; scored {_span(w.dates)} UTC by {', '.join(w.commits)} on "
+                f"{size}; scored {_span(w.dates)} UTC by commit "
+                f"{', '.join(f'`{c}`' for c in w.commits)} on "
                 f"{'; '.join(w.machines)} (load {w.load})"
                 + (f"; {unrecorded} of {len(used)} scores without a record" if unrecorded else "")
                 + "".join(f"; `{c}`" for c in w.commands)
