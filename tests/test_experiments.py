@@ -81,7 +81,7 @@ def test_paper_profile_is_the_papers_game_at_a_budget_that_runs_here(tmp_path):
         assert (s.config.travel_steps, s.config.n_targets, s.config.env) == (5, 15, {})
         assert (s.config.env, s.config.sac, s.config.partner) == (f.env, f.sac, f.partner)
         assert s.config.update_schedule() == f.update_schedule() == (8, 1)
-        # 50k, but noisy learns slower and gets 100k (measured, docs/results.md)
+        # 50k, but noisy learns slower and gets 100k (measured, docs/results-0.5.md)
         assert s.config.steps == (100_000 if s.experiment == "noisy" else 50_000)
         assert PAPER.train["steps"] == 50_000
         if s.config.method == "betrans":  # the one departure: a narrower BeTrans, one token a step

@@ -142,21 +142,21 @@ QUICK = Profile(
 )
 
 #: The protocol that runs here: the paper's default co-pass and 10 seeds, at a step budget and
-#: a BeTrans width that fit a 2-core machine (docs/results.md has what it measured and why
+#: a BeTrans width that fit a 2-core machine (docs/results-0.5.md has what it measured and why
 #: these numbers; ``full`` keeps the paper's sizes). Every departure from ``full`` is below.
 PAPER = Profile(
     name="paper",
     seeds=10,
     # 50k env steps: the Oracle reaches 1.0 and SAC flattens by then on the default co-pass
-    # (benchmarks/bench_population_runs.py, 3 seeds; the 10-seed curves in docs/results.md)
+    # (benchmarks/bench_population_runs.py, 3 seeds; the 10-seed curves in docs/results-0.5.md)
     train={"steps": 50_000, "update_every": 8},
     # noisy learns slower: run on from 50k, the Oracle's mean hit rate over seeds 0-2 was
-    # 0.83 at 50k, 0.99 at 80k and 1.00 at 100k, while SAC stayed flat (docs/results.md,
+    # 0.83 at 50k, 0.99 at 80k and 1.00 at 100k, while SAC stayed flat (docs/results-0.5.md,
     # "Where `noisy` flattens, measured")
     # the travel-steps sweep (K = 25) learns slower still: the Oracle's mean hit rate over seeds
     # 0-4 reached 0.998 at 70k (N = 5) and 0.987 at 100k (N = 10), and BeTrans took about
     # twice the Oracle's steps to converge in `fixed` (50k against 25k): 200k, the paper's own
-    # budget (docs/results.md, "Where the travel-steps sweep flattens, measured")
+    # budget (docs/results-0.5.md, "Where the travel-steps sweep flattens, measured")
     per_experiment={"noisy": {"steps": 100_000}, "sweep-travel-steps": {"steps": 200_000}},
     # BeTrans at a third of the paper's width: ~3.3x less CPU time per run (pre-training
     # ~217 s against ~810 s, docs/reproduce.md; the paper's n_embd=192 n_head=12 are the
