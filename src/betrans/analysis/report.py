@@ -285,6 +285,9 @@ def _versions(g: Group) -> str:
     return ", ".join(sorted({r.version or "?" for r in g.runs}, key=_version_key))
 
 
+NOTE_HEADING = re.compile(r"## Claim (\d+)")  # a note's heading in a --notes file
+
+
 def read_notes(path: Path | str) -> dict[int, str]:
     """The hand-written notes of ``betrans report --notes``: a markdown file whose
     ``## Claim N`` sections each hold the note set under claim N's verdict (what changed
@@ -293,6 +296,8 @@ def read_notes(path: Path | str) -> dict[int, str]:
     path = Path(path)
     try:
         text = path.read_text()
+    except FileNotFoundError:
+        raise ValueError(f"--notes: no such file: {path}") from None
     except OSError as err:
         raise ValueError(f"--notes: cannot read {path} ({err.strerror or err})") from None
     known = set(range(1, len(CLAIMS) + 1))  # the claims are numbered in their order
@@ -314,9 +319,6 @@ def read_notes(path: Path | str) -> dict[int, str]:
         elif current is not None:
             notes[current].append(line)
     return {n: " ".join(" ".join(ls).split()) for n, ls in notes.items() if "".join(ls).strip()}
-
-
-NOTE_HEADING = re.compile(r"## Claim (\d+)")
 
 
 def _claim_section(c: Claim, note: str | None = None) -> list[str]:

@@ -97,8 +97,6 @@ def _report(args: argparse.Namespace) -> int:
     for flag, value in (("--before", args.before), ("--transfer", args.transfer)):
         if value is not None and not Path(value).is_dir():
             raise ValueError(f"{flag}: no such folder: {value}")
-    if args.notes is not None and not Path(args.notes).is_file():
-        raise ValueError(f"--notes: no such file: {args.notes}")
     report = build_report(
         root,
         out,
