@@ -158,6 +158,23 @@ def test_a_default_grid_under_an_hour_starts_without_asking(grid, tmp_path, monk
     assert grid["started"] == [1]
 
 
+@pytest.mark.parametrize("extra", [[], ["--profile", "paper"]])
+def test_estimate_only_prints_the_estimate_and_trains_nothing(grid, tmp_path, monkeypatch, extra):
+    measured = []
+    monkeypatch.setattr("betrans.cli.grids._print_estimate", lambda s, a: measured.append(len(s)))
+    monkeypatch.setattr("sys.stdin", _Pipe(""))  # no terminal: nothing to ask either
+    assert _reproduce(tmp_path, "--estimate-only", *extra) == 0
+    assert measured == [5] and not grid["started"]  # `fixed`: five methods, one seed
+
+
+@pytest.mark.parametrize("other", ["--no-estimate", "--dry-run"])
+def test_estimate_only_refuses_a_flag_that_contradicts_it(grid, tmp_path, capsys, other):
+    assert _reproduce(tmp_path, "--estimate-only", other) == 2
+    err = capsys.readouterr().err
+    assert f"--estimate-only and {other} contradict" in err
+    assert not grid["started"]
+
+
 @pytest.mark.parametrize("answer, rc", [("y\n", 0), ("yes\n", 0), ("n\n", 1), ("\n", 1), ("", 1)])
 def test_on_a_terminal_a_long_default_grid_asks_first(
     grid, tmp_path, monkeypatch, capsys, answer, rc

@@ -195,6 +195,12 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         "over an hour asks first (or, with no terminal, is refused) unless --profile full is "
         "given",
     )
+    p.add_argument(
+        "--estimate-only",
+        action="store_true",
+        help="measure the unit costs, print what the grid's runs still to do would take on "
+        "this machine, and exit (trains nothing)",
+    )
     _add_grid_options(p)
     p.set_defaults(func=_reproduce)
 
@@ -299,6 +305,14 @@ def _reproduce(args: argparse.Namespace) -> int:
         overrides=_grid_overrides(args),
         variants=args.variant,
     )
+    if args.estimate_only:
+        clash = [
+            f for f, on in (("--no-estimate", args.no_estimate), ("--dry-run", args.dry_run)) if on
+        ]
+        if clash:
+            raise ValueError(f"--estimate-only and {' and '.join(clash)} contradict; give one")
+        _print_estimate(specs, args)
+        return 0
     est = None if args.no_estimate or args.dry_run else _print_estimate(specs, args)
     if est is not None and args.profile is None and not args.quick and not _confirmed(est, args):
         return 1
