@@ -424,7 +424,7 @@ def test_the_lead_table_ranks_the_seeds_hit_rates_against_their_gains():
     from types import SimpleNamespace as NS
 
     def group(method, finals):
-        runs = [NS(path=f"{method}{i}", final=f) for i, f in enumerate(finals)]
+        runs = [NS(path=f"{method}{i}", final=f, steps=50) for i, f in enumerate(finals)]
         variant = (("n_targets", 15), ("preset", "changing"), ("travel_steps", 5))
         return NS(experiment="changing", variant=variant, method=method,
                   label=method, runs=runs)  # fmt: skip
@@ -446,3 +446,17 @@ def test_the_lead_table_ranks_the_seeds_hit_rates_against_their_gains():
     results[bt.runs[0].path]["scores"]["miss"]["trained_gain"] = None  # a phase not scored
     assert probe.lead_table(runs, results)[2].split("|")[-2].strip().startswith("-1.000")
     assert probe.lead_table(NS(groups=[short], group=runs.group), results) == []
+
+    # a control's grid has no SAC: SAC of the same game and budget elsewhere stands in, named
+    def like(x, **kw):
+        return NS(**{**vars(x), **kw})
+
+    ctl = like(bt, experiment="changing-untrained")
+    beside = NS(groups=[ctl, sac], group=lambda e, m, v: sac if e == sac.experiment else None)
+    cells = [c.strip() for c in probe.lead_table(beside, results)[2].strip("|").split("|")]
+    assert cells[0] == "changing-untrained" and cells[4] == "+0.200 (SAC of changing)"
+    longer = like(sac, runs=[like(r, steps=100) for r in sac.runs])
+    for others in ([like(sac, variant=())], [longer], [sac, like(sac, experiment="fixed")]):
+        alone = NS(groups=[ctl, *others], group=lambda e, m, v: None)  # another game or budget,
+        row = probe.lead_table(alone, results)[2]  # or two SACs to choose from: none
+        assert row.split("|")[5].strip() == "-"

@@ -851,10 +851,28 @@ LEAD_PHASES = ("start", "miss")
 MIN_SEEDS = 5  # seeds a rank correlation is shown for (its bootstrap is degenerate below)
 
 
+def sac_beside(runs: Any, g: Any) -> tuple[Any, str]:
+    """SAC's group to measure ``g``'s lead against, and "" or the experiment it comes from:
+    SAC of ``g``'s own experiment and game; else, for a grid of its own that has no SAC (a
+    control, claim 7's arms), the one SAC group elsewhere with the same game and budget
+    (None when there is none, or more than one)."""
+    sac = runs.group(g.experiment, "sac", g.variant)
+    if sac is not None:
+        return sac, ""
+    budget = {r.steps for r in g.runs}
+    same = [
+        s
+        for s in runs.groups
+        if s.method == "sac" and s.variant == g.variant and {r.steps for r in s.runs} == budget
+    ]
+    return (same[0], same[0].experiment) if len(same) == 1 else (None, "")
+
+
 def lead_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     """Markdown lines: does a seed's hit rate go with what its latent knows? Per group of at
     least ``MIN_SEEDS`` probed seeds: the mean lead of the final held-out hit rate over SAC's
-    (the mean of SAC's seeds of the same experiment and game; '-' without them) and, per
+    (the mean of SAC's seeds of the same game, ``sac_beside``, the experiment named where it
+    is another; '-' without them) and, per
     phase of ``LEAD_PHASES``, Spearman's rank correlation over the seeds of the final hit
     rate with the trained gain, with its 95% bootstrap interval (the seeds' pairs
     resampled; ``stats.rank_correlation_ci``). A lead is a hit rate less a constant, so the
@@ -865,8 +883,9 @@ def lead_table(runs: Any, results: dict[Path, dict]) -> list[str]:
         if len(probed) < MIN_SEEDS:
             continue
         final = np.array([r.final for r, _ in probed])
-        sac = runs.group(g.experiment, "sac", g.variant)
+        sac, other = sac_beside(runs, g)
         lead = _f(float(final.mean() - np.mean([r.final for r in sac.runs])), True) if sac else "-"
+        lead += f" (SAC of {other})" if other else ""
         cells = []
         for phase in LEAD_PHASES:
             gains = [p.get("scores", {}).get(phase, {}).get("trained_gain") for _, p in probed]

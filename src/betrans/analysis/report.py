@@ -471,7 +471,8 @@ def _probe_section(
 
 LEAD_TEXT = """\
 Does a seed's hit rate go with what its latent knows? Per method with at least five probed
-seeds: its mean final hit rate less SAC's (same experiment and game), and over its seeds
+seeds: its mean final hit rate less SAC's (same experiment and game; for a grid without SAC,
+such as a control, SAC of the experiment named, same game and budget), and over its seeds
 Spearman's rank correlation of the final hit rate with the trained gain in `start` and in
 `miss`, with a 95% bootstrap interval (the seeds' pairs resampled). An interval above 0: the
 seeds whose latent knows more of the human hit more."""
