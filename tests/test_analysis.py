@@ -1,6 +1,7 @@
 """Analysis: statistics against hand computation, run loading, figures and the report."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -741,6 +742,26 @@ def test_claim4_a_gap_that_narrows_from_behind_does_not_hold(claims_of):
     c4 = claims_of("behind", tops=tops)[4]
     assert c4.verdict == "does not hold", c4.measured
     assert c4.parts == ["holds", "fails"], c4.measured
+
+
+@pytest.mark.parametrize(
+    "tops, parts",
+    [(None, ["missing", "missing"]), (BREAKS[4]["tops"], ["fails", "fails"])],
+    ids=["ahead", "behind"],
+)
+def test_claim4_without_a_baseline_in_long_history_decides_only_what_it_cannot_change(
+    tmp_path, tops, parts
+):
+    """RNN-LILI without `long-history` runs: the gap over LILI and SAC there is an upper bound
+    on the gap over the best baseline, so BeTrans behind is decided and BeTrans ahead is not."""
+    paper_grid(tmp_path, tops=tops)
+    for d in tmp_path.glob("long-history/**/*rnn-lili*"):
+        shutil.rmtree(d)
+    c4 = {c.number: c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200))}[4]
+    assert c4.parts == parts, c4.measured
+    assert c4.verdict == ("does not hold" if "fails" in parts else "inconclusive (runs missing)")
+    lh = next(line for line in c4.measured if line.startswith("long-history:"))
+    assert "rnn-lili" not in lh.split(";")[0] and "(without rnn-lili: an upper bound)" in lh
 
 
 # ------------------------------------------------------------------------------ bad runs

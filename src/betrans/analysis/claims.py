@@ -354,45 +354,55 @@ def claim4(m: Measures) -> Claim:
         "gap = BeTrans's final IQM minus the best baseline's (LILI, RNN-LILI, SAC) final IQM; "
         "widening = gap(`long-history`) - gap(`fixed`). Holds when the intervals of the "
         "widening and of gap(`long-history`) are both wholly > 0 (the discrepancy grows and "
-        "favours BeTrans); does not hold when either is wholly <= 0.",
+        "favours BeTrans); does not hold when either is wholly <= 0. A baseline without "
+        "`long-history` runs leaves that gap an upper bound: then only 'does not hold' is "
+        "decided.",
     )
     names = ("betrans", *baselines())
     exps = ("fixed", "long-history")
     groups = {(e, k): m.runs.group(e, k) for e in exps for k in names}
     missing = [f"{k} in {e}" for (e, k), g in groups.items() if g is None]
-    if missing:
+    # a baseline missing in long-history only: its gap is an upper bound (a best baseline
+    # can only be better with one more), so a gap or a widening wholly <= 0 is decided
+    bound = [k for k in baselines() if groups["long-history", k] is None]
+    if len(missing) > len(bound) or len(bound) == len(baselines()):
         c.add(MISSING, "no complete runs: " + ", ".join(missing))
         return c
-    order = [groups[e, k] for e in exps for k in names]
+    have = {e: [k for k in names if groups[e, k] is not None] for e in exps}
+    order = [groups[e, k] for e in exps for k in have[e]]
     c.uses(*order)
 
     def gaps(*finals: list[np.ndarray]) -> tuple[float, float]:
         v = [stats.iqm_tasks(f) for f in finals]
-        n = len(names)  # BeTrans, then the baselines, per experiment
+        n = len(have["fixed"])  # BeTrans, then the baselines, per experiment
         return v[0] - max(v[1:n]), v[n] - max(v[n + 1 :])
 
     finals = [[g.finals] for g in order]
     # both gaps over the same resamples, in one pass: (reps, 2)
     dist = stats.bootstrap_distribution(gaps, *finals, reps=m.reps, seed=m.seed)
     g1, g4 = gaps(*finals)
+    without = f" (without {', '.join(bound)}: an upper bound)" if bound else ""
     for e in exps:
         c.measured.append(
             f"{e}: "
-            + ", ".join(f"{k} {m.final(groups[e, k]).fmt()}" for k in names)
-            + f"; gap {g1 if e == 'fixed' else g4:+.3f}"
+            + ", ".join(f"{k} {m.final(groups[e, k]).fmt()}" for k in have[e])
+            + (f"; gap {g1:+.3f}" if e == "fixed" else f"; gap {g4:+.3f}{without}")
         )
     lo, hi = stats.percentile_interval(dist[:, 1] - dist[:, 0])
-    _sign_part(c, "widening of the gap", Interval(g4 - g1, lo, hi))
+    _sign_part(c, "widening of the gap", Interval(g4 - g1, lo, hi), bound)
     # a gap that widens from behind (-0.05 to -0.01) is not BeTrans pulling ahead: it must lead
     lo, hi = stats.percentile_interval(dist[:, 1])
-    _sign_part(c, "gap in long-history", Interval(g4, lo, hi))
+    _sign_part(c, "gap in long-history", Interval(g4, lo, hi), bound)
     return c
 
 
-def _sign_part(claim: Claim, what: str, x: Interval) -> None:
+def _sign_part(claim: Claim, what: str, x: Interval, absent: list[str] = ()) -> None:
     """A part on ``what``: holds when the interval of ``x`` is wholly > 0, fails when wholly
-    <= 0."""
+    <= 0; with runs ``absent`` (``x`` then an upper bound) only a failure is decided."""
     part = HOLDS if x.lo > 0 else FAILS if x.hi <= 0 else UNCLEAR
+    if absent and part != FAILS:
+        claim.add(MISSING, f"{what} {x.fmt()}, an upper bound: no runs of {', '.join(absent)}")
+        return
     claim.add(part, f"{what} {x.fmt()}")
     if part == FAILS:
         claim.limited(f"{what}: {METHOD} (its interval is wholly <= 0)")
