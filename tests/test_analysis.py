@@ -764,6 +764,20 @@ def test_claim4_without_a_baseline_in_long_history_decides_only_what_it_cannot_c
     assert "rnn-lili" not in lh.split(";")[0] and "(without rnn-lili: an upper bound)" in lh
 
 
+def test_claim6_a_method_missing_at_one_easy_point_leaves_it_open(tmp_path):
+    """LILI swept at K=3 but not at K=9 (both K/N < 2): not every method was shown to reach
+    the optimum at K/N < 2, though every method has some easy runs."""
+    paper_grid(tmp_path)
+    gone = [d for d in tmp_path.glob("sweep-targets/*9*/*lili*") if "rnn" not in d.name]
+    assert gone
+    for d in gone:
+        shutil.rmtree(d)
+    c6 = {c.number: c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200))}[6]
+    assert c6.verdict == "inconclusive (runs missing)", c6.measured
+    line = next(x for x in c6.measured if "no complete runs of" in x)
+    assert "K=9" in line and line.split("no complete runs of ")[1].startswith("lili ->")
+
+
 # ------------------------------------------------------------------------------ bad runs
 def _rewrite_returns(d, change):
     with np.load(d / "returns.npz") as z:

@@ -27,7 +27,7 @@ from betrans.analysis.measures import (
     describe_variant,
     difficulty,
 )
-from betrans.analysis.runs import Group
+from betrans.analysis.runs import Group, variant_sort_key
 from betrans.experiments.presets import paper_methods
 from betrans.rundir import cell_key
 
@@ -502,6 +502,13 @@ def claim6(m: Measures) -> Claim:
     for g in easy:
         name = f"{g.experiment} {describe_variant(g.variant)} {g.label}"
         _expect_reach(m, c, g, name, want=True)
+    # a method swept at one easy point of an experiment but not at another leaves a gap too
+    points = {(g.experiment, g.variant) for g in easy}
+    for e, v in sorted(points, key=lambda p: (p[0], variant_sort_key(p[1]))):
+        here = {g.method for g in easy if (g.experiment, g.variant) == (e, v)}
+        swept = {g.method for g in easy if g.experiment == e}
+        if gap := registry.ordered(swept - here):
+            c.add(MISSING, f"{e} {describe_variant(v)}: no complete runs of {', '.join(gap)}")
     absent = registry.ordered(set(paper_methods()) - {g.method for g in easy})
     if absent:
         c.add(MISSING, f"methods without runs at K/N < 2: {', '.join(absent)}")
