@@ -204,6 +204,7 @@ def test_the_latent_figure_shows_both_arms_of_claim_7(small_grid, monkeypatch):
     assert any(lab.startswith("continuous (n=3") and "the `fixed` runs" in lab for lab in labels)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # the K/N axis at 0 included
 def test_a_sweep_where_nothing_converges_draws_no_time_panel(tmp_path, monkeypatch):
     for s in range(3):
         for n in (5, 10):
@@ -216,6 +217,7 @@ def test_a_sweep_where_nothing_converges_draws_no_time_panel(tmp_path, monkeypat
     assert "no method converged" in main_axes[0].get_title()
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")  # the K/N axis at 0 included
 def test_a_sweep_that_converges_keeps_its_budget_note_off_the_markers(tmp_path, monkeypatch):
     for s in range(3):
         write_run(tmp_path, "sweep-travel-steps", "oracle", s, ramp(1.0), k=25, n=5)

@@ -18,7 +18,9 @@ A panel whose runs are missing says "no runs".
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -154,6 +156,16 @@ def _sweep_series(runs: RunSet, experiment: str) -> dict[tuple, list[Group]]:
     return series
 
 
+def _over(c: float) -> Callable[[Any], np.ndarray]:
+    """x -> c / x, for an axis of c / x: 0 (where the axis may reach) maps to inf, silently."""
+
+    def f(x: Any) -> np.ndarray:
+        with np.errstate(divide="ignore"):
+            return c / np.asarray(x, dtype=float)
+
+    return f
+
+
 def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) -> list[Path]:
     """Time to converge and final hit rate against the swept value; where no series
     converges at any point within its budget, the final hit rate alone (its title says so)."""
@@ -258,7 +270,7 @@ def _sweep(runs: RunSet, m: Measures, out_dir: Path, experiment: str, key: str) 
                     color="0.4",
                 )
         else:
-            top = ax.secondary_xaxis("top", functions=(lambda n, c=c: c / n, lambda d, c=c: c / d))
+            top = ax.secondary_xaxis("top", functions=(_over(c), _over(c)))  # its own inverse
             top.set_ticks([c / x for x in xs])
         from matplotlib.ticker import FormatStrFormatter
 
