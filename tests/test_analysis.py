@@ -536,7 +536,7 @@ def test_sweep_claims_follow_the_data(tmp_path):
             make_run(
                 tmp_path, "sweep-travel-steps", "betrans", s, curve, travel_steps=n, steps=fine
             )
-    claims = {c.number: c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200))}
+    claims = claims_at(tmp_path)
     assert claims[5].verdict == "does not hold", claims[5].measured
     assert "increase 0.00" in claims[5].measured[0]
     # N=10, K=15 is K/N = 1.5 < 2: BeTrans reaches the optimum, the other methods are missing
@@ -621,6 +621,11 @@ BREAKS = {
 }
 
 
+def claims_at(root):
+    """Every claim measured on the runs below ``root``, by number."""
+    return {c.number: c for c in evaluate_claims(Measures(load_runs(root), reps=200))}
+
+
 @pytest.fixture(scope="module")
 def claims_of(tmp_path_factory):
     """Verdicts of one claim on a synthetic grid (built once per grid)."""
@@ -630,8 +635,7 @@ def claims_of(tmp_path_factory):
         if key not in cache:
             root = tmp_path_factory.mktemp(f"grid-{key}")
             paper_grid(root, **grid)
-            claims = evaluate_claims(Measures(load_runs(root), reps=200))
-            cache[key] = {c.number: c for c in claims}
+            cache[key] = claims_at(root)
         return cache[key]
 
     return verdicts
@@ -757,7 +761,7 @@ def test_claim4_without_a_baseline_in_long_history_decides_only_what_it_cannot_c
     paper_grid(tmp_path, tops=tops)
     for d in tmp_path.glob("long-history/**/*rnn-lili*"):
         shutil.rmtree(d)
-    c4 = {c.number: c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200))}[4]
+    c4 = claims_at(tmp_path)[4]
     assert c4.parts == parts, c4.measured
     assert c4.verdict == ("does not hold" if "fails" in parts else "inconclusive (runs missing)")
     lh = next(line for line in c4.measured if line.startswith("long-history:"))
@@ -772,7 +776,7 @@ def test_claim6_a_method_missing_at_one_easy_point_leaves_it_open(tmp_path):
     assert gone
     for d in gone:
         shutil.rmtree(d)
-    c6 = {c.number: c for c in evaluate_claims(Measures(load_runs(tmp_path), reps=200))}[6]
+    c6 = claims_at(tmp_path)[6]
     assert c6.verdict == "inconclusive (runs missing)", c6.measured
     line = next(x for x in c6.measured if "no complete runs of" in x)
     assert "K=9" in line and line.split("no complete runs of ")[1].startswith("lili ->")

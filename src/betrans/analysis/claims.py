@@ -10,7 +10,7 @@ measurements are reported whichever way they fall.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -368,13 +368,13 @@ def claim4(m: Measures) -> Claim:
     if len(missing) > len(bound) or len(bound) == len(baselines()):
         c.add(MISSING, "no complete runs: " + ", ".join(missing))
         return c
-    have = {e: [k for k in names if groups[e, k] is not None] for e in exps}
+    have = {"fixed": names, "long-history": [k for k in names if k not in bound]}
     order = [groups[e, k] for e in exps for k in have[e]]
     c.uses(*order)
 
     def gaps(*finals: list[np.ndarray]) -> tuple[float, float]:
         v = [stats.iqm_tasks(f) for f in finals]
-        n = len(have["fixed"])  # BeTrans, then the baselines, per experiment
+        n = len(names)  # BeTrans, then the baselines, per experiment
         return v[0] - max(v[1:n]), v[n] - max(v[n + 1 :])
 
     finals = [[g.finals] for g in order]
@@ -396,7 +396,7 @@ def claim4(m: Measures) -> Claim:
     return c
 
 
-def _sign_part(claim: Claim, what: str, x: Interval, absent: list[str] = ()) -> None:
+def _sign_part(claim: Claim, what: str, x: Interval, absent: Sequence[str] = ()) -> None:
     """A part on ``what``: holds when the interval of ``x`` is wholly > 0, fails when wholly
     <= 0; with runs ``absent`` (``x`` then an upper bound) only a failure is decided."""
     part = HOLDS if x.lo > 0 else FAILS if x.hi <= 0 else UNCLEAR

@@ -872,11 +872,11 @@ def lead_table(runs: Any, results: dict[Path, dict]) -> list[str]:
     """Markdown lines: does a seed's hit rate go with what its latent knows? Per group of at
     least ``MIN_SEEDS`` probed seeds: the mean lead of the final held-out hit rate over SAC's
     (the mean of SAC's seeds of the same game, ``sac_beside``, the experiment named where it
-    is another; '-' without them) and, per
-    phase of ``LEAD_PHASES``, Spearman's rank correlation over the seeds of the final hit
-    rate with the trained gain, with its 95% bootstrap interval (the seeds' pairs
-    resampled; ``stats.rank_correlation_ci``). A lead is a hit rate less a constant, so the
-    correlation is the lead's too. [] when no group has enough probed seeds."""
+    is another; '-' without them) and, per phase of ``LEAD_PHASES``, Spearman's rank
+    correlation over the seeds of the final hit rate with the trained gain, with its 95%
+    bootstrap interval (the seeds' pairs resampled; ``stats.rank_correlation_ci``). A lead is
+    a hit rate less a constant, so the correlation is the lead's too. [] when no group has
+    enough probed seeds."""
     lines = []
     for g in runs.groups:
         probed = [(r, results[r.path]) for r in g.runs if r.path in results]
