@@ -497,6 +497,11 @@ def test_the_report_shows_each_transfer_table_with_what_scored_it(tmp_path, caps
     assert line in section  # the score of no robot of the table (stale) is not counted
     point = trim_mean(hits, 0.25)
     assert f"| fixed | fixed | SAC | 5 | {point:.3f} [" in section and "| 0.100 |" in section
+    assert "Adapted" not in section
+    doc["settings"] = {"adapt": 5000}  # a table of adapted robots says so
+    (tmp_path / "transfer" / "fixed" / transfer.TABLE_JSON).write_text(json.dumps(doc))
+    assert main([*argv, "--max-probes", "0", "--transfer", str(tmp_path / "transfer")]) == 0
+    assert "trained on for 5000 env steps with each partner" in (out / "report.md").read_text()
     empty = tmp_path / "empty"
     empty.mkdir()
     assert main([*argv, "--transfer", str(empty)]) == 0

@@ -532,6 +532,15 @@ def transfer_section(folder: Path | str) -> list[str]:
         shown = summary.shown_root(path.parent)
         size = f"{len(doc['robots'])} robots x {len(doc['partners'])} partners"
         lines += ["", f"### `{shown}/`", ""]
+        adapt = (doc.get("settings") or {}).get("adapt")
+        if adapt:
+            lines += [
+                f"Adapted: each robot first trained on for {adapt} env steps with each partner "
+                f"(`betrans benchmark --adapt {adapt}`: from its checkpoint, a new replay "
+                "buffer, no pre-training), then scored; `own`: as many more steps with its "
+                "own partner.",
+                "",
+            ]
         if made:
             w = summarise_made(made)
             unrecorded = len(used) - len(made)

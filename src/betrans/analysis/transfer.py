@@ -21,6 +21,7 @@ checkpoint and the evaluation settings are unchanged.
 from __future__ import annotations
 
 import json
+import re
 import time
 import warnings
 from collections.abc import Callable, Iterable, Sequence
@@ -148,23 +149,59 @@ def find_robots(specs: Iterable[str]) -> list[Path]:
 
 
 def score_key(train: dict[str, Any], checkpoint: str, partner: PartnerSpec,
-              humans: int | None, episodes: int | None, seed: int | None) -> str:  # fmt: skip
+              humans: int | None, episodes: int | None, seed: int | None,
+              adapt: int = 0) -> str:  # fmt: skip
     """What a score was computed from: the robot (its config ``train`` and the sha256
     ``checkpoint`` of its networks, wherever the folder lies), the partner, the evaluation
-    settings (the run's own where None) and the betrans that scored it."""
-    return short_digest(
-        {
-            "train": train,
-            "checkpoint": checkpoint,
-            "partner": partner.name,
-            "options": partner.options,
-            "humans": humans or train.get("eval_envs"),
-            "episodes": episodes,
-            "seed": seed,
-            "v": VERSION,
-            "betrans": __version__,
-        }
-    )
+    settings (the run's own where None), the adaptation budget (``adapt`` env steps; 0, none,
+    leaves the key as it was before adaptation existed) and the betrans that scored it."""
+    doc = {
+        "train": train,
+        "checkpoint": checkpoint,
+        "partner": partner.name,
+        "options": partner.options,
+        "humans": humans or train.get("eval_envs"),
+        "episodes": episodes,
+        "seed": seed,
+        "v": VERSION,
+        "betrans": __version__,
+    }
+    return short_digest({**doc, "adapt": adapt} if adapt else doc)
+
+
+def adapted_folder(out: Path | str, run_dir: Path | str, partner: PartnerSpec, adapt: int) -> Path:
+    """Where ``benchmark`` trains the robot of ``run_dir`` adapted to ``partner`` in ``adapt``
+    env steps: ``OUT/adapted-STEPS/PARTNER/ROBOT``, PARTNER the label made a file name (and
+    a digest of it), ROBOT a digest of the robot's config and checkpoint."""
+    run_dir = Path(run_dir)
+    train = read_config(run_dir, values_only=True)["train"]
+    robot = short_digest({"train": train, "checkpoint": file_sha256(run_dir / CHECKPOINT)})
+    name = re.sub(r"[^A-Za-z0-9=.-]+", "_", partner.label).strip("_")[:40]
+    return Path(out) / f"adapted-{adapt}" / f"{name}-{short_digest(partner.label)[:6]}" / robot[:12]
+
+
+def adapt_and_score(run_dir: Path | str, partner: PartnerSpec, adapt: int, out: Path | str,
+                    humans: int | None = None, episodes: int | None = None,
+                    seed: int | None = None) -> dict[str, Any]:  # fmt: skip
+    """The robot of ``run_dir`` trained on for ``adapt`` env steps with ``partner``
+    (``training.adapt``, into ``adapted_folder``; resumed there if interrupted), then scored
+    against held-out humans of that partner as ``score`` scores: the score, with the
+    adapted run's folder."""
+    from betrans.training import adapt as train_adapted
+
+    if partner.name is None:  # the robot's own partner, trained on
+        train = read_config(Path(run_dir), values_only=True)["train"]
+        name, options = train["partner"], dict(train.get("partner_options") or {})
+    else:
+        name, options = partner.name, partner.options
+    try:
+        adapted = train_adapted(
+            run_dir, name, options, adapt, adapted_folder(out, run_dir, partner, adapt)
+        )
+    except ValueError as err:
+        raise ValueError(f"--partner {partner.label!r} with robot {run_dir}: {err}") from None
+    result = score(adapted, PartnerSpec(OWN, None, {}), humans, episodes, seed)
+    return {**result, "adapted": str(adapted)}
 
 
 def score(run_dir: Path | str, partner: PartnerSpec, humans: int | None = None,
@@ -196,8 +233,10 @@ def score(run_dir: Path | str, partner: PartnerSpec, humans: int | None = None,
 
 
 def _score_robot(run_dir: str, partners: list[PartnerSpec], todo: list[int], humans: Any,
-                 episodes: Any, seed: Any, trusted: tuple[str, ...]) -> list[dict]:  # fmt: skip
-    """One robot's scores on the partners of index ``todo`` (a worker's task)."""
+                 episodes: Any, seed: Any, trusted: tuple[str, ...], adapt: int = 0,
+                 out: str = "") -> list[dict]:  # fmt: skip
+    """One robot's scores on the partners of index ``todo`` (a worker's task), adapted to
+    each first where ``adapt``."""
     from betrans import partners as registry
     from betrans.analysis.probe import torch_threads
 
@@ -205,6 +244,11 @@ def _score_robot(run_dir: str, partners: list[PartnerSpec], todo: list[int], hum
         torch_threads(1),
         registry.trusting(*(t for t in trusted if t != "*"), every="*" in trusted),
     ):
+        if adapt:
+            return [
+                adapt_and_score(run_dir, partners[i], adapt, out, humans, episodes, seed)
+                for i in todo
+            ]
         return [score(run_dir, partners[i], humans, episodes, seed) for i in todo]
 
 
@@ -227,11 +271,14 @@ def _describe(run_dir: Path) -> dict[str, Any]:
 def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path | str,
               humans: int | None = None, episodes: int | None = None, seed: int | None = None,
               workers: int = 1, trusted: tuple[str, ...] = (),
-              on_robot: Callable[[Path, int], None] | None = None) -> dict[str, Any]:  # fmt: skip
+              on_robot: Callable[[Path, int], None] | None = None,
+              adapt: int = 0) -> dict[str, Any]:  # fmt: skip
     """Score every robot on every partner; write and return ``OUT/transfer.json``: the
     scores (per robot: its group and, per partner label, the score) and the table. Scores
     already in the file for the same robot checkpoint and settings are reused. ``workers``
-    processes score robots at the same time; ``on_robot(run_dir, scored)`` after each."""
+    processes score robots at the same time; ``on_robot(run_dir, scored)`` after each.
+    ``adapt`` > 0: each robot is first trained on for that many env steps with each partner
+    (``adapt_and_score``; the adapted runs below OUT), and the adapted robot is scored."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -242,7 +289,8 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
     partners = list(partners)
     doc: dict[str, Any] = {
         "partners": [p.label for p in partners],
-        "settings": {"humans": humans, "episodes": episodes, "seed": seed},
+        "settings": {"humans": humans, "episodes": episodes, "seed": seed}
+        | ({"adapt": adapt} if adapt else {}),
         "robots": {},
         "scores": kept,
     }
@@ -250,7 +298,7 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
     for run_dir in robots:
         train = read_config(Path(run_dir), values_only=True)["train"]
         digest = file_sha256(Path(run_dir) / CHECKPOINT)
-        keys = [score_key(train, digest, p, humans, episodes, seed) for p in partners]
+        keys = [score_key(train, digest, p, humans, episodes, seed, adapt) for p in partners]
         doc["robots"][str(run_dir)] = {**_describe(run_dir), "keys": keys}
         todo = [i for i, k in enumerate(keys) if k not in kept]
         if todo:
@@ -266,7 +314,7 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
         if on_robot is not None:
             on_robot(run_dir, len(todo))
 
-    args = (humans, episodes, seed, tuple(trusted))
+    args = (humans, episodes, seed, tuple(trusted), adapt, str(out))
     if workers <= 1 or len(tasks) <= 1:
         for run_dir, keys, todo in tasks:
             done(run_dir, keys, todo, _score_robot(str(run_dir), partners, todo, *args))

@@ -425,8 +425,8 @@ def _expand(spec: str) -> tuple[str, ...]:
 def add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "benchmark",
-        help="score trained robots, without further training, on partners they were not "
-        "trained with: the transfer table",
+        help="score trained robots, without further training (or after --adapt STEPS of "
+        "it), on partners they were not trained with: the transfer table",
         description=(
             "Play each robot's greedy policy on held-out humans of each partner, as `betrans "
             "evaluate --partner` does, and tabulate per group of seeds (experiment, method) "
@@ -461,6 +461,13 @@ def add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
         "--seed", type=int, default=None,
         help="seed of the held-out humans (default: the run's eval_seed)",
     )  # fmt: skip
+    p.add_argument(
+        "--adapt", type=int, default=0, metavar="STEPS",
+        help="train each robot on for STEPS env steps with each partner first (from its "
+        "checkpoint: no pre-training, a new replay buffer, learning after a fifth of STEPS), "
+        "then score the adapted robot; the adapted runs go below OUT/adapted-STEPS "
+        "(default: 0, zero-shot: no training)",
+    )  # fmt: skip
     p.add_argument("--out", default="benchmark", help="folder of the table (default: benchmark)")
     p.add_argument(
         "--workers", type=int, default=1,
@@ -474,6 +481,8 @@ def add_benchmark_parser(sub: argparse._SubParsersAction) -> None:
 def _benchmark(args: argparse.Namespace) -> int:
     for flag in ("humans", "episodes", "workers"):
         positive(f"--{flag}", getattr(args, flag))
+    if not 0 <= args.adapt <= 10_000_000:
+        raise ValueError(f"--adapt must be an integer in 0..10000000 (env steps), got {args.adapt}")
     if args.seed is not None and not 0 <= args.seed <= MAX_SEED:
         raise ValueError(f"--seed must be an integer in 0..{MAX_SEED}, got {args.seed}")
     texts = [t for given in (args.partner_specs or [DEFAULTS]) for t in _expand(given)]
@@ -485,9 +494,11 @@ def _benchmark(args: argparse.Namespace) -> int:
     with partners.trusting(*named, every=args.trust_partner):
         doc = benchmark(
             robots, specs, args.out, args.humans, args.episodes, args.seed, args.workers,
-            trusted, on_robot=lambda run_dir, n: bar.update(1),
+            trusted, on_robot=lambda run_dir, n: bar.update(1), adapt=args.adapt,
         )  # fmt: skip
     bar.close()
+    if args.adapt:
+        print(f"each robot adapted to each partner in {args.adapt} env steps, then scored:")
     print(format_table(doc))
     n = sum(len(r["keys"]) for r in doc["robots"].values())
     print(f"{len(robots)} robots x {len(specs)} partners ({n} scores) in {args.out}")

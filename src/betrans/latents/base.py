@@ -133,6 +133,12 @@ class LatentSource:
         ``load_state_dict``): sources with optimizers or caches drop their moments and caches."""
         return self.state_dict()
 
+    def fresh_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """A ``state_dict()`` (of a checkpoint) for a run that trains on with a new, empty
+        replay buffer (``TrainConfig.init_from``; loads with ``load_state_dict``): sources
+        that cache something of the old buffer drop it; the rest is kept."""
+        return state
+
 
 class NoLatent(LatentSource):
     """Plain SAC: conditioned on nothing."""

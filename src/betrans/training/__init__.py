@@ -9,7 +9,8 @@ time trains in a folder (it holds the folder's lock); a folder of another config
 
 Modules: ``config`` (TrainConfig), ``evaluation`` (rollout, evaluation, recorded play,
 pre-training data), ``trainer`` (the loop and the run folder), ``export`` (a finished run's
-robot). Everything is importable from ``betrans.training``."""
+robot), ``adaptation`` (a trained robot trained on with another partner). Everything is
+importable from ``betrans.training``."""
 
 from __future__ import annotations
 
@@ -34,7 +35,8 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     write_done,
     write_metrics_csv,
 )
-from betrans.training.config import ENV_SET_DIRECTLY, MAX_SEED, SCHEDULES, TrainConfig
+from betrans.training.adaptation import adapt, adapted_config
+from betrans.training.config import ENV_SET_DIRECTLY, MAX_SEED, SCHEDULES, TrainConfig, robot_config
 from betrans.training.evaluation import (
     Act,
     PlayedStep,
@@ -87,6 +89,9 @@ __all__ = [
     "write_done",
     "write_metrics_csv",
     "Act",
+    "adapt",
+    "adapted_config",
+    "robot_config",
     "ENV_SET_DIRECTLY",
     "EXPORTED",
     "MAX_SEED",

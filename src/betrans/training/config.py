@@ -1,9 +1,11 @@
 """A run's configuration: ``TrainConfig`` (every field validated, older configs migrated on
-load) and the limits it checks against."""
+load) and the limits it checks against; ``robot_config``, the config a run's robot is built
+from."""
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 from betrans import devices, methods, partners
@@ -11,6 +13,7 @@ from betrans.agents.sac import SACConfig
 from betrans.checks import check_int
 from betrans.envs.config import PRESETS, CoPassConfig, move_human_settings
 from betrans.options import coerce_all, option_table
+from betrans.rundir import CHECKPOINT, CONFIG, DONE, RunFolderError, read_config
 
 #: the largest seed: numpy and torch take 64-bit seeds, and sources derive seed + small offsets
 MAX_SEED = 2**62
@@ -89,6 +92,12 @@ class TrainConfig:
     """options of the method's latent source (`betrans methods` lists them)"""
     experiment: str = ""
     """name of the experiment this run belongs to (set by the grid runner; for analysis only)"""
+    init_from: str = ""
+    """a finished run folder whose robot this run starts from instead of fresh networks: its
+    SAC agent (networks, temperature, optimisers) and latent source, built as that run built
+    them, trained on with this run's partner (the robot's adaptation to another partner);
+    no pre-training, the policy acts from the first step, the replay buffer starts empty;
+    "" = fresh networks (betrans.training.adaptation)"""
 
     def __post_init__(self) -> None:
         """Validate everything (method, options, types, ranges) before anything is written."""
@@ -122,6 +131,8 @@ class TrainConfig:
         if self.eval_episodes is not None:
             check_int("eval_episodes", self.eval_episodes, 1)
         devices.check_name(self.device, "device")
+        if not isinstance(self.init_from, str):
+            raise ValueError(f'init_from must be a run folder or "", got {self.init_from!r}')
         if not isinstance(self.pretrain_data, str):
             raise ValueError(
                 f"pretrain_data must be a dataset name or folder, got {self.pretrain_data!r}"
@@ -202,7 +213,13 @@ class TrainConfig:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The fields as config.json holds them; ``init_from`` only where set, so that the
+        config (and every key made from it) of a run trained from fresh networks is the one it
+        had before the field existed."""
+        d = asdict(self)
+        if not d["init_from"]:
+            del d["init_from"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
@@ -214,3 +231,36 @@ class TrainConfig:
 
     def run_name(self) -> str:
         return f"{self.preset}-{self.method}-s{self.seed}"
+
+
+def robot_config(train: dict[str, Any]) -> TrainConfig:
+    """The config the robot of a run (its config dict ``train``) is built from, whatever the
+    partner it meets: the run's game and the history length its partner had
+    (``lf_episodes``), with the default simulated human as partner (so the run's own partner
+    is neither imported nor checked for trust). An adapted run's robot is its
+    ``init_from`` robot's, built as that run built it."""
+    init = train.get("init_from")
+    if init:
+        return robot_config(robot_train(Path(init), "init_from"))
+    env, _ = move_human_settings(dict(train.get("env") or {}), {})  # the run's partner's
+    lf = dict(train.get("partner_options") or {}).get("lf_episodes")
+    base = {k: v for k, v in train.items() if k != "init_from"}
+    return TrainConfig.from_dict(
+        {**base, "env": env, "partner": partners.DEFAULT, "partner_options": {"lf_episodes": lf}}
+    )
+
+
+def robot_train(run_dir: Path, what: str) -> dict[str, Any]:
+    """The config dict of the finished run ``run_dir`` a robot is taken from; ``ValueError``
+    naming ``what`` and the folder if it holds no finished run with a checkpoint."""
+    if not (run_dir / CONFIG).is_file() or not (run_dir / CHECKPOINT).is_file():
+        raise ValueError(
+            f"{what} {str(run_dir)!r}: not a run folder with its {CONFIG} and {CHECKPOINT} (a "
+            "robot to adapt is a trained run, with its checkpoint)"
+        )
+    if not (run_dir / DONE).is_file():
+        raise ValueError(f"{what} {str(run_dir)!r}: the run is not finished (no {DONE})")
+    try:
+        return read_config(run_dir, values_only=True)["train"]
+    except RunFolderError as err:
+        raise ValueError(f"{what} {str(run_dir)!r}: {err}") from None

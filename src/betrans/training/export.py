@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from betrans import partners, plain
+from betrans import plain
 from betrans.buffers import SequenceBuffer
 from betrans.envs.config import move_human_settings
 from betrans.envs.core import OBS_DIM
@@ -25,7 +25,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     atomic_write_bytes,
     read_config,
 )
-from betrans.training.config import TrainConfig
+from betrans.training.config import TrainConfig, robot_config
 from betrans.training.evaluation import build_robot, evaluate, return_summary
 from betrans.training.trainer import _MISFIT, _unusable, read_checkpoint
 
@@ -49,17 +49,12 @@ class RunPolicy:
         partner_options: dict[str, Any] | None = None,
     ):
         train = read_config(Path(run_dir), values_only=partner is not None)["train"]
-        robot_cfg = None
+        # built as its run built it (an adapted run: as its init_from robot was)
+        robot_cfg = robot_config(train) if partner is not None or train.get("init_from") else None
         if partner is not None:
-            own = train
             env, _ = move_human_settings(dict(train.get("env") or {}), {})  # the run's partner's
             train = {**train, "env": env, "partner": partner}
             train["partner_options"] = dict(partner_options or {})
-            # (``read_config`` moved a pre-0.3.0 run's lf_episodes from env to its options)
-            lf = dict(own.get("partner_options") or {}).get("lf_episodes")
-            robot_cfg = TrainConfig.from_dict(
-                {**train, "partner": partners.DEFAULT, "partner_options": {"lf_episodes": lf}}
-            )
         self.cfg = TrainConfig.from_dict(train)
         env_cfg = self.cfg.env_config()
         self.source, self.agent = build_robot(robot_cfg or self.cfg)  # as the run began

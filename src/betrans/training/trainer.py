@@ -42,7 +42,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     write_done,
     write_metrics_csv,
 )
-from betrans.training.config import TrainConfig
+from betrans.training.config import TrainConfig, robot_config, robot_train
 from betrans.training.evaluation import Rollout, build_robot, evaluate, pretrain, return_summary
 
 #: what a checkpoint that does not fit the robot built from its config raises on load
@@ -59,7 +59,11 @@ class Trainer:
         self.rng = np.random.default_rng([cfg.seed, 7])
         self.gen = torch.Generator().manual_seed(cfg.seed)
         env_cfg = cfg.env_config()
-        self.source, self.agent = build_robot(cfg, cfg.device)  # checked above
+        # an adapted run's robot is built as its init_from run built it, then loaded from it
+        robot_cfg = robot_config(cfg.to_dict()) if cfg.init_from else cfg
+        self.source, self.agent = build_robot(robot_cfg, cfg.device)  # checked above
+        if cfg.init_from:
+            self.start_from(Path(cfg.init_from))
         if cfg.pretrain_data:  # checked before the run folder is made
             if self.source.pretrain_data() is None:
                 raise ValueError(
@@ -86,7 +90,7 @@ class Trainer:
         self.train_returns: list[float] = []
         self.episode_return = np.zeros(cfg.num_envs)
         self.last_losses: dict[str, float] = {}
-        self.pretrained = False
+        self.pretrained = bool(cfg.init_from)  # an adapted robot was pre-trained in its run
 
     # -- checkpointing: everything the loop needs to continue exactly, as tensors and plain
     # values (``betrans.plain``) so that loading runs no code from the file
@@ -122,6 +126,35 @@ class Trainer:
         self.rollout.obs = state["rollout"]["obs"]
         self.rollout.info = state["rollout"]["info"]
         self.rollout.ctx = self.source.load_context(self.rollout.ctx, state["ctx"])
+
+    def start_from(self, run_dir: Path) -> None:
+        """Load the robot of the finished run ``run_dir`` (``init_from``) into this run's
+        agent and source (built by ``robot_config``): an adapted robot
+        (``betrans.training.adaptation``). ``ValueError`` naming init_from for a robot of
+        another method, one shipped without what trains it, or a checkpoint that does not fit."""
+        cfg = self.cfg
+        train = robot_train(run_dir, "init_from")
+        if train.get("method") != cfg.method:
+            raise ValueError(
+                f"init_from {str(run_dir)!r} is a {train.get('method')!r} robot; this run's method "
+                f"is {cfg.method!r} (a robot is adapted with its own method)"
+            )
+        path = run_dir / CHECKPOINT
+        state = read_checkpoint(path)
+        if "model" not in state["agent"]:
+            raise ValueError(
+                f"init_from {str(run_dir)!r} holds only its actor (an exported robot): adapting "
+                "needs the run's critics and optimisers, its training checkpoint"
+            )
+        try:
+            self.agent.load_full_state(state["agent"])
+            self.source.load_state_dict(self.source.fresh_state(state["source"]))
+        except _MISFIT as err:
+            cause = (str(err).strip().splitlines() or [""])[0][:200]
+            raise ValueError(
+                f"init_from {str(run_dir)!r}: its {CHECKPOINT} does not fit the robot its "
+                f"config builds ({type(err).__name__}: {cause})"
+            ) from None
 
     def load_checkpoint(self, path: Path) -> None:
         """Continue from the checkpoint at ``path``; ``CheckpointError`` (naming the file) if
@@ -204,8 +237,9 @@ class Trainer:
         collect(Solo(self))
 
     def random_action(self) -> np.ndarray | None:
-        """The random actions of a step before ``learning_starts``; None after it."""
-        if self.step < self.cfg.learning_starts:
+        """The random actions of a step before ``learning_starts``; None after it, and
+        always for an adapted robot (``init_from``: it acts with its policy from the start)."""
+        if self.step < self.cfg.learning_starts and not self.cfg.init_from:
             return self.rng.integers(0, N_ACTIONS, size=self.cfg.num_envs)
         return None
 

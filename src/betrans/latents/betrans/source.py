@@ -323,6 +323,10 @@ class BeTransLatent(LatentSource):
         opt = plain.without_moments(self.opt.state_dict())
         return {**self.state_dict(), "opt": opt, "store": None}
 
+    def fresh_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """Without the latent store: it holds latents of the old buffer's steps."""
+        return {**state, "store": None}
+
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.model.load_state_dict(state["model"])
         if state.get("reader") is not None:  # a Polyak-averaged reader (latent_tau < 1)
