@@ -129,7 +129,15 @@ def test_the_benchmark_adapts_each_robot_to_each_partner(robots, tmp_path, capsy
     assert doc["settings"]["adapt"] == 160
     keys = doc["robots"][str(found[0])]["keys"]
     zero = benchmark(found, partners, tmp_path / "zero", humans=2, episodes=2)
-    assert set(keys).isdisjoint(zero["robots"][str(found[0])]["keys"])  # not the zero-shot scores
+    zero_keys = zero["robots"][str(found[0])]["keys"]
+    assert set(keys).isdisjoint(zero_keys)  # not the zero-shot scores, which are kept beside
+    assert doc["robots"][str(found[0])]["zero_keys"] == zero_keys
+    (row,) = doc["table"]
+    for i, k in enumerate(keys):  # the gain: adapted minus zero-shot, paired over seeds
+        gain = doc["scores"][k]["hit_rate"] - zero["scores"][zero_keys[i]]["hit_rate"]
+        assert row["gains"][i][0] == pytest.approx(gain, abs=1e-12)
+    assert "Gain of the 160 adaptation steps" in (tmp_path / transfer.TABLE_MD).read_text()
+    assert "gains" not in zero["table"][0] and "Gain" not in transfer.format_table(zero)
     for spec, key in zip(partners, keys, strict=True):
         run = adapted_folder(tmp_path, found[0], spec, 160) / "fixed-lili-s0"
         assert doc["scores"][key]["adapted"] == str(run)

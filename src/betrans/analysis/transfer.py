@@ -232,11 +232,11 @@ def score(run_dir: Path | str, partner: PartnerSpec, humans: int | None = None,
     }
 
 
-def _score_robot(run_dir: str, partners: list[PartnerSpec], todo: list[int], humans: Any,
-                 episodes: Any, seed: Any, trusted: tuple[str, ...], adapt: int = 0,
+def _score_robot(run_dir: str, partners: list[PartnerSpec], todo: list[tuple[int, int]],
+                 humans: Any, episodes: Any, seed: Any, trusted: tuple[str, ...],
                  out: str = "") -> list[dict]:  # fmt: skip
-    """One robot's scores on the partners of index ``todo`` (a worker's task), adapted to
-    each first where ``adapt``."""
+    """One robot's scores (a worker's task): per ``(i, adapt)`` of ``todo``, its score on
+    partner i, adapted to it first for ``adapt`` env steps where > 0."""
     from betrans import partners as registry
     from betrans.analysis.probe import torch_threads
 
@@ -244,12 +244,12 @@ def _score_robot(run_dir: str, partners: list[PartnerSpec], todo: list[int], hum
         torch_threads(1),
         registry.trusting(*(t for t in trusted if t != "*"), every="*" in trusted),
     ):
-        if adapt:
-            return [
-                adapt_and_score(run_dir, partners[i], adapt, out, humans, episodes, seed)
-                for i in todo
-            ]
-        return [score(run_dir, partners[i], humans, episodes, seed) for i in todo]
+        return [
+            adapt_and_score(run_dir, partners[i], adapt, out, humans, episodes, seed)
+            if adapt
+            else score(run_dir, partners[i], humans, episodes, seed)
+            for i, adapt in todo
+        ]
 
 
 def _describe(run_dir: Path) -> dict[str, Any]:
@@ -278,7 +278,8 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
     already in the file for the same robot checkpoint and settings are reused. ``workers``
     processes score robots at the same time; ``on_robot(run_dir, scored)`` after each.
     ``adapt`` > 0: each robot is first trained on for that many env steps with each partner
-    (``adapt_and_score``; the adapted runs below OUT), and the adapted robot is scored."""
+    (``adapt_and_score``; the adapted runs below OUT), and the adapted robot is scored; its
+    zero-shot score is kept beside (``zero_keys``), so that the table gives the gain."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -295,26 +296,34 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
         "scores": kept,
     }
     tasks = []
+    budgets = (adapt, 0) if adapt else (0,)  # the adapted scores, and the zero-shot beside
     for run_dir in robots:
         train = read_config(Path(run_dir), values_only=True)["train"]
         digest = file_sha256(Path(run_dir) / CHECKPOINT)
-        keys = [score_key(train, digest, p, humans, episodes, seed, adapt) for p in partners]
-        doc["robots"][str(run_dir)] = {**_describe(run_dir), "keys": keys}
-        todo = [i for i, k in enumerate(keys) if k not in kept]
+        keys = {
+            (i, a): score_key(train, digest, p, humans, episodes, seed, a)
+            for a in budgets
+            for i, p in enumerate(partners)
+        }
+        info = {**_describe(run_dir), "keys": [keys[i, adapt] for i in range(len(partners))]}
+        if adapt:
+            info["zero_keys"] = [keys[i, 0] for i in range(len(partners))]
+        doc["robots"][str(run_dir)] = info
+        todo = [job for job, k in keys.items() if k not in kept]
         if todo:
             tasks.append((run_dir, keys, todo))
         elif on_robot is not None:
             on_robot(run_dir, 0)
 
-    def done(run_dir: Path, keys: list[str], todo: list[int], results: list[dict]) -> None:
+    def done(run_dir: Path, keys: dict, todo: list[tuple[int, int]], results: list[dict]) -> None:
         made = provenance.made()  # when, by what and where this robot's scores were made
-        for i, result in zip(todo, results, strict=True):
-            kept[keys[i]] = {"partner": partners[i].label, **result, "made": made}
+        for job, result in zip(todo, results, strict=True):
+            kept[keys[job]] = {"partner": partners[job[0]].label, **result, "made": made}
         _write(out, doc)
         if on_robot is not None:
             on_robot(run_dir, len(todo))
 
-    args = (humans, episodes, seed, tuple(trusted), adapt, str(out))
+    args = (humans, episodes, seed, tuple(trusted), str(out))
     if workers <= 1 or len(tasks) <= 1:
         for run_dir, keys, todo in tasks:
             done(run_dir, keys, todo, _score_robot(str(run_dir), partners, todo, *args))
@@ -341,8 +350,11 @@ def benchmark(robots: Sequence[Path], partners: Sequence[PartnerSpec], out: Path
 
 def table(doc: dict[str, Any]) -> list[dict[str, Any]]:
     """The rows of the transfer table: per group of seeds, its description and per partner
-    ``(iqm, lo, hi, n)`` of the seeds' hit rates (None where no seed was scored)."""
+    ``(iqm, lo, hi, n)`` of the seeds' hit rates (None where no seed was scored); in a table
+    of adapted robots (``zero_keys``) also ``gains``, per partner the same of the seeds'
+    adapted minus zero-shot hit rates (paired: the seeds with both)."""
     groups: dict[tuple, dict[str, Any]] = {}
+    scores = doc["scores"]
     for info in doc["robots"].values():
         key = (info["experiment"], json.dumps(info["variant"]), info["name"])
         row = groups.setdefault(
@@ -352,21 +364,30 @@ def table(doc: dict[str, Any]) -> list[dict[str, Any]]:
         )
         row["seeds"].append(info["seed"])
         for i, k in enumerate(info["keys"]):
-            if k in doc["scores"]:
-                row["hits"][i].append(doc["scores"][k]["hit_rate"])
+            if k in scores:
+                row["hits"][i].append(scores[k]["hit_rate"])
+        if "zero_keys" in info:
+            gains = row.setdefault("gain", [[] for _ in doc["partners"]])
+            for i, (k, z) in enumerate(zip(info["keys"], info["zero_keys"], strict=True)):
+                if k in scores and z in scores:
+                    gains[i].append(scores[k]["hit_rate"] - scores[z]["hit_rate"])
     rows = []
     for key in sorted(groups):
         row = groups[key]
-        cells = []
-        for hits in row.pop("hits"):
-            if not hits:
-                cells.append(None)
-                continue
-            point, lo, hi = stats.iqm_ci([np.asarray(hits)])
-            cells.append([point, lo, hi, len(hits)])
+        row["cells"] = [_iqm_cell(h) for h in row.pop("hits")]
+        if "gain" in row:
+            row["gains"] = [_iqm_cell(g) for g in row.pop("gain")]
         row["seeds"] = sorted(row["seeds"])
-        rows.append({**row, "cells": cells})
+        rows.append(row)
     return rows
+
+
+def _iqm_cell(values: list[float]) -> list[float] | None:
+    """``[iqm, lo, hi, n]`` of the values over seeds; None for none."""
+    if not values:
+        return None
+    point, lo, hi = stats.iqm_ci([np.asarray(values)])
+    return [point, lo, hi, len(values)]
 
 
 def _write(out: Path, doc: dict[str, Any]) -> dict[str, Any]:
@@ -376,26 +397,42 @@ def _write(out: Path, doc: dict[str, Any]) -> dict[str, Any]:
     return doc
 
 
-def _cell(cell: Any) -> str:
+def _cell(cell: Any, sign: str = "") -> str:
     if cell is None:
         return "-"
     point, lo, hi, n = cell
-    return f"{point:.3f}" if n < 2 else f"{point:.3f} [{lo:.3f}, {hi:.3f}]"
+    return f"{point:{sign}.3f}" if n < 2 else f"{point:{sign}.3f} [{lo:{sign}.3f}, {hi:{sign}.3f}]"
 
 
 def format_table(doc: dict[str, Any]) -> str:
     """The table as markdown: a row per group of seeds, a column per partner, cells the
-    IQM [95% CI] of the seeds' held-out hit rates."""
+    IQM [95% CI] of the seeds' held-out hit rates; for adapted robots a second table, the
+    gain over their zero-shot scores."""
     head = ["experiment", "preset", "robot", "seeds", *doc["partners"]]
+    rows = doc.get("table", [])
+    lines = _markdown(head, rows, "cells", "")
+    if any("gains" in row for row in rows):
+        adapt = (doc.get("settings") or {}).get("adapt")
+        lines += ["", f"Gain of the {adapt} adaptation steps over the zero-shot score (adapted "
+                  "minus zero-shot hit rate, paired over seeds):", ""]  # fmt: skip
+        lines += _markdown(head, [r for r in rows if "gains" in r], "gains", "+")
+    return "\n".join(lines)
+
+
+def _markdown(head: list[str], rows: list[dict], cells: str, sign: str) -> list[str]:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for row in doc.get("table", []):
-        seeds = row["seeds"]
+    for row in rows:
         lines.append(
             "| "
             + " | ".join(
-                [row["experiment"] or "-", row["preset"] or "-", row["name"], str(len(seeds))]
-                + [_cell(c) for c in row["cells"]]
-            )
+                [
+                    row["experiment"] or "-",
+                    row["preset"] or "-",
+                    row["name"],
+                    str(len(row["seeds"])),
+                ]
+                + [_cell(c, sign) for c in row[cells]]
+            )  # fmt: skip
             + " |"
         )
-    return "\n".join(lines)
+    return lines
