@@ -527,7 +527,12 @@ def transfer_section(folder: Path | str) -> list[str]:
             raise RunFolderError(f"{path} is not a transfer table of `betrans benchmark`")
         doc["table"] = transfer.table(doc)
         scores = doc["scores"]
-        used = [scores[k] for r in doc["robots"].values() for k in r["keys"] if k in scores]
+        used = [  # the scores of the table's robots, and the zero-shot ones of its gains
+            scores[k]
+            for r in doc["robots"].values()
+            for k in [*r["keys"], *r.get("zero_keys", [])]
+            if k in scores
+        ]
         made = [x["made"] for x in used if isinstance(x, dict) and isinstance(x.get("made"), dict)]
         shown = summary.shown_root(path.parent)
         size = f"{len(doc['robots'])} robots x {len(doc['partners'])} partners"
