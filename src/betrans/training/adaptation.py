@@ -1,16 +1,15 @@
 """A trained robot adapted to another partner: a run that starts from the robot of a finished
 run (``TrainConfig.init_from``) and trains on with its own partner.
 
-The robot is built exactly as its run built it (``robot_config``: the game's settings and
-the history length, ``lf_episodes``, that size a latent's window, whatever the new
-partner's: ``config.robot_config``), then its SAC agent (networks, targets, temperature,
-optimisers) and its latent source are loaded from that run's checkpoint
-(``trainer.Trainer.start_from``). What the source kept of the
-old replay buffer (BeTrans's latent store) is dropped: the adapted run's buffer starts
-empty, so the old partner's experience is not replayed. The source is not pre-trained
-again, and the policy acts from the first step (a trained robot needs no random-action
-warm-up); SAC's and the source's updates begin after the run's ``learning_starts`` steps, as
-in any run.
+The robot is built exactly as its run built it (``config.robot_config``: the game's
+settings and the history length, ``lf_episodes``, that size a latent's window, whatever the
+new partner's), then its SAC agent (networks, targets, temperature, optimisers) and its
+latent source are loaded from that run's checkpoint (``trainer.Trainer.start_from``). What
+the source kept of the old replay buffer (BeTrans's latent store) is dropped: the adapted
+run's buffer starts empty, so the old partner's experience is not replayed. The source is
+not pre-trained again, and the policy acts from the first step (a trained robot needs no
+random-action warm-up); SAC's and the source's updates begin after the run's
+``learning_starts`` steps, as in any run.
 
 ``adapted_config`` gives the config ``betrans benchmark --adapt`` trains: the robot's own,
 with the partner replaced, ``steps`` the adaptation budget, ``learning_starts`` a fifth of it
@@ -23,8 +22,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from betrans.envs.config import move_human_settings
-from betrans.training.config import TrainConfig, robot_train
+from betrans.training.config import TrainConfig, robot_train, with_partner
 from betrans.training.trainer import train
 
 
@@ -35,13 +33,9 @@ def adapted_config(robot_dir: Path | str, partner: str, options: dict[str, Any] 
     robot's folder, ``learning_starts`` min(the robot's, steps // 5), an evaluation every
     steps // 5 (at least 1) env steps, a replay buffer of what the run stores."""
     robot_dir = Path(robot_dir).resolve()
-    train = dict(robot_train(robot_dir, "robot"))
-    env, _ = move_human_settings(dict(train.get("env") or {}), {})
+    train = with_partner(robot_train(robot_dir, "robot"), partner, options)
     fifth = max(1, steps // 5)
     train.update(
-        env=env,
-        partner=partner,
-        partner_options=dict(options or {}),
         steps=int(steps),
         init_from=str(robot_dir),
         learning_starts=min(int(train.get("learning_starts", 0)), fifth),

@@ -242,12 +242,16 @@ def robot_config(train: dict[str, Any]) -> TrainConfig:
     init = train.get("init_from")
     if init:
         return robot_config(robot_train(Path(init), "init_from"))
-    env, _ = move_human_settings(dict(train.get("env") or {}), {})  # the run's partner's
     lf = dict(train.get("partner_options") or {}).get("lf_episodes")
-    base = {k: v for k, v in train.items() if k != "init_from"}
-    return TrainConfig.from_dict(
-        {**base, "env": env, "partner": partners.DEFAULT, "partner_options": {"lf_episodes": lf}}
-    )
+    return TrainConfig.from_dict(with_partner(train, partners.DEFAULT, {"lf_episodes": lf}))
+
+
+def with_partner(train: dict[str, Any], partner: str, options: dict[str, Any] | None) -> dict:
+    """A run's config dict ``train`` with its partner replaced by ``partner`` with
+    ``options``: the human's settings an older config kept among the game's (``env``) go
+    with the run's own partner."""
+    env, _ = move_human_settings(dict(train.get("env") or {}), {})  # the run's partner's
+    return {**train, "env": env, "partner": partner, "partner_options": dict(options or {})}
 
 
 def robot_train(run_dir: Path, what: str) -> dict[str, Any]:

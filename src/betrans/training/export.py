@@ -12,7 +12,6 @@ import torch
 
 from betrans import plain
 from betrans.buffers import SequenceBuffer
-from betrans.envs.config import move_human_settings
 from betrans.envs.core import OBS_DIM
 from betrans.rundir import (  # the run folder (its helpers are still importable from here)
     CHECKPOINT,
@@ -25,7 +24,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     atomic_write_bytes,
     read_config,
 )
-from betrans.training.config import TrainConfig, robot_config
+from betrans.training.config import TrainConfig, robot_config, with_partner
 from betrans.training.evaluation import build_robot, evaluate, return_summary
 from betrans.training.trainer import _MISFIT, _unusable, read_checkpoint
 
@@ -52,9 +51,7 @@ class RunPolicy:
         # built as its run built it (an adapted run: as its init_from robot was)
         robot_cfg = robot_config(train) if partner is not None or train.get("init_from") else None
         if partner is not None:
-            env, _ = move_human_settings(dict(train.get("env") or {}), {})  # the run's partner's
-            train = {**train, "env": env, "partner": partner}
-            train["partner_options"] = dict(partner_options or {})
+            train = with_partner(train, partner, partner_options)
         self.cfg = TrainConfig.from_dict(train)
         env_cfg = self.cfg.env_config()
         self.source, self.agent = build_robot(robot_cfg or self.cfg)  # as the run began

@@ -42,7 +42,7 @@ from betrans.rundir import (  # the run folder (its helpers are still importable
     write_done,
     write_metrics_csv,
 )
-from betrans.training.config import TrainConfig, robot_config, robot_train
+from betrans.training.config import TrainConfig, robot_config
 from betrans.training.evaluation import Rollout, build_robot, evaluate, pretrain, return_summary
 
 #: what a checkpoint that does not fit the robot built from its config raises on load
@@ -63,7 +63,7 @@ class Trainer:
         robot_cfg = robot_config(cfg.to_dict()) if cfg.init_from else cfg
         self.source, self.agent = build_robot(robot_cfg, cfg.device)  # checked above
         if cfg.init_from:
-            self.start_from(Path(cfg.init_from))
+            self.start_from(Path(cfg.init_from), robot_cfg.method)
         if cfg.pretrain_data:  # checked before the run folder is made
             if self.source.pretrain_data() is None:
                 raise ValueError(
@@ -127,17 +127,16 @@ class Trainer:
         self.rollout.info = state["rollout"]["info"]
         self.rollout.ctx = self.source.load_context(self.rollout.ctx, state["ctx"])
 
-    def start_from(self, run_dir: Path) -> None:
-        """Load the robot of the finished run ``run_dir`` (``init_from``) into this run's
-        agent and source (built by ``robot_config``): an adapted robot
-        (``betrans.training.adaptation``). ``ValueError`` naming init_from for a robot of
-        another method, one shipped without what trains it, or a checkpoint that does not fit."""
-        cfg = self.cfg
-        train = robot_train(run_dir, "init_from")
-        if train.get("method") != cfg.method:
+    def start_from(self, run_dir: Path, method: str) -> None:
+        """Load the robot of the finished run ``run_dir`` (``init_from``), a ``method`` robot,
+        into this run's agent and source (built by ``robot_config``, which checked the
+        folder): an adapted robot (``betrans.training.adaptation``). ``ValueError`` naming
+        init_from for a robot of another method, one shipped without what trains it, or a
+        checkpoint that does not fit."""
+        if method != self.cfg.method:
             raise ValueError(
-                f"init_from {str(run_dir)!r} is a {train.get('method')!r} robot; this run's method "
-                f"is {cfg.method!r} (a robot is adapted with its own method)"
+                f"init_from {str(run_dir)!r} is a {method!r} robot; this run's method "
+                f"is {self.cfg.method!r} (a robot is adapted with its own method)"
             )
         path = run_dir / CHECKPOINT
         state = read_checkpoint(path)
@@ -150,10 +149,9 @@ class Trainer:
             self.agent.load_full_state(state["agent"])
             self.source.load_state_dict(self.source.fresh_state(state["source"]))
         except _MISFIT as err:
-            cause = (str(err).strip().splitlines() or [""])[0][:200]
             raise ValueError(
                 f"init_from {str(run_dir)!r}: its {CHECKPOINT} does not fit the robot its "
-                f"config builds ({type(err).__name__}: {cause})"
+                f"config builds ({_first_line(err)})"
             ) from None
 
     def load_checkpoint(self, path: Path) -> None:
@@ -401,12 +399,16 @@ def read_checkpoint(path: Path | str) -> dict[str, Any]:
 
 def _unusable(path: Path, what: str, err: BaseException) -> str:
     """One line: the file, what is wrong, the cause's first line, what to do."""
-    cause = (str(err).strip().splitlines() or [""])[0][:200]
-    cause = f"{type(err).__name__}: {cause}" if cause else type(err).__name__
     return (
-        f"{path} {what} ({cause}); rerun `betrans train` with --restart to move it aside "
-        "and train the run from the start"
+        f"{path} {what} ({_first_line(err)}); rerun `betrans train` with --restart to move it "
+        "aside and train the run from the start"
     )
+
+
+def _first_line(err: BaseException) -> str:
+    """The error's type and the first line of its message (at most 200 characters)."""
+    cause = (str(err).strip().splitlines() or [""])[0][:200]
+    return f"{type(err).__name__}: {cause}" if cause else type(err).__name__
 
 
 def _cause(err: Exception) -> Exception:
